@@ -1,0 +1,23 @@
+//! # vscreen: real-time drive controller for a 1-DOF parallel vibrating screen
+//!
+//! The screen platform is carried by a spatial parallel mechanism: a four-bar
+//! R1-R2-R3-R4 whose coupler carries the platform through the hinge R5, and a
+//! strut S6-S7 that fixes the platform's tilt. One motor at R1 (the crank) drives
+//! everything; the platform heaves (z) and rocks (alpha about x, beta about R5).
+//!
+//! Crates and modules, pure cores first:
+//! - [`model`] (crate `vscreen-model`): the mechanism's kinematics and dynamics, no I/O.
+//! - [`can`] (crate `vscreen-can`): CANSimple codec, telemetry frames, the bus and clock traits.
+//! - [`control`]: the control step, a pure function of state, measurement and profile.
+//! - [`daemon`]: the real-time loop and its threads (the edges: bus, clock, logger).
+//! - [`operator`]: profile files, the control socket, systemd integration.
+//! - [`tools`]: the engineering commands (simulate, efficiency, optimize) and plots.
+#![deny(missing_docs)]
+
+pub use vscreen_can as can;
+pub use vscreen_model as model;
+
+pub mod control;
+pub mod daemon;
+pub mod operator;
+pub mod tools;

@@ -1,0 +1,10 @@
+//! `vscreen efficiency` (being written).
+
+/// Command-line arguments.
+#[derive(clap::Args, Debug)]
+pub struct Args {}
+
+/// Run the command.
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("vscreen efficiency is not implemented yet")
+}

@@ -1,0 +1,10 @@
+//! `vscreen optimize` (being written).
+
+/// Command-line arguments.
+#[derive(clap::Args, Debug)]
+pub struct Args {}
+
+/// Run the command.
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("vscreen optimize is not implemented yet")
+}
