@@ -1,5 +1,6 @@
-//! `vscreen`: the daemon and the engineering tools, one binary.
+//! `vscreen`: the daemon, the operator's client and the engineering tools, one binary.
 use clap::{Parser, Subcommand};
+use vscreen::{daemon, operator, tools};
 
 #[derive(Parser)]
 #[command(name = "vscreen", version, about = "Drive controller for a 1-DOF parallel vibrating screen")]
@@ -11,18 +12,27 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Integrate the forward dynamics (the paper's drive case by default).
-    Simulate(vscreen::tools::simulate::Args),
+    Simulate(tools::simulate::Args),
     /// Global energy transfer efficiency f_p for a mass set.
-    Efficiency(vscreen::tools::efficiency::Args),
+    Efficiency(tools::efficiency::Args),
     /// Optimize the link masses by differential evolution (paper section 5).
-    Optimize(vscreen::tools::optimize::Args),
+    Optimize(tools::optimize::Args),
+    /// Run the control daemon (the real-time loop) on a CAN bus.
+    Run(daemon::run::Args),
+    /// Daemon and virtual prototype together on the in-process bus, in real time.
+    Demo(daemon::demo::Args),
+    #[command(flatten)]
+    Operator(operator::cli::Command),
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Simulate(a) => vscreen::tools::simulate::run(a),
-        Command::Efficiency(a) => vscreen::tools::efficiency::run(a),
-        Command::Optimize(a) => vscreen::tools::optimize::run(a),
+        Command::Simulate(a) => tools::simulate::run(a),
+        Command::Efficiency(a) => tools::efficiency::run(a),
+        Command::Optimize(a) => tools::optimize::run(a),
+        Command::Run(a) => daemon::run::run(a),
+        Command::Demo(a) => daemon::demo::run(a),
+        Command::Operator(c) => operator::cli::run(c),
     }
 }

@@ -1,1 +1,2 @@
-//! (being written)
+//! Operators' side: profile files, the control socket, persistence, systemd (being written).
+pub mod cli;

@@ -1,0 +1,40 @@
+//! What crosses between the real-time loop and the other threads.
+//!
+//! The loop owns the bus. Other threads (the control socket server, the status
+//! publisher, the logger) talk to it only through bounded crossbeam channels of
+//! these fixed-size values: the loop never blocks on them and never allocates.
+
+use crate::control::profile::TorqueProfile;
+
+/// A request to the loop, taken at a tick boundary.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LoopCommand {
+    /// Idle -> Arming -> Running.
+    Start,
+    /// Running -> Stopping -> Idle.
+    Stop,
+    /// Leave a latched fault (also clears the drive's errors).
+    FaultReset,
+    /// Switch profile bumplessly at the next tick.
+    ApplyProfile(Box<TorqueProfile>),
+}
+
+/// A request with the id its reply will carry.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopRequest {
+    /// Caller-chosen id, echoed in the reply.
+    pub id: u64,
+    /// What to do.
+    pub command: LoopCommand,
+}
+
+/// The loop's answer to a [`LoopRequest`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopReply {
+    /// The request's id.
+    pub id: u64,
+    /// Accepted (true) or refused (false).
+    pub ok: bool,
+    /// What the loop did, or why it refused (static text: the loop does not format).
+    pub message: &'static str,
+}
