@@ -1,4 +1,17 @@
 //! Engineering tools: reproduce and extend the paper's figures and tables.
+//!
+//! - [`simulate`]: integrate the forward dynamics from an initial state under a constant
+//!   drive torque (the paper's Sec. 4 drive case by default) and report the crank's and
+//!   the platform's motion (Figs. 2, 4-8) as a table, JSON, CSV and SVG figures.
+//! - [`efficiency`]: the global energy transfer efficiency f_p of a mass set (Eq. 19).
+//! - [`optimize`]: the paper's Sec. 5 mass optimization by differential evolution,
+//!   printed as Table 3 with the convergence history (Fig. 9).
+//! - [`plot`]: the SVG line-chart helper every figure in the project goes through.
+//!
+//! These are edges: they parse and validate the command line, load the configuration,
+//! call the pure model in [`crate::model`] and format its results. Grams, degrees and
+//! N*mm appear only here, at the human boundary; everything passed to the model is SI.
 pub mod efficiency;
 pub mod optimize;
+pub mod plot;
 pub mod simulate;
