@@ -1,0 +1,1134 @@
+//! Profile files: the TOML an operator writes, parsed and validated into the
+//! [`TorqueProfile`] the loop runs.
+//!
+//! A profile says how the crank (joint R1) is driven: a `constant` torque, a
+//! periodic `table` of torque over crank angle, or `speed`-hold at a target
+//! screen frequency (one screen cycle per crank turn). It carries its own
+//! limits, which may only tighten the daemon's configured ones.
+//!
+//! ```toml
+//! name = "speed-hold-4hz"
+//! mode = "speed"          # constant | table | speed
+//! ramp_s = 3.0            # time to ramp from what is in force, s
+//!
+//! [speed]
+//! target_hz = 4.0
+//! kp_nm_s_per_rad = 0.02
+//! ki_nm_per_rad = 0.2
+//!
+//! [limits]                # optional; each field defaults to the daemon's
+//! torque_nm = 0.4
+//! speed_rad_s = 40.0
+//! ```
+//!
+//! A `table` profile gives `angle_deg = [...]` (degrees at this human edge,
+//! radians inside) and either `torque_nm = [...]` or `torque_nmm = [...]`
+//! (N*mm, as the paper quotes its drive torque). A `constant` profile gives
+//! `torque_nm` or `torque_nmm` in its `[constant]` section.
+//!
+//! Every problem is reported with the file, the line and column, the field,
+//! and what was expected, and all problems of a file are reported at once, so
+//! an operator fixes the file in one pass. The content hash (FNV-1a 64 over
+//! the file's bytes) identifies what was applied in logs and status.
+
+use std::fmt;
+use std::ops::Range;
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::control::profile::{ProfileLimits, ProfileMode, TorqueProfile, MAX_TABLE_POINTS};
+use crate::daemon::config::Limits;
+
+/// Longest accepted ramp, s. Ten minutes is longer than any screen needs to
+/// come up to speed; a larger value is almost surely milliseconds typed as
+/// seconds.
+pub const MAX_RAMP_S: f64 = 600.0;
+
+/// Largest gap between neighbouring table angles (wrap-around included), deg.
+/// A table must describe the whole turn: with points at most a quarter turn
+/// apart the periodic interpolant stays anchored by what the operator wrote,
+/// instead of inventing the torque over an unspecified half turn.
+pub const MAX_TABLE_GAP_DEG: f64 = 90.0;
+
+/// Fewest table points: a periodic cubic needs at least three.
+pub const MIN_TABLE_POINTS: usize = 3;
+
+/// Crank angles sampled over one turn for the speed-hold feasibility check
+/// (1 deg steps: the model's torque varies smoothly, well below 1 deg scale).
+pub const HOLD_CHECK_SAMPLES: usize = 360;
+
+/// The torque the model needs to drive the crank at a given state: the
+/// inverse dynamics. Implemented for the mechanism model; tests use fakes.
+pub trait InverseDynamics {
+    /// Torque at R1, N*m, for crank angle `q_rad`, speed `qd_rad_s` and
+    /// acceleration `qdd_rad_s2`; an error names why the model cannot say.
+    fn inverse_torque_nm(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, String>;
+}
+
+/// FNV-1a, 64 bit, over `bytes`: a cheap, stable content hash for logs (not a
+/// security measure: the socket's credentials are).
+pub fn content_hash(bytes: &[u8]) -> u64 {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    bytes
+        .iter()
+        .fold(OFFSET, |h, &b| (h ^ u64::from(b)).wrapping_mul(PRIME))
+}
+
+/// What was wrong with one field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Problem {
+    /// The TOML itself did not parse, or a field had the wrong type, was
+    /// missing or unknown (toml's message, which says what it expected).
+    #[error("{0}")]
+    Syntax(String),
+    /// A number was NaN or infinite.
+    #[error("expected a finite number, found {found}")]
+    NonFinite {
+        /// The value found.
+        found: f64,
+    },
+    /// `mode` named no known mode.
+    #[error("unknown mode \"{found}\": expected one of \"constant\", \"table\", \"speed\"")]
+    UnknownMode {
+        /// The mode found.
+        found: String,
+    },
+    /// A number outside its allowed range.
+    #[error("expected {expected}, found {found}")]
+    OutOfRange {
+        /// What was allowed, in words.
+        expected: String,
+        /// The value found.
+        found: f64,
+    },
+    /// A limit wider than the daemon's configured one.
+    #[error("{found} is above the daemon's limit {daemon}: a profile may only tighten the daemon's limits")]
+    AboveDaemonLimit {
+        /// The profile's value.
+        found: f64,
+        /// The daemon's value.
+        daemon: f64,
+    },
+    /// The section for the chosen mode is missing.
+    #[error("mode \"{mode}\" needs a [{mode}] section")]
+    MissingSection {
+        /// The mode.
+        mode: &'static str,
+    },
+    /// A section for another mode is present.
+    #[error("section [{section}] does not apply to mode \"{mode}\": remove it")]
+    ExtraSection {
+        /// The stray section.
+        section: &'static str,
+        /// The chosen mode.
+        mode: String,
+    },
+    /// Neither or both of two alternative fields were given.
+    #[error("expected exactly one of {a} or {b}")]
+    OneOf {
+        /// First alternative.
+        a: &'static str,
+        /// Second alternative.
+        b: &'static str,
+    },
+    /// A text field was unusable.
+    #[error("expected {expected}")]
+    BadText {
+        /// What was expected.
+        expected: &'static str,
+    },
+    /// Table angle and torque arrays differ in length.
+    #[error("{angles} angles but {torques} torques: expected one torque per angle")]
+    TableLengthMismatch {
+        /// Number of angles.
+        angles: usize,
+        /// Number of torques.
+        torques: usize,
+    },
+    /// Too few or too many table points.
+    #[error("{found} points: expected {min} to {max}")]
+    TableSize {
+        /// Points given.
+        found: usize,
+        /// Fewest allowed.
+        min: usize,
+        /// Most allowed.
+        max: usize,
+    },
+    /// Table angles not strictly increasing.
+    #[error("angle {found} deg at index {index} is not above the previous {previous} deg: expected strictly increasing angles")]
+    TableNotIncreasing {
+        /// Index of the offending point.
+        index: usize,
+        /// Its angle, deg.
+        found: f64,
+        /// The previous angle, deg.
+        previous: f64,
+    },
+    /// The table leaves part of the turn undescribed.
+    #[error("gap of {gap_deg} deg between {from_deg} and {to_deg} deg: expected the table to cover the whole turn with gaps of at most {max_gap_deg} deg (wrap-around included)")]
+    TableDoesNotCoverTurn {
+        /// The largest gap, deg.
+        gap_deg: f64,
+        /// Where it starts, deg.
+        from_deg: f64,
+        /// Where it ends, deg.
+        to_deg: f64,
+        /// The largest allowed, deg.
+        max_gap_deg: f64,
+    },
+    /// A point at 360 deg that disagrees with the one at 0 deg.
+    #[error("the point at 360 deg ({at_360} N*m) must equal the one at 0 deg ({at_0} N*m): the table is periodic")]
+    TableSeamMismatch {
+        /// Torque at 0 deg.
+        at_0: f64,
+        /// Torque at 360 deg.
+        at_360: f64,
+    },
+    /// A torque above the profile's torque limit.
+    #[error("torque {found_nm} N*m exceeds the profile's torque limit {limit_nm} N*m")]
+    TorqueAboveLimit {
+        /// The torque, N*m.
+        found_nm: f64,
+        /// The limit, N*m.
+        limit_nm: f64,
+    },
+    /// The speed is above the profile's speed limit.
+    #[error("{target_hz} Hz is {speed_rad_s:.3} rad/s, above the speed limit {limit_rad_s} rad/s")]
+    SpeedAboveLimit {
+        /// Target, Hz.
+        target_hz: f64,
+        /// Target, rad/s.
+        speed_rad_s: f64,
+        /// Limit, rad/s.
+        limit_rad_s: f64,
+    },
+    /// The model says the drive cannot hold this speed within the torque limit.
+    #[error("holding {target_hz} Hz needs up to {peak_nm:.4} N*m (at crank angle {at_deg:.0} deg) by the model, above the torque limit {limit_nm} N*m")]
+    SpeedNotHoldable {
+        /// Target, Hz.
+        target_hz: f64,
+        /// Largest |torque| needed over a turn, N*m.
+        peak_nm: f64,
+        /// Where, deg.
+        at_deg: f64,
+        /// The torque limit in force, N*m.
+        limit_nm: f64,
+    },
+    /// The model could not evaluate the hold torque.
+    #[error("the model cannot evaluate the hold torque at crank angle {at_deg:.0} deg: {reason}")]
+    ModelFailed {
+        /// Where, deg.
+        at_deg: f64,
+        /// The model's reason.
+        reason: String,
+    },
+}
+
+/// One problem, located.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProfileError {
+    /// The file (as the operator named it).
+    pub file: String,
+    /// 1-based line, if known.
+    pub line: Option<usize>,
+    /// 1-based column, if known.
+    pub column: Option<usize>,
+    /// Dotted field path, e.g. `speed.target_hz` (empty for the whole file).
+    pub field: String,
+    /// What was wrong.
+    pub problem: Problem,
+}
+
+impl fmt::Display for ProfileError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file)?;
+        if let Some(line) = self.line {
+            write!(f, ":{line}")?;
+            if let Some(col) = self.column {
+                write!(f, ":{col}")?;
+            }
+        }
+        if self.field.is_empty() {
+            write!(f, ": {}", self.problem)
+        } else {
+            write!(f, ": field `{}`: {}", self.field, self.problem)
+        }
+    }
+}
+
+/// Every problem found in one profile file (never empty).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub struct ProfileErrors(pub Vec<ProfileError>);
+
+impl fmt::Display for ProfileErrors {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, e) in self.0.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            write!(f, "{e}")?;
+        }
+        Ok(())
+    }
+}
+
+impl ProfileErrors {
+    /// Whether any problem is of the kind `pred` matches (for tests and callers).
+    pub fn any(&self, pred: impl Fn(&Problem) -> bool) -> bool {
+        self.0.iter().any(|e| pred(&e.problem))
+    }
+}
+
+/// A validated profile with what the check learned about it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedProfile {
+    /// The profile, ready for the loop.
+    pub profile: TorqueProfile,
+    /// For speed-hold: the largest |torque| the model needs over a turn at
+    /// the target speed, N*m (the rest of the limit is the PI's headroom).
+    pub hold_peak_nm: Option<f64>,
+}
+
+impl CheckedProfile {
+    /// One human line describing the profile.
+    pub fn summary(&self) -> String {
+        let p = &self.profile;
+        let what = match &p.mode {
+            ProfileMode::Constant { torque_nm } => format!("constant {torque_nm} N*m"),
+            ProfileMode::Table { angle_rad, .. } => format!("table of {} points", angle_rad.len()),
+            ProfileMode::Speed { target_hz, .. } => match self.hold_peak_nm {
+                Some(peak) => {
+                    format!("speed-hold {target_hz} Hz (model needs up to {peak:.4} N*m)")
+                }
+                None => format!("speed-hold {target_hz} Hz"),
+            },
+        };
+        format!(
+            "\"{}\": {what}, ramp {} s, limits {} N*m / {} rad/s, hash {:016x}",
+            p.name, p.ramp_s, p.limits.torque_nm, p.limits.speed_rad_s, p.content_hash
+        )
+    }
+}
+
+// ---- raw form, as serde reads it -------------------------------------------
+
+type SpF = Spanned<f64>;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProfile {
+    name: Spanned<String>,
+    mode: Spanned<String>,
+    ramp_s: SpF,
+    constant: Option<Spanned<RawConstant>>,
+    table: Option<Spanned<RawTable>>,
+    speed: Option<Spanned<RawSpeed>>,
+    limits: Option<Spanned<RawLimits>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConstant {
+    torque_nm: Option<SpF>,
+    torque_nmm: Option<SpF>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTable {
+    angle_deg: Spanned<Vec<SpF>>,
+    torque_nm: Option<Spanned<Vec<SpF>>>,
+    torque_nmm: Option<Spanned<Vec<SpF>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpeed {
+    target_hz: SpF,
+    kp_nm_s_per_rad: SpF,
+    ki_nm_per_rad: SpF,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLimits {
+    torque_nm: Option<SpF>,
+    speed_rad_s: Option<SpF>,
+}
+
+/// Collects located problems while validating one file.
+struct Report<'a> {
+    file: &'a str,
+    text: &'a str,
+    errors: Vec<ProfileError>,
+}
+
+impl Report<'_> {
+    fn push(&mut self, span: Option<Range<usize>>, field: &str, problem: Problem) {
+        let (line, column) = match span {
+            Some(s) => {
+                let (l, c) = line_col(self.text, s.start);
+                (Some(l), Some(c))
+            }
+            None => (None, None),
+        };
+        self.errors.push(ProfileError {
+            file: self.file.to_string(),
+            line,
+            column,
+            field: field.to_string(),
+            problem,
+        });
+    }
+
+    /// A finite number, or a located problem (returns None).
+    fn finite(&mut self, v: &SpF, field: &str) -> Option<f64> {
+        let x = *v.get_ref();
+        if x.is_finite() {
+            Some(x)
+        } else {
+            self.push(Some(v.span()), field, Problem::NonFinite { found: x });
+            None
+        }
+    }
+
+    /// A finite number within `[lo, hi]`, else a located problem.
+    fn in_range(&mut self, v: &SpF, field: &str, lo: f64, hi: f64, expected: &str) -> Option<f64> {
+        let x = self.finite(v, field)?;
+        if x < lo || x > hi {
+            self.push(
+                Some(v.span()),
+                field,
+                Problem::OutOfRange {
+                    expected: expected.to_string(),
+                    found: x,
+                },
+            );
+            return None;
+        }
+        Some(x)
+    }
+}
+
+/// 1-based line and column of byte `offset` in `text`.
+pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text.as_bytes()[..offset];
+    let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
+    let line_start = before
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .map_or(0, |i| i + 1);
+    let column = String::from_utf8_lossy(&before[line_start..])
+        .chars()
+        .count()
+        + 1;
+    (line, column)
+}
+
+/// Which field toml's error message names, if it names one (for the `field`
+/// column of a syntax error; the message itself stays toml's).
+fn field_from_toml_message(msg: &str) -> String {
+    for pat in ["unknown field `", "missing field `"] {
+        if let Some(i) = msg.find(pat) {
+            let rest = &msg[i + pat.len()..];
+            if let Some(j) = rest.find('`') {
+                return rest[..j].to_string();
+            }
+        }
+    }
+    String::new()
+}
+
+/// Parses and validates a profile file's `text` (named `file` in errors)
+/// against the daemon's `daemon_limits`, using `model` to check that a
+/// speed-hold target can be held. All problems are returned at once.
+pub fn parse_profile(
+    file: &str,
+    text: &str,
+    daemon_limits: &Limits,
+    model: &dyn InverseDynamics,
+) -> Result<CheckedProfile, ProfileErrors> {
+    let mut rep = Report {
+        file,
+        text,
+        errors: Vec::new(),
+    };
+    let raw: RawProfile = match toml::from_str(text) {
+        Ok(r) => r,
+        Err(e) => {
+            let msg = e.message().trim().to_string();
+            let field = field_from_toml_message(&msg);
+            rep.push(e.span(), &field, Problem::Syntax(msg));
+            return Err(ProfileErrors(rep.errors));
+        }
+    };
+    let checked = validate(&mut rep, &raw, text, daemon_limits, model);
+    match checked {
+        Some(c) if rep.errors.is_empty() => Ok(c),
+        _ => Err(ProfileErrors(rep.errors)),
+    }
+}
+
+fn validate(
+    rep: &mut Report<'_>,
+    raw: &RawProfile,
+    text: &str,
+    daemon: &Limits,
+    model: &dyn InverseDynamics,
+) -> Option<CheckedProfile> {
+    // name
+    let mut name = heapless::String::<64>::new();
+    let name_raw = raw.name.get_ref().trim();
+    if name_raw.is_empty()
+        || name_raw.chars().any(char::is_control)
+        || name.push_str(name_raw).is_err()
+    {
+        rep.push(
+            Some(raw.name.span()),
+            "name",
+            Problem::BadText {
+                expected: "a non-empty name of at most 64 bytes without control characters",
+            },
+        );
+    }
+
+    let ramp_s = rep.in_range(
+        &raw.ramp_s,
+        "ramp_s",
+        0.0,
+        MAX_RAMP_S,
+        "a ramp time from 0 to 600 s",
+    );
+
+    // limits: each defaults to the daemon's and may only tighten it
+    let mut limit = |v: Option<&SpF>, field: &str, daemon_value: f64| -> Option<f64> {
+        let Some(v) = v else {
+            return Some(daemon_value);
+        };
+        let x = rep.finite(v, field)?;
+        if x <= 0.0 {
+            rep.push(
+                Some(v.span()),
+                field,
+                Problem::OutOfRange {
+                    expected: "a positive limit".into(),
+                    found: x,
+                },
+            );
+            return None;
+        }
+        if x > daemon_value {
+            rep.push(
+                Some(v.span()),
+                field,
+                Problem::AboveDaemonLimit {
+                    found: x,
+                    daemon: daemon_value,
+                },
+            );
+            return None;
+        }
+        Some(x)
+    };
+    let lim = raw.limits.as_ref().map(|l| l.get_ref());
+    let torque_limit = limit(
+        lim.and_then(|l| l.torque_nm.as_ref()),
+        "limits.torque_nm",
+        daemon.torque_nm,
+    );
+    let speed_limit = limit(
+        lim.and_then(|l| l.speed_rad_s.as_ref()),
+        "limits.speed_rad_s",
+        daemon.speed_rad_s,
+    );
+
+    // mode and its section; the other sections must be absent
+    let mode_name = raw.mode.get_ref().as_str();
+    let known = ["constant", "table", "speed"];
+    if !known.contains(&mode_name) {
+        rep.push(
+            Some(raw.mode.span()),
+            "mode",
+            Problem::UnknownMode {
+                found: mode_name.to_string(),
+            },
+        );
+        return None;
+    }
+    let present = [
+        ("constant", raw.constant.as_ref().map(|s| s.span())),
+        ("table", raw.table.as_ref().map(|s| s.span())),
+        ("speed", raw.speed.as_ref().map(|s| s.span())),
+    ];
+    for (section, span) in present {
+        if section != mode_name {
+            if let Some(span) = span {
+                rep.push(
+                    Some(span),
+                    section,
+                    Problem::ExtraSection {
+                        section,
+                        mode: mode_name.to_string(),
+                    },
+                );
+            }
+        }
+    }
+
+    let mut hold_peak_nm = None;
+    let mode = match mode_name {
+        "constant" => {
+            let Some(c) = raw.constant.as_ref() else {
+                rep.push(
+                    Some(raw.mode.span()),
+                    "mode",
+                    Problem::MissingSection { mode: "constant" },
+                );
+                return None;
+            };
+            let c = c.get_ref();
+            let torque_nm = match (&c.torque_nm, &c.torque_nmm) {
+                (Some(t), None) => rep
+                    .finite(t, "constant.torque_nm")
+                    .map(|x| (x, t.span(), "constant.torque_nm")),
+                (None, Some(t)) => rep
+                    .finite(t, "constant.torque_nmm")
+                    .map(|x| (x * 1e-3, t.span(), "constant.torque_nmm")),
+                _ => {
+                    let span = raw.constant.as_ref().map(|s| s.span());
+                    rep.push(
+                        span,
+                        "constant",
+                        Problem::OneOf {
+                            a: "torque_nm",
+                            b: "torque_nmm",
+                        },
+                    );
+                    None
+                }
+            };
+            let (t, span, field) = torque_nm?;
+            if let Some(limit_nm) = torque_limit {
+                if t.abs() > limit_nm {
+                    rep.push(
+                        Some(span),
+                        field,
+                        Problem::TorqueAboveLimit {
+                            found_nm: t,
+                            limit_nm,
+                        },
+                    );
+                }
+            }
+            ProfileMode::Constant { torque_nm: t }
+        }
+        "table" => {
+            let Some(tb) = raw.table.as_ref() else {
+                rep.push(
+                    Some(raw.mode.span()),
+                    "mode",
+                    Problem::MissingSection { mode: "table" },
+                );
+                return None;
+            };
+            validate_table(rep, tb, torque_limit)?
+        }
+        _ => {
+            let Some(sp) = raw.speed.as_ref() else {
+                rep.push(
+                    Some(raw.mode.span()),
+                    "mode",
+                    Problem::MissingSection { mode: "speed" },
+                );
+                return None;
+            };
+            let s = sp.get_ref();
+            let target_hz = rep.finite(&s.target_hz, "speed.target_hz");
+            let target_hz = target_hz.filter(|&f| {
+                let ok = f > 0.0;
+                if !ok {
+                    rep.push(
+                        Some(s.target_hz.span()),
+                        "speed.target_hz",
+                        Problem::OutOfRange {
+                            expected: "a positive frequency, Hz".into(),
+                            found: f,
+                        },
+                    );
+                }
+                ok
+            });
+            let kp = rep.in_range(
+                &s.kp_nm_s_per_rad,
+                "speed.kp_nm_s_per_rad",
+                0.0,
+                f64::MAX,
+                "a gain >= 0",
+            );
+            let ki = rep.in_range(
+                &s.ki_nm_per_rad,
+                "speed.ki_nm_per_rad",
+                0.0,
+                f64::MAX,
+                "a gain >= 0",
+            );
+            let target_hz = target_hz?;
+            let speed_rad_s = std::f64::consts::TAU * target_hz;
+            if let Some(limit_rad_s) = speed_limit {
+                if speed_rad_s > limit_rad_s {
+                    rep.push(
+                        Some(s.target_hz.span()),
+                        "speed.target_hz",
+                        Problem::SpeedAboveLimit {
+                            target_hz,
+                            speed_rad_s,
+                            limit_rad_s,
+                        },
+                    );
+                }
+            }
+            if let Some(limit_nm) = torque_limit {
+                match hold_torque_peak(model, speed_rad_s) {
+                    Ok((peak_nm, at_deg)) => {
+                        hold_peak_nm = Some(peak_nm);
+                        if peak_nm > limit_nm {
+                            rep.push(
+                                Some(s.target_hz.span()),
+                                "speed.target_hz",
+                                Problem::SpeedNotHoldable {
+                                    target_hz,
+                                    peak_nm,
+                                    at_deg,
+                                    limit_nm,
+                                },
+                            );
+                        }
+                    }
+                    Err((at_deg, reason)) => rep.push(
+                        Some(s.target_hz.span()),
+                        "speed.target_hz",
+                        Problem::ModelFailed { at_deg, reason },
+                    ),
+                }
+            }
+            ProfileMode::Speed {
+                target_hz,
+                kp_nm_s_per_rad: kp?,
+                ki_nm_per_rad: ki?,
+            }
+        }
+    };
+
+    Some(CheckedProfile {
+        profile: TorqueProfile {
+            name,
+            mode,
+            ramp_s: ramp_s?,
+            limits: ProfileLimits {
+                torque_nm: torque_limit?,
+                speed_rad_s: speed_limit?,
+            },
+            content_hash: content_hash(text.as_bytes()),
+        },
+        hold_peak_nm,
+    })
+}
+
+/// Largest |inverse-dynamics torque| over one turn at constant crank speed
+/// `qd_rad_s` (qdd = 0): what the drive must deliver to hold that speed.
+/// Returns (peak N*m, crank angle deg where it occurs), or (angle, reason).
+pub fn hold_torque_peak(
+    model: &dyn InverseDynamics,
+    qd_rad_s: f64,
+) -> Result<(f64, f64), (f64, String)> {
+    let mut peak = (0.0_f64, 0.0_f64);
+    for i in 0..HOLD_CHECK_SAMPLES {
+        let q_rad = std::f64::consts::TAU * i as f64 / HOLD_CHECK_SAMPLES as f64;
+        let at_deg = q_rad.to_degrees();
+        let tau = model
+            .inverse_torque_nm(q_rad, qd_rad_s, 0.0)
+            .map_err(|r| (at_deg, r))?;
+        if !tau.is_finite() {
+            return Err((at_deg, format!("non-finite torque {tau}")));
+        }
+        if tau.abs() > peak.0 {
+            peak = (tau.abs(), at_deg);
+        }
+    }
+    Ok(peak)
+}
+
+fn validate_table(
+    rep: &mut Report<'_>,
+    tb: &Spanned<RawTable>,
+    torque_limit: Option<f64>,
+) -> Option<ProfileMode> {
+    let t = tb.get_ref();
+    let (torques, field, scale) = match (&t.torque_nm, &t.torque_nmm) {
+        (Some(v), None) => (v, "table.torque_nm", 1.0),
+        (None, Some(v)) => (v, "table.torque_nmm", 1e-3),
+        _ => {
+            rep.push(
+                Some(tb.span()),
+                "table",
+                Problem::OneOf {
+                    a: "torque_nm",
+                    b: "torque_nmm",
+                },
+            );
+            return None;
+        }
+    };
+    let angles = t.angle_deg.get_ref();
+    let torques_v = torques.get_ref();
+    if angles.len() != torques_v.len() {
+        rep.push(
+            Some(torques.span()),
+            field,
+            Problem::TableLengthMismatch {
+                angles: angles.len(),
+                torques: torques_v.len(),
+            },
+        );
+        return None;
+    }
+    // finiteness first, every element, so the operator sees all bad entries
+    let mut ok = true;
+    let mut a_deg = Vec::with_capacity(angles.len());
+    let mut t_nm = Vec::with_capacity(angles.len());
+    for (i, (a, tq)) in angles.iter().zip(torques_v).enumerate() {
+        let fa = format!("table.angle_deg[{i}]");
+        let ft = format!("{field}[{i}]");
+        let av = rep.finite(a, &fa);
+        let tv = rep.finite(tq, &ft);
+        match (av, tv) {
+            (Some(av), Some(tv)) => {
+                a_deg.push((av, a.span()));
+                t_nm.push((tv * scale, tq.span(), ft));
+            }
+            _ => ok = false,
+        }
+    }
+    if !ok {
+        return None;
+    }
+    // a closing point at 360 deg duplicating 0 deg is accepted and dropped
+    if a_deg.len() >= 2 && a_deg[0].0 == 0.0 && a_deg[a_deg.len() - 1].0 == 360.0 {
+        let (first, last) = (t_nm[0].0, t_nm[t_nm.len() - 1].0);
+        if first != last {
+            let span = t_nm[t_nm.len() - 1].1.clone();
+            rep.push(
+                Some(span),
+                field,
+                Problem::TableSeamMismatch {
+                    at_0: first,
+                    at_360: last,
+                },
+            );
+            return None;
+        }
+        a_deg.pop();
+        t_nm.pop();
+    }
+    let n = a_deg.len();
+    if !(MIN_TABLE_POINTS..=MAX_TABLE_POINTS).contains(&n) {
+        rep.push(
+            Some(t.angle_deg.span()),
+            "table.angle_deg",
+            Problem::TableSize {
+                found: n,
+                min: MIN_TABLE_POINTS,
+                max: MAX_TABLE_POINTS,
+            },
+        );
+        return None;
+    }
+    for (i, (a, span)) in a_deg.iter().enumerate() {
+        if !(0.0..360.0).contains(a) {
+            rep.push(
+                Some(span.clone()),
+                &format!("table.angle_deg[{i}]"),
+                Problem::OutOfRange {
+                    expected: "an angle in [0, 360) deg".into(),
+                    found: *a,
+                },
+            );
+            ok = false;
+        }
+        if i > 0 && *a <= a_deg[i - 1].0 {
+            rep.push(
+                Some(span.clone()),
+                &format!("table.angle_deg[{i}]"),
+                Problem::TableNotIncreasing {
+                    index: i,
+                    found: *a,
+                    previous: a_deg[i - 1].0,
+                },
+            );
+            ok = false;
+        }
+    }
+    if !ok {
+        return None;
+    }
+    // coverage: largest gap, the wrap from the last point back to the first included
+    let mut worst = (
+        a_deg[0].0 + 360.0 - a_deg[n - 1].0,
+        a_deg[n - 1].0,
+        a_deg[0].0,
+    );
+    for w in a_deg.windows(2) {
+        let gap = w[1].0 - w[0].0;
+        if gap > worst.0 {
+            worst = (gap, w[0].0, w[1].0);
+        }
+    }
+    if worst.0 > MAX_TABLE_GAP_DEG {
+        rep.push(
+            Some(t.angle_deg.span()),
+            "table.angle_deg",
+            Problem::TableDoesNotCoverTurn {
+                gap_deg: worst.0,
+                from_deg: worst.1,
+                to_deg: worst.2,
+                max_gap_deg: MAX_TABLE_GAP_DEG,
+            },
+        );
+        ok = false;
+    }
+    if let Some(limit_nm) = torque_limit {
+        for (tv, span, ft) in &t_nm {
+            if tv.abs() > limit_nm {
+                rep.push(
+                    Some(span.clone()),
+                    ft,
+                    Problem::TorqueAboveLimit {
+                        found_nm: *tv,
+                        limit_nm,
+                    },
+                );
+                ok = false;
+            }
+        }
+    }
+    if !ok {
+        return None;
+    }
+    let mut angle_rad = heapless::Vec::new();
+    let mut torque_nm = heapless::Vec::new();
+    for ((a, _), (tv, _, _)) in a_deg.iter().zip(&t_nm) {
+        // capacity was checked above (n <= MAX_TABLE_POINTS)
+        let _ = angle_rad.push(a.to_radians());
+        let _ = torque_nm.push(*tv);
+    }
+    Some(ProfileMode::Table {
+        angle_rad,
+        torque_nm,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A model whose hold torque is `base + slope * qd`, peaking at q = 90 deg.
+    struct FakeModel {
+        slope: f64,
+    }
+    impl InverseDynamics for FakeModel {
+        fn inverse_torque_nm(&self, q: f64, qd: f64, _qdd: f64) -> Result<f64, String> {
+            Ok(0.01 * q.sin() + self.slope * qd)
+        }
+    }
+
+    const LIMITS: Limits = Limits {
+        torque_nm: 0.5,
+        slew_nm_per_s: 50.0,
+        speed_rad_s: 60.0,
+    };
+    const MODEL: FakeModel = FakeModel { slope: 0.001 };
+
+    fn check(text: &str) -> Result<CheckedProfile, ProfileErrors> {
+        parse_profile("p.toml", text, &LIMITS, &MODEL)
+    }
+
+    const SPEED: &str = "name = \"s\"\nmode = \"speed\"\nramp_s = 2\n[speed]\ntarget_hz = 4.0\nkp_nm_s_per_rad = 0.02\nki_nm_per_rad = 0.2\n";
+
+    #[test]
+    fn speed_profile_parses_and_inherits_daemon_limits() {
+        let c = check(SPEED).unwrap();
+        assert_eq!(
+            c.profile.limits,
+            ProfileLimits {
+                torque_nm: 0.5,
+                speed_rad_s: 60.0
+            }
+        );
+        assert_eq!(c.profile.ramp_s, 2.0);
+        assert!(matches!(c.profile.mode, ProfileMode::Speed { target_hz, .. } if target_hz == 4.0));
+        assert_eq!(c.profile.content_hash, content_hash(SPEED.as_bytes()));
+        // peak = 0.01 + 0.001 * 2*pi*4
+        let want = 0.01 + 0.001 * std::f64::consts::TAU * 4.0;
+        assert!((c.hold_peak_nm.unwrap() - want).abs() < 1e-9);
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let text = SPEED.replace("target_hz = 4.0", "target_hz = nan");
+        let e = check(&text).unwrap_err();
+        assert_eq!(e.0.len(), 1, "{e}");
+        assert_eq!(e.0[0].line, Some(5));
+        assert_eq!(e.0[0].field, "speed.target_hz");
+        assert!(matches!(e.0[0].problem, Problem::NonFinite { .. }));
+        let s = e.to_string();
+        assert!(
+            s.starts_with("p.toml:5:13: field `speed.target_hz`: expected a finite number"),
+            "{s}"
+        );
+    }
+
+    #[test]
+    fn unknown_mode_and_unknown_field_are_located() {
+        let e = check(&SPEED.replace("\"speed\"", "\"sped\"")).unwrap_err();
+        assert!(e.any(|p| matches!(p, Problem::UnknownMode { found } if found == "sped")));
+        assert_eq!(e.0[0].line, Some(2));
+        let e = check(&format!("{SPEED}bogus = 1\n")).unwrap_err();
+        assert_eq!(e.0[0].field, "bogus", "{e}");
+        assert_eq!(e.0[0].line, Some(8), "{e}");
+        let e = check("name = \"x\"\nmode = \"speed\"\n").unwrap_err();
+        assert!(e.to_string().contains("ramp_s"), "{e}");
+    }
+
+    #[test]
+    fn limits_may_only_tighten() {
+        let e = check(&format!("{SPEED}[limits]\ntorque_nm = 0.8\n")).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::AboveDaemonLimit { daemon, .. } if *daemon == 0.5)),
+            "{e}"
+        );
+        assert_eq!(e.0[0].line, Some(9));
+        let c = check(&format!(
+            "{SPEED}[limits]\ntorque_nm = 0.3\nspeed_rad_s = 30\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            c.profile.limits,
+            ProfileLimits {
+                torque_nm: 0.3,
+                speed_rad_s: 30.0
+            }
+        );
+        let e = check(&format!("{SPEED}[limits]\nspeed_rad_s = -1\n")).unwrap_err();
+        assert!(e.any(|p| matches!(p, Problem::OutOfRange { .. })), "{e}");
+    }
+
+    #[test]
+    fn speed_the_drive_cannot_hold_is_refused() {
+        // 0.01 + 0.02 * 2*pi*4 = 0.51 N*m > 0.5
+        let e = parse_profile("p.toml", SPEED, &LIMITS, &FakeModel { slope: 0.02 }).unwrap_err();
+        assert!(e.any(|p| matches!(p, Problem::SpeedNotHoldable { at_deg, .. } if (*at_deg - 90.0).abs() < 1.0)), "{e}");
+        // and a speed over the speed limit
+        let e = check(&SPEED.replace("4.0", "12.0")).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::SpeedAboveLimit { .. })),
+            "{e}"
+        );
+    }
+
+    const TABLE: &str = "name = \"t\"\nmode = \"table\"\nramp_s = 1\n[table]\nangle_deg = [0, 90, 180, 270]\ntorque_nmm = [50, 20, -10, 20]\n";
+
+    #[test]
+    fn table_in_nmm_and_degrees_converts_to_si() {
+        let c = check(TABLE).unwrap();
+        let ProfileMode::Table {
+            angle_rad,
+            torque_nm,
+        } = c.profile.mode
+        else {
+            panic!("not a table")
+        };
+        assert_eq!(angle_rad.len(), 4);
+        assert!((angle_rad[1] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!((torque_nm[0] - 0.05).abs() < 1e-12);
+        // a closing point at 360 equal to 0 is dropped, a different one refused
+        let closed = TABLE.replace("270]", "270, 360]").replace("20]", "20, 50]");
+        assert_eq!(
+            check(&closed).unwrap().profile.mode,
+            check(TABLE).unwrap().profile.mode
+        );
+        let e = check(&TABLE.replace("270]", "270, 360]").replace("20]", "20, 40]")).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::TableSeamMismatch { .. })),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn table_must_increase_and_cover_the_turn() {
+        let e = check(&TABLE.replace("[0, 90, 180, 270]", "[0, 90, 90, 270]")).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::TableNotIncreasing { index: 2, .. })),
+            "{e}"
+        );
+        assert_eq!(e.0[0].field, "table.angle_deg[2]");
+        let e = check(&TABLE.replace("[0, 90, 180, 270]", "[0, 30, 60, 90]")).unwrap_err();
+        assert!(
+            e.any(
+                |p| matches!(p, Problem::TableDoesNotCoverTurn { gap_deg, .. } if *gap_deg == 270.0)
+            ),
+            "{e}"
+        );
+        let e = check(&TABLE.replace("[0, 90, 180, 270]", "[0, 90, 180]")).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::TableLengthMismatch { .. })),
+            "{e}"
+        );
+        let e = check(&TABLE.replace("[50, 20, -10, 20]", "[50, 20, -10, 900]")).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::TorqueAboveLimit { .. })),
+            "{e}"
+        );
+        assert_eq!(e.0[0].field, "table.torque_nmm[3]");
+    }
+
+    #[test]
+    fn all_problems_reported_at_once() {
+        let text = "name = \"\"\nmode = \"constant\"\nramp_s = inf\n[constant]\ntorque_nm = 0.7\n[speed]\ntarget_hz = 1\nkp_nm_s_per_rad = 0\nki_nm_per_rad = 0\n";
+        let e = check(text).unwrap_err();
+        let fields: Vec<&str> = e.0.iter().map(|e| e.field.as_str()).collect();
+        assert!(fields.contains(&"name"), "{e}");
+        assert!(fields.contains(&"ramp_s"), "{e}");
+        assert!(fields.contains(&"speed"), "{e}");
+        assert!(fields.contains(&"constant.torque_nm"), "{e}");
+    }
+
+    #[test]
+    fn missing_section_and_one_of() {
+        let e = check("name = \"c\"\nmode = \"constant\"\nramp_s = 0\n").unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::MissingSection { mode: "constant" })),
+            "{e}"
+        );
+        let e = check("name = \"c\"\nmode = \"constant\"\nramp_s = 0\n[constant]\n").unwrap_err();
+        assert!(e.any(|p| matches!(p, Problem::OneOf { .. })), "{e}");
+    }
+
+    #[test]
+    fn garbage_is_a_syntax_error_not_a_panic() {
+        for text in ["", "\u{0}\u{1}", "[[[", "name = 1", "mode = \"speed\"\x00"] {
+            let e = check(text).unwrap_err();
+            assert!(!e.0.is_empty());
+        }
+    }
+
+    #[test]
+    fn fnv1a_known_vectors() {
+        assert_eq!(content_hash(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(content_hash(b"a"), 0xaf63_dc4c_8601_ec8c);
+    }
+}
