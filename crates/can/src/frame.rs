@@ -64,7 +64,12 @@ impl Frame {
         }
         let mut buf = [0u8; 8];
         buf[..data.len()].copy_from_slice(data);
-        Ok(Frame { id, rtr: false, len: data.len() as u8, data: buf })
+        Ok(Frame {
+            id,
+            rtr: false,
+            len: data.len() as u8,
+            data: buf,
+        })
     }
 
     /// A remote (RTR) frame requesting `dlc` bytes.
@@ -73,7 +78,12 @@ impl Frame {
         if dlc > 8 {
             return Err(FrameError::TooLong(dlc as usize));
         }
-        Ok(Frame { id, rtr: true, len: dlc, data: [0; 8] })
+        Ok(Frame {
+            id,
+            rtr: true,
+            len: dlc,
+            data: [0; 8],
+        })
     }
 
     /// The identifier.

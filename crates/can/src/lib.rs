@@ -9,15 +9,19 @@
 //! - [`frame`]: the classic frame type (no I/O, no allocation).
 //! - [`cansimple`]: typed CANSimple messages, encode/decode (no I/O, no allocation).
 //! - [`telemetry`]: vscreen's own 29-bit telemetry frames.
-//! - [`bus`]: the [`bus::CanBus`] trait, implemented by [`vbus`] (in-process) and [`socketcan`].
+//! - [`bus`]: the [`bus::CanBus`] trait, implemented by [`vbus`] (in-process) and
+//!   [`socketcan_bus`] (Linux SocketCAN).
 //! - [`clock`]: the [`clock::Clock`] trait (monotonic and simulated time).
 //! - [`candump`]: capture and replay in can-utils' `candump -L` format.
 #![deny(missing_docs)]
 
 pub mod bus;
+pub mod cansimple;
 pub mod clock;
 pub mod frame;
+pub mod vbus;
 
 pub use bus::{BusError, BusEvent, BusStats, CanBus, Received, Rx};
 pub use clock::{Clock, MonotonicClock, SimClock};
 pub use frame::{CanId, Frame, FrameError};
+pub use vbus::{VbusConfig, VbusEndpoint, VirtualBus};
