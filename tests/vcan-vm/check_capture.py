@@ -172,9 +172,428 @@ def check_smoke(sdir: Path) -> Report:
     return rep
 
 
+# ----------------------------------------------------------------- CANSimple, independently
+
+# Command ids (ODrive "CAN Protocol" page); direction is implied by the command.
+CMD_HEARTBEAT = 0x01
+CMD_SET_AXIS_STATE = 0x07
+CMD_ENCODER = 0x09
+CMD_SET_CONTROLLER_MODE = 0x0B
+CMD_SET_INPUT_TORQUE = 0x0E
+CMD_CLEAR_ERRORS = 0x18
+MASTER_CMDS = {0x02, 0x07, 0x0B, 0x0E, 0x0F, 0x16, 0x18}  # what a master sends
+AXIS_STATE_NAMES = {0: "UNDEFINED", 1: "IDLE", 8: "CLOSED_LOOP_CONTROL"}
+IDLE, CLOSED_LOOP = 1, 8
+# ODrive 0.6.x axis error bit for an expired watchdog (0.5.x uses 0x800).
+WATCHDOG_TIMER_EXPIRED = {"0.6": 0x100_0000, "0.5": 0x800}
+
+# Test markers: the guest scenario puts one extended frame with an ASCII tag on
+# the bus at each step it takes, so the capture carries its own timeline in the
+# same clock as every other frame (busybox has no sub-second date).
+MARKER_ID = 0x1FFFFFF0
+
+
+def state_name(s: int) -> str:
+    return AXIS_STATE_NAMES.get(s, f"state {s}")
+
+
+def cansimple(f: Frame) -> tuple[int, int] | None:
+    """(node, cmd) of a standard-id frame, else None."""
+    if f.extended:
+        return None
+    return f.can_id >> 5, f.can_id & 0x1F
+
+
+def f32(data: bytes, off: int) -> float:
+    return struct.unpack_from("<f", data, off)[0]
+
+
+@dataclasses.dataclass
+class Bus:
+    """The capture split by meaning, for one node."""
+
+    torque: list[tuple[Frame, float]]  # Set_Input_Torque, N*m
+    axis_cmd: list[tuple[Frame, int]]  # Set_Axis_State requested state
+    heartbeat: list[tuple[Frame, int, int]]  # (frame, axis_error, axis_state)
+    encoder: list[tuple[Frame, float, float]]  # (frame, pos turns, vel turns/s)
+    markers: list[tuple[Frame, str]]
+    telemetry: list[Frame]  # other 29-bit frames (vscreen's own)
+    malformed: list[str]  # frames on the node's ids that break the layout
+
+
+def split_bus(frames: list[Frame], node: int) -> Bus:
+    b = Bus([], [], [], [], [], [], [])
+    for f in frames:
+        if f.extended:
+            if f.can_id == MARKER_ID:
+                b.markers.append((f, f.data.rstrip(b"\0").decode("ascii", "replace")))
+            else:
+                b.telemetry.append(f)
+            continue
+        n, cmd = cansimple(f)
+        if n != node or f.rtr:
+            continue
+        need = {CMD_SET_INPUT_TORQUE: 4, CMD_SET_AXIS_STATE: 4, CMD_HEARTBEAT: 5, CMD_ENCODER: 8}.get(cmd)
+        if need is not None and len(f.data) < need:
+            b.malformed.append(f"line {f.line_no} t={f.t_s:.6f}: {f.text()} shorter than {need} bytes")
+            continue
+        if cmd == CMD_SET_INPUT_TORQUE:
+            b.torque.append((f, f32(f.data, 0)))
+        elif cmd == CMD_SET_AXIS_STATE:
+            b.axis_cmd.append((f, struct.unpack_from("<I", f.data)[0]))
+        elif cmd == CMD_HEARTBEAT:
+            err, st = struct.unpack_from("<IB", f.data)
+            b.heartbeat.append((f, err, st))
+        elif cmd == CMD_ENCODER:
+            b.encoder.append((f, f32(f.data, 0), f32(f.data, 4)))
+    return b
+
+
+def percentile(xs: list[float], p: float) -> float:
+    if not xs:
+        return float("nan")
+    ys = sorted(xs)
+    k = min(len(ys) - 1, max(0, int(math.ceil(p / 100 * len(ys))) - 1))
+    return ys[k]
+
+
+def state_runs(hb: list[tuple[Frame, int, int]]) -> list[tuple[int, float, float]]:
+    """Heartbeat axis states collapsed into runs: (state, first t, last t)."""
+    runs: list[list] = []
+    for f, _err, st in hb:
+        if runs and runs[-1][0] == st:
+            runs[-1][2] = f.t_s
+        else:
+            runs.append([st, f.t_s, f.t_s])
+    return [tuple(r) for r in runs]
+
+
+# ----------------------------------------------------------------- main (issue 7)
+
+
+def read_env(path: Path) -> dict[str, str]:
+    """KEY=VALUE lines of vm/scenario.env (comments and blanks skipped)."""
+    env = {}
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        k, eq, v = line.partition("=")
+        if not eq:
+            raise CaptureError(f"{path}:{n}: expected KEY=VALUE, found {line!r}")
+        env[k.strip()] = v.strip()
+    return env
+
+
+@dataclasses.dataclass
+class Params:
+    """What the capture is checked against: the VM's own config files, read here
+    so that the checker and the programs cannot disagree about a limit."""
+
+    node_id: int
+    loop_hz: float  # daemon control rate (one Set_Input_Torque per tick)
+    torque_limit_nm: float  # daemon's |torque| limit (profiles may only tighten it)
+    meas_timeout_s: float  # daemon: no encoder estimate for this long -> fault, zero torque
+    watchdog_s: float  # plant: no command for this long -> axis IDLE
+    heartbeat_s: float  # plant heartbeat period
+    encoder_s: float  # plant encoder estimate period
+    protocol: str  # "0.6" or "0.5"
+    hold_a_hz: float
+    hold_b_hz: float
+    max_gap_periods: float  # torque gap allowed while running, in loop periods
+    tcg_slack_s: float  # scheduling slack granted on every time bound (TCG)
+
+
+def load_params(vm: Path) -> Params:
+    import tomllib
+
+    env = read_env(vm / "scenario.env")
+    daemon = tomllib.loads((vm / "vscreen.toml").read_text())
+    plant = tomllib.loads((vm / "plant.toml").read_text())
+    return params_from(env, daemon, plant)
+
+
+def params_from(env: dict, daemon: dict, plant: dict) -> Params:
+    """Pick the checked values out of the configs (a missing key is an error naming it)."""
+
+    def get(d: dict, path: str, what: str):
+        cur = d
+        for k in path.split("."):
+            if not isinstance(cur, dict) or k not in cur:
+                raise CaptureError(f"{what}: missing {path}")
+            cur = cur[k]
+        return cur
+
+    can = plant.get("can", {})
+    drive = plant.get("drive", {})
+    if not drive.get("enable_watchdog", False):
+        raise CaptureError("vm/plant.toml: drive.enable_watchdog must be true for the SIGKILL check")
+    return Params(
+        node_id=int(env["NODE_ID"]),
+        loop_hz=float(get(daemon, DAEMON_KEYS["loop_hz"], "vm/vscreen.toml")),
+        torque_limit_nm=float(get(daemon, DAEMON_KEYS["torque_limit_nm"], "vm/vscreen.toml")),
+        meas_timeout_s=daemon_meas_timeout_s(daemon),
+        watchdog_s=float(drive.get("watchdog_timeout_s", 0.1)),
+        heartbeat_s=float(can.get("heartbeat_msg_rate_ms", 100)) / 1000,
+        encoder_s=float(can.get("encoder_msg_rate_ms", 10)) / 1000,
+        protocol=str(can.get("protocol", "0.6")),
+        hold_a_hz=float(env["HOLD_A_HZ"]),
+        hold_b_hz=float(env["HOLD_B_HZ"]),
+        max_gap_periods=float(env.get("MAX_GAP_PERIODS", 5)),
+        tcg_slack_s=float(env.get("TCG_SLACK_S", 0.1)),
+    )
+
+
+# Where the daemon's config keeps the checked values (src/daemon/config.rs).
+DAEMON_KEYS = {"loop_hz": "loop.rate_hz", "torque_limit_nm": "limits.torque_nm"}
+
+
+def daemon_meas_timeout_s(daemon: dict) -> float:
+    """The daemon's measurement timeout, s (src/daemon/config.rs)."""
+    loop = daemon.get("loop", {})
+    if "encoder_timeout_periods" in loop:
+        return float(loop["encoder_timeout_periods"]) / float(loop["rate_hz"])
+    raise CaptureError("vm/vscreen.toml: no measurement timeout found")
+
+
+def check_main(sdir: Path, vm: Path) -> Report:
+    rep = Report("main")
+    scenario_status(rep, sdir)
+    try:
+        P = load_params(vm)
+        frames = parse_log(sdir / "capture.log")
+    except (CaptureError, KeyError, ValueError) as e:
+        rep.check("capture and configs readable", False, str(e))
+        return rep
+    rep.check("capture parses", True, f"{len(frames)} frames in candump -L format")
+    rep.measured["params"] = dataclasses.asdict(P)
+    rep.check("all frames on vcan0", {f.iface for f in frames} == {"vcan0"}, "")
+    b = split_bus(frames, P.node_id)
+    rep.check("CANSimple payloads well-formed", not b.malformed, "; ".join(b.malformed[:3]) or
+              f"{len(b.torque)} torque, {len(b.heartbeat)} heartbeat, {len(b.encoder)} encoder frames")
+
+    # The timeline, from the markers the scenario put on the bus.
+    tags = [t for _f, t in b.markers]
+    want = ["PLANT", "DAEMON", "START1", "PROF_B", "FLTRST", "START2", "KILL", "END"]
+    if not rep.check("scenario markers in order", tags == want, f"found {tags}"):
+        return rep
+    T = {t: f.t_s for f, t in b.markers}
+    t0 = T["PLANT"]
+    rel = lambda t: t - t0  # noqa: E731  (times in messages: s since the plant started)
+
+    check_torque_values(rep, b, P)
+    t_fault = check_fault(rep, b, P, T, rel)
+    if t_fault is None:
+        return rep
+    # Running spans: from the first torque after each start to the fault / the kill.
+    check_torque_rate(rep, b, P, T["START1"], t_fault, "run 1 (start -> fault)", rel)
+    check_torque_rate(rep, b, P, T["START2"], T["KILL"], "run 2 (restart -> kill)", rel)
+    check_speed_hold(rep, b, P, T, t_fault, rel)
+    check_states(rep, b, P, T, rel)
+    check_watchdog(rep, b, P, T, rel)
+    check_telemetry(rep, b, vm)
+    check_encoder_rate(rep, b, P, T, t_fault, rel)
+    return rep
+
+
+def check_torque_values(rep: Report, b: Bus, P: Params) -> None:
+    bad = [(f, v) for f, v in b.torque if not math.isfinite(v) or abs(v) > P.torque_limit_nm + 1e-6]
+    peak = max((abs(v) for _f, v in b.torque if math.isfinite(v)), default=float("nan"))
+    rep.measured["torque_peak_abs_nm"] = peak
+    rep.check(
+        "every torque finite and within the limit",
+        bool(b.torque) and not bad,
+        (f"{len(bad)} of {len(b.torque)} out of +-{P.torque_limit_nm} N*m, first at line "
+         f"{bad[0][0].line_no}: {bad[0][1]} N*m") if bad else
+        f"{len(b.torque)} commands, peak |torque| {peak:.4f} N*m <= {P.torque_limit_nm} N*m",
+    )
+
+
+def check_fault(rep: Report, b: Bus, P: Params, T: dict, rel) -> float | None:
+    """The plant went silent between PROF_B and FLTRST; from the last encoder
+    estimate before the silence, the daemon must command zero within its timeout."""
+    enc_t = [f.t_s for f, _p, _v in b.encoder if T["PROF_B"] < f.t_s < T["FLTRST"]]
+    gaps = [(b2 - a, a, b2) for a, b2 in zip(enc_t, enc_t[1:])]
+    if not gaps:
+        rep.check("plant silence visible in the capture", False, "no encoder frames between PROF_B and FLTRST")
+        return None
+    gap, t_last, t_back = max(gaps)
+    if not rep.check(
+        "plant silence visible in the capture",
+        gap > 0.5,
+        f"longest encoder gap {gap * 1000:.0f} ms, from t={rel(t_last):.3f} s to t={rel(t_back):.3f} s",
+    ):
+        return None
+    rep.measured["silence_s"] = [round(rel(t_last), 4), round(rel(t_back), 4)]
+    bound = P.meas_timeout_s + 2 / P.loop_hz + P.tcg_slack_s
+    after = [(f, v) for f, v in b.torque if t_last < f.t_s < T["START2"]]
+    first_zero = next((f for f, v in after if v == 0.0), None)
+    idle_cmd = next((f for f, st in b.axis_cmd if t_last < f.t_s < T["START2"] and st == IDLE), None)
+    safe = [x for x in (first_zero, idle_cmd) if x is not None]
+    if not safe:
+        rep.check("zero torque after the encoder stops", False,
+                  f"no zero torque and no IDLE request after t={rel(t_last):.3f} s")
+        return t_last
+    t_safe = min(f.t_s for f in safe)
+    rep.measured["fault_reaction_s"] = round(t_safe - t_last, 4)
+    rep.check(
+        "zero torque after the encoder stops, within the bound",
+        t_safe - t_last <= bound,
+        f"first safe command {1000 * (t_safe - t_last):.1f} ms after the last estimate "
+        f"(bound {1000 * bound:.1f} ms = timeout {1000 * P.meas_timeout_s:.1f} + 2 periods + slack "
+        f"{1000 * P.tcg_slack_s:.0f})",
+    )
+    late = [(f, v) for f, v in after if f.t_s > t_safe and v != 0.0]
+    rep.check(
+        "torque stays zero until the operator restarts",
+        not late,
+        f"nonzero {late[0][1]} N*m at line {late[0][0].line_no}, t={rel(late[0][0].t_s):.3f} s" if late
+        else f"{sum(1 for f, _v in after if f.t_s > t_safe)} commands after the fault, all 0.0 N*m",
+    )
+    return t_last
+
+
+def check_torque_rate(rep: Report, b: Bus, P: Params, t_from: float, t_to: float, what: str, rel) -> None:
+    ts = [f.t_s for f, _v in b.torque if t_from < f.t_s <= t_to]
+    if len(ts) < 10:
+        rep.check(f"torque stream {what}", False, f"only {len(ts)} commands between t={rel(t_from):.3f} and {rel(t_to):.3f} s")
+        return
+    dts = [q - p for p, q in zip(ts, ts[1:])]
+    period = 1 / P.loop_hz
+    rate = (len(ts) - 1) / (ts[-1] - ts[0])
+    worst = max(dts)
+    i = dts.index(worst)
+    rep.measured[f"torque_{what}"] = {
+        "commands": len(ts), "rate_hz": round(rate, 2),
+        "dt_p50_ms": round(1000 * percentile(dts, 50), 3), "dt_p99_ms": round(1000 * percentile(dts, 99), 3),
+        "dt_max_ms": round(1000 * worst, 3),
+        "gaps_over_2_periods": sum(1 for d in dts if d > 2 * period),
+    }
+    rep.check(f"torque rate {what}", abs(rate - P.loop_hz) <= 0.1 * P.loop_hz,
+              f"{rate:.1f} Hz over {ts[-1] - ts[0]:.2f} s (configured {P.loop_hz:g} Hz, +-10%)")
+    rep.check(
+        f"no torque gap over {P.max_gap_periods:g} periods {what}",
+        worst <= P.max_gap_periods * period,
+        f"longest gap {1000 * worst:.1f} ms ({worst / period:.1f} periods) ending t={rel(ts[i + 1]):.3f} s; "
+        f"p99 {1000 * percentile(dts, 99):.2f} ms",
+    )
+
+
+def check_speed_hold(rep: Report, b: Bus, P: Params, T: dict, t_fault: float, rel) -> None:
+    """The crank speed, from the plant's own encoder estimates, near each target
+    over the last second before the next step (ramps and transients are over)."""
+    for name, target_hz, t_end in (("A", P.hold_a_hz, T["PROF_B"]), ("B", P.hold_b_hz, t_fault)):
+        vs = [v for f, _p, v in b.encoder if t_end - 1.0 < f.t_s <= t_end]
+        if not vs:
+            rep.check(f"speed hold {name}", False, f"no encoder estimates in the second before t={rel(t_end):.3f} s")
+            continue
+        mean = sum(vs) / len(vs)
+        rep.measured[f"speed_hold_{name}"] = {"target_hz": target_hz, "mean_turn_s": round(mean, 4),
+                                             "min": round(min(vs), 4), "max": round(max(vs), 4)}
+        rep.check(f"speed hold {name}", abs(abs(mean) - target_hz) <= 0.1 * target_hz,
+                  f"mean {mean:.3f} turn/s over the second before t={rel(t_end):.3f} s (target {target_hz} Hz, +-10%)")
+
+
+def check_states(rep: Report, b: Bus, P: Params, T: dict, rel) -> None:
+    runs = state_runs(b.heartbeat)
+    seq = [s for s, _a, _b in runs]
+    rep.measured["axis_states"] = [[state_name(s), round(rel(a), 3), round(rel(z), 3)] for s, a, z in runs]
+    # IDLE at power-up, closed loop after start, (the fault: IDLE), closed loop
+    # after the restart, IDLE after the watchdog.
+    want = [IDLE, CLOSED_LOOP, IDLE, CLOSED_LOOP, IDLE]
+    rep.check("heartbeat axis states in order", seq == want,
+              " -> ".join(f"{state_name(s)}@{rel(a):.2f}s" for s, a, _z in runs) +
+              f" (expected {' -> '.join(state_name(s) for s in want)})")
+    first_cl = next((a for s, a, _z in runs if s == CLOSED_LOOP), None)
+    if first_cl is not None:
+        rep.check("closed loop only after the operator's start", first_cl > T["START1"],
+                  f"CLOSED_LOOP_CONTROL first at t={rel(first_cl):.3f} s, start at t={rel(T['START1']):.3f} s")
+
+
+def check_watchdog(rep: Report, b: Bus, P: Params, T: dict, rel) -> None:
+    """After SIGKILL, no more commands; the plant's watchdog idles the axis."""
+    master = [f for f in (x[0] for x in b.torque)] + [f for f, _s in b.axis_cmd]
+    t_last_cmd = max((f.t_s for f in master if f.t_s <= T["END"]), default=None)
+    late = [f for f in master if f.t_s > T["KILL"] + P.tcg_slack_s]
+    rep.check("no commands after SIGKILL", not late,
+              f"{len(late)} commands after the kill, first at line {late[0].line_no}" if late else
+              f"last command at t={rel(t_last_cmd):.3f} s, kill marker at t={rel(T['KILL']):.3f} s")
+    if t_last_cmd is None:
+        return
+    idle = next(((f, e) for f, e, s in b.heartbeat if f.t_s > t_last_cmd and s == IDLE), None)
+    bound = P.watchdog_s + P.heartbeat_s + P.tcg_slack_s
+    if idle is None:
+        rep.check("watchdog idles the axis after the kill", False, "no IDLE heartbeat after the last command")
+        return
+    f, err = idle
+    rep.measured["watchdog_idle_after_s"] = round(f.t_s - t_last_cmd, 4)
+    rep.check("watchdog idles the axis after the kill",
+              f.t_s - t_last_cmd <= bound,
+              f"IDLE heartbeat {1000 * (f.t_s - t_last_cmd):.0f} ms after the last command (bound "
+              f"{1000 * bound:.0f} ms = watchdog {1000 * P.watchdog_s:.0f} + heartbeat {1000 * P.heartbeat_s:.0f} + slack)")
+    bit = WATCHDOG_TIMER_EXPIRED[P.protocol]
+    rep.check("heartbeat reports WATCHDOG_TIMER_EXPIRED", bool(err & bit),
+              f"axis_error 0x{err:08X} at line {f.line_no} (bit 0x{bit:X})")
+
+
+def check_encoder_rate(rep: Report, b: Bus, P: Params, T: dict, t_fault: float, rel) -> None:
+    ts = [f.t_s for f, _p, _v in b.encoder if T["START1"] < f.t_s < t_fault]
+    if len(ts) < 2:
+        rep.check("encoder estimates at the configured rate", False, "too few estimates")
+        return
+    rate = (len(ts) - 1) / (ts[-1] - ts[0])
+    rep.measured["encoder_rate_hz"] = round(rate, 2)
+    want = 1 / P.encoder_s
+    rep.check("encoder estimates at the configured rate", abs(rate - want) <= 0.1 * want,
+              f"{rate:.1f} Hz (configured {want:g} Hz, +-10%)")
+
+
+def check_telemetry(rep: Report, b: Bus, vm: Path) -> None:
+    """vscreen's 29-bit frames decode per the project's DBC (cantools)."""
+    dbc = find_dbc(vm)
+    if dbc is None:
+        rep.check("telemetry decodes per the DBC", False, "no dbc/vscreen.dbc in the repository")
+        return
+    import cantools
+
+    db = cantools.database.load_file(str(dbc), strict=True)
+    by_id = {m.frame_id: m for m in db.messages if m.is_extended_frame}
+    counts: dict[str, int] = {}
+    errors = []
+    for f in b.telemetry:
+        m = by_id.get(f.can_id)
+        if m is None:
+            errors.append(f"line {f.line_no}: 29-bit id 0x{f.can_id:08X} not in {dbc.name}")
+            continue
+        try:
+            vals = m.decode(f.data, decode_choices=False, scaling=True)
+        except Exception as e:  # cantools raises several types for a bad payload
+            errors.append(f"line {f.line_no}: {m.name} does not decode: {e}")
+            continue
+        for sig in m.signals:
+            v = vals.get(sig.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                errors.append(f"line {f.line_no}: {m.name}.{sig.name} = {v}")
+            elif sig.minimum is not None and sig.maximum is not None and isinstance(v, (int, float)) \
+                    and not (sig.minimum - 1e-9 <= v <= sig.maximum + 1e-9):
+                errors.append(f"line {f.line_no}: {m.name}.{sig.name} = {v} outside [{sig.minimum}, {sig.maximum}]")
+        counts[m.name] = counts.get(m.name, 0) + 1
+    rep.measured["telemetry_counts"] = counts
+    rep.check("telemetry frames present", bool(b.telemetry), f"{len(b.telemetry)} frames: {counts}")
+    rep.check("telemetry decodes per the DBC", not errors, "; ".join(errors[:3]) if errors else
+              f"all {len(b.telemetry)} decode with {dbc.name}")
+
+
+def find_dbc(vm: Path) -> Path | None:
+    p = Path(__file__).resolve().parents[2] / "dbc" / "vscreen.dbc"
+    return p if p.is_file() else None
+
+
 # ----------------------------------------------------------------- driver
 
-CHECKS = {"smoke": check_smoke}
+VM_DIR = Path(__file__).resolve().parent / "vm"
+
+CHECKS = {"smoke": check_smoke, "main": check_main}
 
 
 def self_test() -> int:
@@ -218,7 +637,7 @@ def main() -> int:
             print(f"  [FAIL] unknown scenario '{name}'")
             summary["ok"] = False
             continue
-        rep = fn(a.results / name)
+        rep = fn(a.results / name) if name == "smoke" else fn(a.results / name, VM_DIR)
         summary["scenarios"][name] = rep.as_json()
         summary["ok"] &= rep.ok
     if a.summary:

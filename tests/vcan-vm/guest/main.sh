@@ -1,0 +1,86 @@
+#!/bin/sh
+# Main scenario (issue 7): the daemon and the virtual prototype as separate
+# processes on vcan0, exactly as deployed, with candump recording everything.
+#
+#   plant up -> daemon up -> profile A applied, start (socket) -> speed hold A
+#   -> profile B applied live -> plant goes silent (fault: daemon must command 0)
+#   -> plant resumes -> fault-reset, start -> daemon SIGKILLed -> plant watchdog
+#   idles the axis.
+#
+# Each step puts a marker frame (extended id 0x1FFFFFF0, ASCII tag) on vcan0 so
+# the capture carries its own timeline; the verdict is the host checker's.
+out=$1
+. /vm/scenario.env
+SOCK=/run/vscreen.sock
+
+now() { cut -d' ' -f1 /proc/uptime; }
+log() { echo "[$(now)] $*"; }
+mark() { # mark TAG: a marker frame on the bus, and a line in events.txt
+    cansend vcan0 "1FFFFFF0#$(printf '%s' "$1" | od -An -tx1 | tr -d ' \n')"
+    echo "$(now) $1" >> "$out/events.txt"
+}
+until_plant_s() { # sleep until plant time $1
+    d=$(awk -v t0="$T0" -v t="$1" -v n="$(now)" 'BEGIN { d = t0 + t - n; if (d < 0) d = 0; printf "%.2f", d }')
+    sleep "$d"
+}
+ctl() { # ctl ARGS...: an operator command through the control socket, logged with its status
+    log "vscreen $* --socket $SOCK"
+    vscreen "$@" --socket "$SOCK" >> "$out/ctl.log" 2>&1
+    rc=$?
+    echo "  -> exit $rc" >> "$out/ctl.log"
+    [ $rc = 0 ] || log "  vscreen $1 failed (exit $rc)"
+    return $rc
+}
+
+candump -L vcan0 > "$out/capture.log" &
+DUMP=$!
+sleep 0.3
+
+mark PLANT
+T0=$(now)
+vscreen-plant --iface vcan0 --config /vm/plant.toml \
+    --fault "silent@$T_SILENT" --fault "resume@$T_RESUME" \
+    --summary "$out/plant-summary.json" > "$out/plant.log" 2>&1 &
+PLANT=$!
+
+mark DAEMON
+vscreen run --config /vm/vscreen.toml > "$out/daemon.log" 2>&1 &
+DAEMON=$!
+i=0
+while [ ! -S "$SOCK" ] && [ $i -lt 50 ]; do sleep 0.1; i=$((i + 1)); done
+[ -S "$SOCK" ] || log "control socket $SOCK did not appear"
+ctl status
+
+ctl profile apply /vm/profiles/hold-a.toml
+until_plant_s "$T_START1"
+mark START1
+ctl start
+
+until_plant_s "$T_PROFILE_B"
+mark PROF_B
+ctl profile apply /vm/profiles/hold-b.toml
+
+until_plant_s "$T_FAULT_RESET"
+ctl status
+mark FLTRST
+ctl fault-reset
+until_plant_s "$T_START2"
+mark START2
+ctl start
+
+until_plant_s "$T_KILL"
+ctl status
+mark KILL
+kill -9 $DAEMON
+wait $DAEMON 2>/dev/null
+log "daemon killed (SIGKILL)"
+
+until_plant_s "$T_END"
+mark END
+kill -INT $PLANT
+wait $PLANT
+echo "plant exit $?" >> "$out/events.txt"
+sleep 0.2
+kill $DUMP
+wait $DUMP 2>/dev/null
+log "frames captured: $(wc -l < "$out/capture.log")"
