@@ -8,6 +8,9 @@
 pub const MAX_TABLE_POINTS: usize = 256;
 
 /// How the loop computes the R1 torque.
+// The table variant is ~4 KiB on purpose: fixed-size, so a profile moves into
+// the loop by value and is dropped there without touching the heap.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum ProfileMode {
     /// A constant torque at R1, N*m.
@@ -58,4 +61,129 @@ pub struct TorqueProfile {
     /// Hash of the profile file's content (set by the operator side; identifies
     /// what was applied in logs and status).
     pub content_hash: u64,
+}
+
+/// Why the loop refused a profile (the operator side checks the same things with
+/// file and line; the loop checks again because it trusts nothing it receives).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ProfileError {
+    /// A number in the profile is not finite.
+    #[error("profile field {0} is not a finite number")]
+    NonFinite(&'static str),
+    /// A limit is not positive or is above the daemon's.
+    #[error("profile limit {0} is not positive or exceeds the daemon's limit")]
+    LimitAboveDaemon(&'static str),
+    /// The table is empty, lengths differ, or angles are not strictly increasing within [0, 2*pi).
+    #[error("profile table is empty, mismatched, or its angles are not strictly increasing within [0, 2*pi)")]
+    BadTable,
+    /// A constant or table torque exceeds the profile's torque limit.
+    #[error("profile torque exceeds its torque limit")]
+    TorqueAboveLimit,
+    /// The target speed exceeds the profile's speed limit.
+    #[error("profile target speed exceeds its speed limit")]
+    SpeedAboveLimit,
+    /// A gain or the ramp time is negative.
+    #[error("profile field {0} is negative")]
+    Negative(&'static str),
+}
+
+impl TorqueProfile {
+    /// Check the profile against the daemon's limits. No allocation (the loop calls it).
+    pub fn validate(&self, daemon: &crate::control::params::Limits) -> Result<(), ProfileError> {
+        let finite = |v: f64, f: &'static str| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(ProfileError::NonFinite(f))
+            }
+        };
+        finite(self.ramp_s, "ramp_s")?;
+        if self.ramp_s < 0.0 {
+            return Err(ProfileError::Negative("ramp_s"));
+        }
+        finite(self.limits.torque_nm, "limits.torque_nm")?;
+        finite(self.limits.speed_rad_s, "limits.speed_rad_s")?;
+        if !(self.limits.torque_nm > 0.0 && self.limits.torque_nm <= daemon.torque_nm) {
+            return Err(ProfileError::LimitAboveDaemon("limits.torque_nm"));
+        }
+        if !(self.limits.speed_rad_s > 0.0 && self.limits.speed_rad_s <= daemon.speed_rad_s) {
+            return Err(ProfileError::LimitAboveDaemon("limits.speed_rad_s"));
+        }
+        match &self.mode {
+            ProfileMode::Constant { torque_nm } => {
+                finite(*torque_nm, "torque_nm")?;
+                if torque_nm.abs() > self.limits.torque_nm {
+                    return Err(ProfileError::TorqueAboveLimit);
+                }
+            }
+            ProfileMode::Table {
+                angle_rad,
+                torque_nm,
+            } => {
+                if angle_rad.is_empty() || angle_rad.len() != torque_nm.len() {
+                    return Err(ProfileError::BadTable);
+                }
+                let mut prev = -1.0;
+                for (&a, &t) in angle_rad.iter().zip(torque_nm.iter()) {
+                    finite(a, "table.angle")?;
+                    finite(t, "table.torque")?;
+                    if !(a > prev && (0.0..core::f64::consts::TAU).contains(&a)) {
+                        return Err(ProfileError::BadTable);
+                    }
+                    if t.abs() > self.limits.torque_nm {
+                        return Err(ProfileError::TorqueAboveLimit);
+                    }
+                    prev = a;
+                }
+            }
+            ProfileMode::Speed {
+                target_hz,
+                kp_nm_s_per_rad,
+                ki_nm_per_rad,
+            } => {
+                finite(*target_hz, "target_hz")?;
+                finite(*kp_nm_s_per_rad, "kp_nm_s_per_rad")?;
+                finite(*ki_nm_per_rad, "ki_nm_per_rad")?;
+                if *kp_nm_s_per_rad < 0.0 {
+                    return Err(ProfileError::Negative("kp_nm_s_per_rad"));
+                }
+                if *ki_nm_per_rad < 0.0 {
+                    return Err(ProfileError::Negative("ki_nm_per_rad"));
+                }
+                if (target_hz * core::f64::consts::TAU).abs() > self.limits.speed_rad_s {
+                    return Err(ProfileError::SpeedAboveLimit);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A speed-hold profile (for the demo, tests and a daemon without a saved profile).
+    pub fn speed_hold(
+        name: &str,
+        target_hz: f64,
+        ramp_s: f64,
+        limits: ProfileLimits,
+    ) -> TorqueProfile {
+        let mut n = heapless::String::new();
+        for c in name.chars() {
+            if n.push(c).is_err() {
+                break;
+            }
+        }
+        TorqueProfile {
+            name: n,
+            // Gains tuned on the virtual prototype (crank inertia ~1e-3 kg*m^2 with the
+            // rotor): ~30 rad/s speed-loop bandwidth, integral corner ~8 rad/s.
+            mode: ProfileMode::Speed {
+                target_hz,
+                kp_nm_s_per_rad: 0.03,
+                ki_nm_per_rad: 0.25,
+            },
+            ramp_s,
+            limits,
+            content_hash: 0,
+        }
+    }
 }

@@ -1,0 +1,764 @@
+//! The control step: one tick's decisions as a pure function of the state kept
+//! here, the measurements handed in and the active profile.
+//!
+//! [`ControlCore`] knows no bus and no clock: the daemon feeds it the drive's
+//! messages as they arrive ([`ControlCore::on_encoder`], [`ControlCore::on_heartbeat`],
+//! [`ControlCore::on_bus_fault`]), then calls [`ControlCore::step`] once per tick
+//! with the time, and turns the returned [`StepOutput`] into frames. Each step:
+//!
+//! 1. estimates the crank state from the newest encoder sample (age-compensated);
+//! 2. applies an operator command to the state machine ([`SafetyState`]);
+//! 3. computes the torque from the profile (or zero) with all limits;
+//! 4. predicts with the model: the crank acceleration under that torque and the
+//!    platform's motion, and updates the residual monitor;
+//! 5. checks every fault condition; a fault zeroes this tick's torque and asks
+//!    for the axis to be idled, then latches.
+//!
+//! Every function here is on the hot path: bounded time, no allocation.
+
+use super::dynamics::{CrankDynamics, PlatformMotion};
+use super::estimator::{CrankEstimator, CrankState, EncoderSample, EstimateError};
+use super::fault::{FaultCode, FaultHistory, LimitFlags};
+use super::law::{LawInput, TorqueLaw};
+use super::params::ControlParams;
+use super::profile::{ProfileError, TorqueProfile};
+use super::residual::ResidualMonitor;
+use super::safety::SafetyState;
+
+/// An operator command taken at a tick boundary.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Command {
+    /// Idle -> Arming -> Running (or Stopping -> Running).
+    Start,
+    /// Running -> Stopping -> Idle (or Arming -> Idle).
+    Stop,
+    /// Fault -> Idle, clearing the drive's errors.
+    FaultReset,
+}
+
+/// The drive's axis state as far as the loop cares.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DriveState {
+    /// Axis idle (no torque).
+    Idle,
+    /// Closed-loop control (applies torque commands).
+    ClosedLoop,
+    /// Anything else (calibration, startup sequence...), with the raw state number.
+    Other(u8),
+}
+
+/// The drive's heartbeat.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Heartbeat {
+    /// Axis state.
+    pub state: DriveState,
+    /// Axis error bits (0: none).
+    pub axis_error: u32,
+    /// When it arrived, loop clock ns.
+    pub rx_ns: u64,
+}
+
+/// Requests to the drive this tick, sent after the torque command in this order:
+/// clear errors, configure (torque control mode and limits), closed loop, idle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DriveActions {
+    /// Clear the drive's errors.
+    pub clear_errors: bool,
+    /// Set torque control mode (passthrough input) and the drive's limits.
+    pub configure: bool,
+    /// Request closed-loop control.
+    pub closed_loop: bool,
+    /// Request axis idle.
+    pub idle: bool,
+}
+
+/// What one step decided.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutput {
+    /// State after the step.
+    pub state: SafetyState,
+    /// Torque to command at R1 (crank), N*m. Zero unless Running or Stopping.
+    pub torque_nm: f64,
+    /// Drive requests.
+    pub actions: DriveActions,
+    /// A fault latched during this step.
+    pub new_fault: Option<FaultCode>,
+    /// The reply to the command given to this step (accepted, message).
+    pub reply: Option<(bool, &'static str)>,
+    /// Limits that acted.
+    pub limits: LimitFlags,
+    /// Crank state estimate (zero until a sample arrived).
+    pub crank: CrankState,
+    /// Model's crank acceleration under the commanded torque, rad/s^2.
+    pub qdd_pred_rad_s2: f64,
+    /// Model's platform motion at the estimated crank state.
+    pub platform: PlatformMotion,
+    /// Measured minus predicted crank speed, rad/s.
+    pub residual_rad_s: f64,
+    /// Speed reference, rad/s (NaN when not in a speed mode).
+    pub speed_ref_rad_s: f64,
+    /// Feedforward torque (speed modes), N*m.
+    pub feedforward_nm: f64,
+}
+
+/// The control step's whole state.
+#[derive(Clone, Debug)]
+pub struct ControlCore<D> {
+    params: ControlParams,
+    model: D,
+    estimator: CrankEstimator,
+    law: TorqueLaw,
+    residual: ResidualMonitor,
+    state: SafetyState,
+    state_since_ns: u64,
+    fault: Option<FaultCode>,
+    history: FaultHistory,
+    heartbeat: Option<Heartbeat>,
+    pending_bus_fault: Option<FaultCode>,
+    watch_start_ns: Option<u64>,
+    reset_ns: Option<u64>,
+    last_step_ns: Option<u64>,
+    last_idle_request_ns: u64,
+    prev_torque_nm: f64,
+    last_crank: Option<CrankState>,
+}
+
+impl<D: CrankDynamics> ControlCore<D> {
+    /// A core in Idle with no profile. `params` must have passed [`ControlParams::validate`].
+    pub fn new(params: ControlParams, model: D) -> ControlCore<D> {
+        ControlCore {
+            estimator: CrankEstimator::new(params.encoder),
+            params,
+            model,
+            law: TorqueLaw::new(),
+            residual: ResidualMonitor::new(),
+            state: SafetyState::Idle,
+            state_since_ns: 0,
+            fault: None,
+            history: FaultHistory::default(),
+            heartbeat: None,
+            pending_bus_fault: None,
+            watch_start_ns: None,
+            reset_ns: None,
+            last_step_ns: None,
+            last_idle_request_ns: 0,
+            prev_torque_nm: 0.0,
+            last_crank: None,
+        }
+    }
+
+    /// Parameters in use.
+    pub fn params(&self) -> &ControlParams {
+        &self.params
+    }
+    /// The model in use.
+    pub fn model(&self) -> &D {
+        &self.model
+    }
+    /// Current state.
+    pub fn state(&self) -> SafetyState {
+        self.state
+    }
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<FaultCode> {
+        self.fault
+    }
+    /// Fault history.
+    pub fn history(&self) -> &FaultHistory {
+        &self.history
+    }
+    /// The active (or stored) profile.
+    pub fn profile(&self) -> Option<&TorqueProfile> {
+        self.law.profile()
+    }
+    /// The newest heartbeat.
+    pub fn heartbeat(&self) -> Option<Heartbeat> {
+        self.heartbeat
+    }
+    /// The torque commanded last step, N*m.
+    pub fn torque_nm(&self) -> f64 {
+        self.prev_torque_nm
+    }
+
+    /// Hot path: an encoder estimate arrived.
+    pub fn on_encoder(&mut self, s: EncoderSample) {
+        self.estimator.on_sample(s);
+    }
+
+    /// Hot path: a heartbeat arrived.
+    pub fn on_heartbeat(&mut self, hb: Heartbeat) {
+        match self.heartbeat {
+            Some(prev) if prev.rx_ns > hb.rx_ns => {}
+            _ => self.heartbeat = Some(hb),
+        }
+    }
+
+    /// Hot path: the bus reported a condition that is a fault (bus-off, errors).
+    /// It latches at the next step.
+    pub fn on_bus_fault(&mut self, f: FaultCode) {
+        if self.pending_bus_fault.is_none() {
+            self.pending_bus_fault = Some(f);
+        }
+    }
+
+    /// Hot path: switch to `profile` at this tick boundary, bumplessly if running.
+    /// A refused profile leaves the active one untouched.
+    pub fn apply_profile(
+        &mut self,
+        profile: TorqueProfile,
+        now_ns: u64,
+    ) -> Result<&'static str, ProfileError> {
+        profile.validate(&self.params.limits)?;
+        match self.state {
+            SafetyState::Running => {
+                let c = self.last_crank.unwrap_or_default();
+                self.law.engage(
+                    Some(profile),
+                    now_ns,
+                    c.q_rad,
+                    c.qd_rad_s,
+                    self.prev_torque_nm,
+                    &self.model,
+                );
+                Ok("profile switched bumplessly while running")
+            }
+            _ => {
+                self.law.set_profile(profile);
+                Ok("profile stored; it runs at the next start")
+            }
+        }
+    }
+
+    fn set_state(&mut self, s: SafetyState, now_ns: u64) {
+        if s != self.state {
+            self.state = s;
+            self.state_since_ns = now_ns;
+        }
+    }
+
+    fn enter_idle(&mut self, now_ns: u64, out: &mut StepOutput) {
+        self.law.halt();
+        self.residual.reset();
+        out.actions.idle = true;
+        self.last_idle_request_ns = now_ns;
+        self.set_state(SafetyState::Idle, now_ns);
+    }
+
+    fn handle_command(
+        &mut self,
+        cmd: Command,
+        now_ns: u64,
+        est: Option<CrankState>,
+        out: &mut StepOutput,
+    ) {
+        use SafetyState::*;
+        out.reply = Some(match (cmd, self.state) {
+            (Command::Start, Idle) => {
+                if self.law.profile().is_none() {
+                    (false, "no profile loaded: apply one first")
+                } else {
+                    out.actions.configure = true;
+                    out.actions.closed_loop = true;
+                    self.set_state(Arming, now_ns);
+                    (true, "arming: drive asked for closed-loop torque control")
+                }
+            }
+            (Command::Start, Stopping) => {
+                let c = est.unwrap_or_default();
+                self.law.engage(
+                    None,
+                    now_ns,
+                    c.q_rad,
+                    c.qd_rad_s,
+                    self.prev_torque_nm,
+                    &self.model,
+                );
+                self.set_state(Running, now_ns);
+                (true, "resumed running from stopping")
+            }
+            (Command::Start, Arming | Running) => (true, "already started"),
+            (Command::Start, Fault) => (false, "fault latched: reset it first"),
+            (Command::Stop, Running) => {
+                let c = est.unwrap_or_default();
+                self.law.begin_stop(
+                    now_ns,
+                    c.q_rad,
+                    c.qd_rad_s,
+                    self.prev_torque_nm,
+                    &self.params.stop,
+                    &self.model,
+                );
+                self.set_state(Stopping, now_ns);
+                (true, "stopping: ramping to rest")
+            }
+            (Command::Stop, Arming) => {
+                self.enter_idle(now_ns, out);
+                (true, "arming cancelled; idle")
+            }
+            (Command::Stop, Stopping) => (true, "already stopping"),
+            (Command::Stop, Idle) => (true, "already idle"),
+            (Command::Stop, Fault) => (true, "fault latched; axis is idle"),
+            (Command::FaultReset, Fault) => {
+                self.fault = None;
+                self.pending_bus_fault = None;
+                self.reset_ns = Some(now_ns);
+                out.actions.clear_errors = true;
+                self.enter_idle(now_ns, out);
+                (true, "fault reset; drive errors cleared; idle")
+            }
+            (Command::FaultReset, _) => (true, "no fault latched"),
+        });
+    }
+
+    /// The first fault condition that holds now, if any.
+    fn detect_fault(
+        &self,
+        now_ns: u64,
+        est: &Result<CrankState, EstimateError>,
+    ) -> Option<FaultCode> {
+        if let Some(f) = self.pending_bus_fault {
+            return Some(f);
+        }
+        let p = &self.params;
+        let f = &p.faults;
+        let watch = self.watch_start_ns.unwrap_or(now_ns);
+        let hb_timeout_ns = (f.heartbeat_timeout_s * 1e9) as u64;
+        // Encoder: from its last sample, or (none yet) from start-up plus one heartbeat
+        // timeout of grace while the drive boots.
+        let enc_since = self.estimator.last_rx_ns().unwrap_or(watch + hb_timeout_ns);
+        let silent_ns = (f.encoder_silent_periods as f64 * p.period_s * 1e9) as u64;
+        if now_ns > enc_since + silent_ns {
+            return Some(FaultCode::EncoderSilent);
+        }
+        let hb_since = self.heartbeat.map(|h| h.rx_ns).unwrap_or(watch);
+        if now_ns > hb_since + hb_timeout_ns {
+            return Some(FaultCode::HeartbeatLost);
+        }
+        if let Some(hb) = self.heartbeat {
+            let grace_ns = (f.clear_errors_grace_s * 1e9) as u64;
+            let fresh = self.reset_ns.is_none_or(|r| hb.rx_ns > r + grace_ns);
+            if hb.axis_error != 0 && fresh {
+                return Some(FaultCode::AxisError(hb.axis_error));
+            }
+            // While driving torque, a heartbeat sent after Running began must say closed loop.
+            if self.state.drives_torque()
+                && hb.rx_ns > self.state_since_ns
+                && hb.state != DriveState::ClosedLoop
+            {
+                return Some(FaultCode::DriveLeftClosedLoop);
+            }
+        }
+        match est {
+            Err(EstimateError::NonFinite) => return Some(FaultCode::NonFinite),
+            Ok(c) if c.qd_rad_s.abs() > p.limits.speed_rad_s => return Some(FaultCode::Overspeed),
+            _ => {}
+        }
+        None
+    }
+
+    fn latch(&mut self, f: FaultCode, now_ns: u64, out: &mut StepOutput) {
+        self.fault = Some(f);
+        self.history.push(f, now_ns);
+        self.pending_bus_fault = None;
+        out.new_fault = Some(f);
+        out.torque_nm = 0.0;
+        self.enter_idle(now_ns, out);
+        self.set_state(SafetyState::Fault, now_ns);
+    }
+
+    /// Hot path: one tick's decisions at `now_ns`, with an optional operator command.
+    pub fn step(&mut self, now_ns: u64, cmd: Option<Command>) -> StepOutput {
+        let period_s = self.params.period_s;
+        let dt_s = match self.last_step_ns {
+            Some(t) => (now_ns.saturating_sub(t) as f64 * 1e-9).clamp(0.0, 10.0 * period_s),
+            None => period_s,
+        };
+        self.last_step_ns = Some(now_ns);
+        if self.watch_start_ns.is_none() {
+            self.watch_start_ns = Some(now_ns);
+        }
+        let mut out = StepOutput {
+            state: self.state,
+            torque_nm: 0.0,
+            actions: DriveActions::default(),
+            new_fault: None,
+            reply: None,
+            limits: LimitFlags::none(),
+            crank: CrankState::default(),
+            qdd_pred_rad_s2: 0.0,
+            platform: PlatformMotion::default(),
+            residual_rad_s: 0.0,
+            speed_ref_rad_s: f64::NAN,
+            feedforward_nm: 0.0,
+        };
+
+        // 1. Crank state.
+        let est = self
+            .estimator
+            .estimate(now_ns, self.prev_torque_nm, &self.model);
+        let crank = est.ok();
+        if let Some(c) = crank {
+            out.crank = c;
+            self.last_crank = Some(c);
+        }
+
+        // 2. Operator command.
+        if let Some(c) = cmd {
+            self.handle_command(c, now_ns, crank, &mut out);
+        }
+
+        // 3. Torque.
+        let mut model_failed = false;
+        match self.state {
+            SafetyState::Idle | SafetyState::Fault => {
+                // A drive still in closed loop after we asked for idle: ask again (at most every 100 ms).
+                if let Some(hb) = self.heartbeat {
+                    if hb.state == DriveState::ClosedLoop
+                        && hb.rx_ns > self.last_idle_request_ns
+                        && now_ns > self.last_idle_request_ns + 100_000_000
+                    {
+                        out.actions.idle = true;
+                        self.last_idle_request_ns = now_ns;
+                    }
+                }
+            }
+            SafetyState::Arming => {
+                let confirmed = self.heartbeat.is_some_and(|hb| {
+                    hb.state == DriveState::ClosedLoop && hb.rx_ns >= self.state_since_ns
+                });
+                if confirmed {
+                    let c = crank.unwrap_or_default();
+                    self.law
+                        .engage(None, now_ns, c.q_rad, c.qd_rad_s, 0.0, &self.model);
+                    self.residual.reset();
+                    self.set_state(SafetyState::Running, now_ns);
+                } else if now_ns.saturating_sub(self.state_since_ns) as f64 * 1e-9
+                    > self.params.faults.arming_timeout_s
+                {
+                    self.latch(FaultCode::ArmingTimeout, now_ns, &mut out);
+                }
+            }
+            SafetyState::Running | SafetyState::Stopping => {}
+        }
+        if self.state.drives_torque() {
+            if let Some(c) = crank {
+                let law = self.law.evaluate(
+                    &LawInput {
+                        now_ns,
+                        dt_s,
+                        q_rad: c.q_rad,
+                        qd_rad_s: c.qd_rad_s,
+                        prev_torque_nm: self.prev_torque_nm,
+                    },
+                    &self.params.limits,
+                    &self.params.stop,
+                    &self.model,
+                );
+                model_failed = law.model_failed;
+                out.torque_nm = law.torque_nm;
+                out.limits = law.limits;
+                out.speed_ref_rad_s = law.speed_ref_rad_s;
+                out.feedforward_nm = law.feedforward_nm;
+                if self.state == SafetyState::Stopping {
+                    let at_rest =
+                        law.ramp_done && c.qd_rad_s.abs() < self.params.stop.rest_speed_rad_s;
+                    let timed_out = now_ns.saturating_sub(self.state_since_ns) as f64 * 1e-9
+                        > self.params.stop.timeout_s;
+                    if at_rest || timed_out {
+                        out.torque_nm = 0.0;
+                        self.enter_idle(now_ns, &mut out);
+                    }
+                }
+            }
+        }
+
+        // 4. Prediction and residual.
+        let mut residual_fault = false;
+        if let Some(c) = crank {
+            match self.model.forward(c.q_rad, c.qd_rad_s, out.torque_nm) {
+                Ok((qdd, platform)) if qdd.is_finite() => {
+                    out.qdd_pred_rad_s2 = qdd;
+                    out.platform = platform;
+                    if self.state.drives_torque() {
+                        let f = &self.params.faults;
+                        residual_fault = self.residual.update(
+                            c.qd_rad_s,
+                            qdd,
+                            dt_s,
+                            f.residual_time_constant_s,
+                            f.residual_bound_rad_s,
+                            f.residual_persistence_s,
+                        );
+                        out.residual_rad_s = self.residual.residual_rad_s();
+                    }
+                }
+                _ => model_failed = true,
+            }
+        }
+
+        // 5. Faults: zero torque this very tick, then latch.
+        if self.state != SafetyState::Fault {
+            let fault = self
+                .detect_fault(now_ns, &est)
+                .or(if model_failed || !out.torque_nm.is_finite() {
+                    Some(FaultCode::NonFinite)
+                } else {
+                    None
+                })
+                .or(if residual_fault {
+                    Some(FaultCode::ModelResidual)
+                } else {
+                    None
+                });
+            if let Some(f) = fault {
+                self.latch(f, now_ns, &mut out);
+            }
+        } else {
+            self.pending_bus_fault = None;
+        }
+        if !self.state.drives_torque() {
+            out.torque_nm = 0.0;
+        }
+        self.prev_torque_nm = out.torque_nm;
+        out.state = self.state;
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::dynamics::ConstantInertia;
+    use crate::control::profile::ProfileLimits;
+
+    const J: ConstantInertia = ConstantInertia {
+        inertia_kg_m2: 2e-3,
+        load_nm: 0.0,
+    };
+    const MS: u64 = 1_000_000;
+
+    /// A drive that follows requests at once, on a crank with inertia J and friction.
+    struct Rig {
+        core: ControlCore<ConstantInertia>,
+        t_ns: u64,
+        q: f64,
+        qd: f64,
+        drive: DriveState,
+        axis_error: u32,
+        encoder_on: bool,
+        extra_load_nm: f64,
+    }
+
+    impl Rig {
+        fn new() -> Rig {
+            let mut core = ControlCore::new(ControlParams::at_rate_hz(1000.0), J);
+            let p = TorqueProfile::speed_hold(
+                "t",
+                2.0,
+                0.5,
+                ProfileLimits {
+                    torque_nm: 0.5,
+                    speed_rad_s: 60.0,
+                },
+            );
+            core.apply_profile(p, 0).unwrap();
+            Rig {
+                core,
+                t_ns: 0,
+                q: 0.0,
+                qd: 0.0,
+                drive: DriveState::Idle,
+                axis_error: 0,
+                encoder_on: true,
+                extra_load_nm: 0.0,
+            }
+        }
+        fn tick(&mut self, cmd: Option<Command>) -> StepOutput {
+            if self.encoder_on {
+                self.core.on_encoder(EncoderSample {
+                    pos_turns: self.q / core::f64::consts::TAU,
+                    vel_turns_s: self.qd / core::f64::consts::TAU,
+                    rx_ns: self.t_ns,
+                });
+            }
+            if self.t_ns.is_multiple_of(10 * MS) {
+                self.core.on_heartbeat(Heartbeat {
+                    state: self.drive,
+                    axis_error: self.axis_error,
+                    rx_ns: self.t_ns,
+                });
+            }
+            let out = self.core.step(self.t_ns, cmd);
+            if out.actions.clear_errors {
+                self.axis_error = 0;
+            }
+            if out.actions.closed_loop && self.axis_error == 0 {
+                self.drive = DriveState::ClosedLoop;
+            }
+            if out.actions.idle {
+                self.drive = DriveState::Idle;
+            }
+            let tau = if self.drive == DriveState::ClosedLoop {
+                out.torque_nm
+            } else {
+                0.0
+            };
+            let qdd =
+                (tau - 0.005 * self.qd - self.extra_load_nm * self.qd.signum()) / J.inertia_kg_m2;
+            self.qd += qdd * 1e-3;
+            self.q += self.qd * 1e-3;
+            self.t_ns += MS;
+            out
+        }
+        fn run(&mut self, ms: u64) -> StepOutput {
+            let mut last = self.tick(None);
+            for _ in 1..ms {
+                last = self.tick(None);
+            }
+            last
+        }
+    }
+
+    #[test]
+    fn start_arms_runs_and_stops_enter_idle() {
+        let mut r = Rig::new();
+        r.run(50);
+        assert_eq!(r.core.state(), SafetyState::Idle);
+        let o = r.tick(Some(Command::Start));
+        assert!(o.reply.unwrap().0);
+        assert!(o.actions.configure && o.actions.closed_loop);
+        assert_eq!(o.state, SafetyState::Arming);
+        r.run(20);
+        assert_eq!(r.core.state(), SafetyState::Running);
+        r.run(2000);
+        assert!(
+            (r.qd - 2.0 * core::f64::consts::TAU).abs() < 0.1,
+            "qd {}",
+            r.qd
+        );
+        r.tick(Some(Command::Stop));
+        assert_eq!(r.core.state(), SafetyState::Stopping);
+        r.run(3000);
+        assert_eq!(r.core.state(), SafetyState::Idle);
+        assert_eq!(r.drive, DriveState::Idle);
+        assert!(r.qd.abs() < 0.5);
+    }
+
+    #[test]
+    fn fault_zeroes_torque_same_tick_and_latches_until_reset() {
+        let mut r = Rig::new();
+        r.run(10);
+        r.tick(Some(Command::Start));
+        r.run(1000);
+        assert_eq!(r.core.state(), SafetyState::Running);
+        r.axis_error = 0x100;
+        // The next heartbeat (within 10 ms) carries the error.
+        let mut faulted_at = None;
+        for k in 0..20 {
+            let o = r.tick(None);
+            if let Some(f) = o.new_fault {
+                assert_eq!(f, FaultCode::AxisError(0x100));
+                assert_eq!(o.torque_nm, 0.0);
+                assert!(o.actions.idle);
+                faulted_at = Some(k);
+                break;
+            }
+            assert!(o.torque_nm != 0.0);
+        }
+        assert!(faulted_at.is_some());
+        let o = r.run(500);
+        assert_eq!(o.state, SafetyState::Fault);
+        assert_eq!(o.torque_nm, 0.0);
+        assert!(!r.tick(Some(Command::Start)).reply.unwrap().0);
+        let o = r.tick(Some(Command::FaultReset));
+        assert!(o.actions.clear_errors);
+        assert_eq!(o.state, SafetyState::Idle);
+        r.run(100);
+        assert_eq!(r.core.state(), SafetyState::Idle, "{:?}", r.core.fault());
+        assert_eq!(r.core.history().total(), 1);
+    }
+
+    #[test]
+    fn encoder_silence_faults_after_configured_periods() {
+        let mut r = Rig::new();
+        r.run(10);
+        r.tick(Some(Command::Start));
+        r.run(500);
+        r.encoder_on = false;
+        let mut n = 0;
+        loop {
+            n += 1;
+            let o = r.tick(None);
+            if o.new_fault.is_some() {
+                assert_eq!(o.new_fault, Some(FaultCode::EncoderSilent));
+                assert_eq!(o.torque_nm, 0.0);
+                break;
+            }
+            assert!(n < 10);
+        }
+        // Last sample at t0 (the last tick with the encoder on): the tick at t0 + 5 ms
+        // is exactly 5 periods of silence, the one at t0 + 6 ms is more than 5.
+        assert_eq!(n, 6);
+    }
+
+    #[test]
+    fn jam_is_a_residual_fault() {
+        let mut r = Rig::new();
+        r.run(10);
+        r.tick(Some(Command::Start));
+        r.run(1500);
+        assert_eq!(r.core.state(), SafetyState::Running);
+        r.extra_load_nm = 0.4; // friction rises toward a stall
+        let o = r.run(600);
+        assert_eq!(r.core.fault(), Some(FaultCode::ModelResidual), "{o:?}");
+        assert_eq!(o.torque_nm, 0.0);
+    }
+
+    #[test]
+    fn arming_times_out_when_drive_refuses() {
+        let mut r = Rig::new();
+        r.axis_error = 0; // closed loop will be refused because we keep it erroring below
+        r.run(10);
+        r.tick(Some(Command::Start));
+        r.drive = DriveState::Idle;
+        // Make the rig ignore the closed-loop request.
+        for _ in 0..1100 {
+            let o = r.core.step(r.t_ns, None);
+            r.core.on_encoder(EncoderSample {
+                pos_turns: 0.0,
+                vel_turns_s: 0.0,
+                rx_ns: r.t_ns,
+            });
+            r.core.on_heartbeat(Heartbeat {
+                state: DriveState::Idle,
+                axis_error: 0,
+                rx_ns: r.t_ns,
+            });
+            r.t_ns += MS;
+            if o.new_fault.is_some() {
+                assert_eq!(o.new_fault, Some(FaultCode::ArmingTimeout));
+                return;
+            }
+        }
+        panic!("no arming timeout");
+    }
+
+    #[test]
+    fn refused_profile_leaves_active_one() {
+        let mut r = Rig::new();
+        let bad = TorqueProfile::speed_hold(
+            "bad",
+            20.0,
+            0.5,
+            ProfileLimits {
+                torque_nm: 0.5,
+                speed_rad_s: 60.0,
+            },
+        );
+        assert_eq!(
+            r.core.apply_profile(bad, 0),
+            Err(ProfileError::SpeedAboveLimit)
+        );
+        assert_eq!(r.core.profile().unwrap().name.as_str(), "t");
+    }
+}

@@ -1,0 +1,340 @@
+//! The control step's parameters: limits, encoder mapping, fault thresholds,
+//! stopping behaviour. These are sections of the daemon's configuration file
+//! (`crate::daemon::config`), deserialized with serde (unknown fields refused)
+//! and checked by [`ControlParams::validate`], whose errors name the field.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A parameter outside its allowed range; names the config field.
+#[derive(Clone, Debug, PartialEq, Error)]
+#[error("{field} = {value}: {expected}")]
+pub struct ParamError {
+    /// Dotted path of the field in the config file, e.g. `limits.torque_nm`.
+    pub field: &'static str,
+    /// The value found.
+    pub value: f64,
+    /// What was expected.
+    pub expected: &'static str,
+}
+
+fn check(
+    field: &'static str,
+    value: f64,
+    ok: bool,
+    expected: &'static str,
+) -> Result<(), ParamError> {
+    if ok && value.is_finite() {
+        Ok(())
+    } else {
+        Err(ParamError {
+            field,
+            value,
+            expected,
+        })
+    }
+}
+
+/// Limits the daemon enforces; profiles may only tighten them.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Largest |torque| commanded at R1, N*m.
+    pub torque_nm: f64,
+    /// Largest torque change per second, N*m/s.
+    pub slew_nm_per_s: f64,
+    /// Crank overspeed fault threshold, rad/s.
+    pub speed_rad_s: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        // 0.5 N*m is 10x the paper's 50 N*mm drive case: headroom for speed-hold
+        // against gravity on the reference prototype. 60 rad/s is ~9.5 Hz crank.
+        Limits {
+            torque_nm: 0.5,
+            slew_nm_per_s: 50.0,
+            speed_rad_s: 60.0,
+        }
+    }
+}
+
+/// How the drive's encoder reading maps to the crank angle `q`.
+///
+/// `q_rad = zero_offset_rad + direction * 2*pi * pos_turns / gear_ratio`, and the
+/// motor torque sent to the drive is `direction * tau_crank / gear_ratio`.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// Motor turns per crank turn (1 for a direct drive).
+    pub gear_ratio: f64,
+    /// +1 if the motor's positive direction turns the crank counterclockwise about +x, else -1.
+    pub direction: i8,
+    /// Crank angle when the drive reports position 0, rad.
+    pub zero_offset_rad: f64,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        EncoderConfig {
+            gear_ratio: 1.0,
+            direction: 1,
+            zero_offset_rad: 0.0,
+        }
+    }
+}
+
+/// When a condition becomes a latched fault.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultThresholds {
+    /// Encoder silent for more than this many loop periods is a fault.
+    pub encoder_silent_periods: u32,
+    /// No drive heartbeat for this long is a fault, s (ODrive's default heartbeat period is 0.1 s).
+    pub heartbeat_timeout_s: f64,
+    /// Arming must see the drive in closed loop within this time, s.
+    pub arming_timeout_s: f64,
+    /// Bound on |measured - predicted crank speed|, rad/s.
+    pub residual_bound_rad_s: f64,
+    /// The residual must stay beyond its bound this long to fault, s.
+    pub residual_persistence_s: f64,
+    /// Time constant of the speed observer that produces the residual, s: the
+    /// residual is about this time times the unexplained crank acceleration.
+    pub residual_time_constant_s: f64,
+    /// After a fault reset, axis errors in heartbeats are ignored this long, s
+    /// (heartbeats already in flight still carry the cleared error).
+    pub clear_errors_grace_s: f64,
+}
+
+impl Default for FaultThresholds {
+    fn default() -> Self {
+        FaultThresholds {
+            // 5 periods: one or two lost frames are tolerated, a silent encoder is not.
+            encoder_silent_periods: 5,
+            // 3 heartbeats at ODrive's 100 ms default.
+            heartbeat_timeout_s: 0.3,
+            arming_timeout_s: 1.0,
+            // Calibrated on the virtual prototype: model mismatch and friction stay
+            // below ~1 rad/s, a jam or broken strut drives it far beyond 4.
+            residual_bound_rad_s: 4.0,
+            residual_persistence_s: 0.1,
+            residual_time_constant_s: 0.05,
+            clear_errors_grace_s: 0.05,
+        }
+    }
+}
+
+/// How Stopping brings the crank to rest.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StopConfig {
+    /// Deceleration of the speed reference while stopping, rad/s^2.
+    pub decel_rad_s2: f64,
+    /// Below this crank speed the crank counts as at rest, rad/s.
+    pub rest_speed_rad_s: f64,
+    /// Proportional gain of the stopping speed loop, N*m per rad/s.
+    pub kp_nm_s_per_rad: f64,
+    /// Integral gain of the stopping speed loop, N*m per rad.
+    pub ki_nm_per_rad: f64,
+    /// Give up ramping after this long and idle the axis anyway, s.
+    pub timeout_s: f64,
+    /// Gain of the speed limiter that enforces a profile's speed limit in
+    /// torque modes (as ODrive's vel_limit does in torque control), N*m per rad/s.
+    pub speed_limit_gain_nm_s_per_rad: f64,
+}
+
+impl Default for StopConfig {
+    fn default() -> Self {
+        StopConfig {
+            decel_rad_s2: 15.0,
+            rest_speed_rad_s: 0.5,
+            kp_nm_s_per_rad: 0.02,
+            ki_nm_per_rad: 0.2,
+            timeout_s: 10.0,
+            speed_limit_gain_nm_s_per_rad: 0.05,
+        }
+    }
+}
+
+/// Everything the control step needs besides the model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ControlParams {
+    /// Loop period, s.
+    pub period_s: f64,
+    /// The daemon's limits.
+    pub limits: Limits,
+    /// Encoder mapping.
+    pub encoder: EncoderConfig,
+    /// Fault thresholds.
+    pub faults: FaultThresholds,
+    /// Stopping.
+    pub stop: StopConfig,
+}
+
+impl ControlParams {
+    /// Default parameters at a loop rate, Hz.
+    pub fn at_rate_hz(rate_hz: f64) -> ControlParams {
+        ControlParams {
+            period_s: 1.0 / rate_hz,
+            limits: Limits::default(),
+            encoder: EncoderConfig::default(),
+            faults: FaultThresholds::default(),
+            stop: StopConfig::default(),
+        }
+    }
+
+    /// Check every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        check(
+            "rate_hz",
+            1.0 / self.period_s,
+            self.period_s > 0.0,
+            "a positive loop rate",
+        )?;
+        let l = &self.limits;
+        check(
+            "limits.torque_nm",
+            l.torque_nm,
+            l.torque_nm > 0.0,
+            "a positive torque, N*m",
+        )?;
+        check(
+            "limits.slew_nm_per_s",
+            l.slew_nm_per_s,
+            l.slew_nm_per_s > 0.0,
+            "a positive slew rate, N*m/s",
+        )?;
+        check(
+            "limits.speed_rad_s",
+            l.speed_rad_s,
+            l.speed_rad_s > 0.0,
+            "a positive speed, rad/s",
+        )?;
+        let e = &self.encoder;
+        check(
+            "encoder.gear_ratio",
+            e.gear_ratio,
+            e.gear_ratio > 0.0,
+            "a positive ratio (motor turns per crank turn)",
+        )?;
+        check(
+            "encoder.direction",
+            e.direction as f64,
+            e.direction == 1 || e.direction == -1,
+            "+1 or -1",
+        )?;
+        check(
+            "encoder.zero_offset_rad",
+            e.zero_offset_rad,
+            true,
+            "a finite angle, rad",
+        )?;
+        let f = &self.faults;
+        check(
+            "faults.encoder_silent_periods",
+            f.encoder_silent_periods as f64,
+            f.encoder_silent_periods >= 1,
+            "at least 1 period",
+        )?;
+        check(
+            "faults.heartbeat_timeout_s",
+            f.heartbeat_timeout_s,
+            f.heartbeat_timeout_s > 0.0,
+            "a positive time, s",
+        )?;
+        check(
+            "faults.arming_timeout_s",
+            f.arming_timeout_s,
+            f.arming_timeout_s > 0.0,
+            "a positive time, s",
+        )?;
+        check(
+            "faults.residual_bound_rad_s",
+            f.residual_bound_rad_s,
+            f.residual_bound_rad_s > 0.0,
+            "a positive speed, rad/s",
+        )?;
+        check(
+            "faults.residual_persistence_s",
+            f.residual_persistence_s,
+            f.residual_persistence_s >= 0.0,
+            "a time >= 0, s",
+        )?;
+        check(
+            "faults.residual_time_constant_s",
+            f.residual_time_constant_s,
+            f.residual_time_constant_s >= self.period_s,
+            "a time of at least one loop period, s",
+        )?;
+        check(
+            "faults.clear_errors_grace_s",
+            f.clear_errors_grace_s,
+            f.clear_errors_grace_s >= 0.0,
+            "a time >= 0, s",
+        )?;
+        let s = &self.stop;
+        check(
+            "stop.decel_rad_s2",
+            s.decel_rad_s2,
+            s.decel_rad_s2 > 0.0,
+            "a positive deceleration, rad/s^2",
+        )?;
+        check(
+            "stop.rest_speed_rad_s",
+            s.rest_speed_rad_s,
+            s.rest_speed_rad_s > 0.0,
+            "a positive speed, rad/s",
+        )?;
+        check(
+            "stop.kp_nm_s_per_rad",
+            s.kp_nm_s_per_rad,
+            s.kp_nm_s_per_rad >= 0.0,
+            "a gain >= 0",
+        )?;
+        check(
+            "stop.ki_nm_per_rad",
+            s.ki_nm_per_rad,
+            s.ki_nm_per_rad >= 0.0,
+            "a gain >= 0",
+        )?;
+        check(
+            "stop.timeout_s",
+            s.timeout_s,
+            s.timeout_s > 0.0,
+            "a positive time, s",
+        )?;
+        check(
+            "stop.speed_limit_gain_nm_s_per_rad",
+            s.speed_limit_gain_nm_s_per_rad,
+            s.speed_limit_gain_nm_s_per_rad > 0.0,
+            "a positive gain",
+        )?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        ControlParams::at_rate_hz(1000.0).validate().unwrap();
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let mut p = ControlParams::at_rate_hz(1000.0);
+        p.limits.torque_nm = f64::NAN;
+        assert_eq!(p.validate().unwrap_err().field, "limits.torque_nm");
+        let mut p = ControlParams::at_rate_hz(1000.0);
+        p.encoder.direction = 0;
+        assert_eq!(p.validate().unwrap_err().field, "encoder.direction");
+        let mut p = ControlParams::at_rate_hz(1000.0);
+        p.faults.residual_time_constant_s = 1e-5;
+        assert_eq!(
+            p.validate().unwrap_err().field,
+            "faults.residual_time_constant_s"
+        );
+    }
+}
