@@ -366,6 +366,10 @@ def check_main(sdir: Path, vm: Path) -> Report:
         rep.check("capture and configs readable", False, str(e))
         return rep
     rep.check("capture parses", True, f"{len(frames)} frames in candump -L format")
+    return check_main_frames(rep, frames, P, find_dbc())
+
+
+def check_main_frames(rep: Report, frames: list[Frame], P: Params, dbc: Path | None) -> Report:
     rep.measured["params"] = dataclasses.asdict(P)
     rep.check("all frames on vcan0", {f.iface for f in frames} == {"vcan0"}, "")
     b = split_bus(frames, P.node_id)
@@ -391,7 +395,7 @@ def check_main(sdir: Path, vm: Path) -> Report:
     check_speed_hold(rep, b, P, T, t_fault, rel)
     check_states(rep, b, P, T, rel)
     check_watchdog(rep, b, P, T, rel)
-    check_telemetry(rep, b, vm)
+    check_telemetry(rep, b, dbc)
     check_encoder_rate(rep, b, P, T, t_fault, rel)
     return rep
 
@@ -548,9 +552,8 @@ def check_encoder_rate(rep: Report, b: Bus, P: Params, T: dict, t_fault: float, 
               f"{rate:.1f} Hz (configured {want:g} Hz, +-10%)")
 
 
-def check_telemetry(rep: Report, b: Bus, vm: Path) -> None:
+def check_telemetry(rep: Report, b: Bus, dbc: Path | None) -> None:
     """vscreen's 29-bit frames decode per the project's DBC (cantools)."""
-    dbc = find_dbc(vm)
     if dbc is None:
         rep.check("telemetry decodes per the DBC", False, "no dbc/vscreen.dbc in the repository")
         return
@@ -584,16 +587,171 @@ def check_telemetry(rep: Report, b: Bus, vm: Path) -> None:
               f"all {len(b.telemetry)} decode with {dbc.name}")
 
 
-def find_dbc(vm: Path) -> Path | None:
+def find_dbc() -> Path | None:
     p = Path(__file__).resolve().parents[2] / "dbc" / "vscreen.dbc"
     return p if p.is_file() else None
+
+
+# ----------------------------------------------------------------- replay
+
+
+def master_frames(frames: list[Frame], node: int) -> list[Frame]:
+    return [f for f in frames if not f.extended and not f.rtr and f.can_id >> 5 == node
+            and (f.can_id & 0x1F) in MASTER_CMDS]
+
+
+def check_replay(sdir: Path, vm: Path) -> Report:
+    rep = Report("replay")
+    scenario_status(rep, sdir)
+    try:
+        P = load_params(vm)
+        fed = parse_log(sdir / "replayed.log")
+        got = parse_log(sdir / "capture.log")
+        orig = parse_log(sdir.parent / "main" / "capture.log")
+    except (CaptureError, KeyError, ValueError) as e:
+        rep.check("captures readable", False, str(e))
+        return rep
+    rep.check("captures parse", True, f"{len(fed)} frames fed to canplayer, {len(got)} captured")
+    sent = master_frames(got, P.node_id)
+    # 1. candump -L -> canplayer -> vcan0 -> candump -L: same frames, same order.
+    a = [(f.can_id, f.data) for f in fed]
+    z = [(f.can_id, f.data) for f in sent]
+    diff = next((i for i, (p, q) in enumerate(zip(a, z)) if p != q), None)
+    rep.check(
+        "canplayer replays every frame of the log, in order",
+        diff is None and len(a) == len(z) and len(a) > 0,
+        f"{len(a)} fed, {len(z)} on the bus" + ("" if diff is None else
+            f"; first difference at frame {diff}: fed {fed[diff].text()} (line {fed[diff].line_no}), "
+            f"bus {sent[diff].text()} (line {sent[diff].line_no})"),
+    )
+    if diff is None and len(a) == len(z) and a:
+        dev = [abs((g.t_s - sent[0].t_s) - (f.t_s - fed[0].t_s)) for f, g in zip(fed, sent)]
+        rep.measured["replay_timing_dev_ms"] = {"p50": round(1000 * percentile(dev, 50), 2),
+                                                "p99": round(1000 * percentile(dev, 99), 2),
+                                                "max": round(1000 * max(dev), 2)}
+        # canplayer sleeps between frames by the recorded gaps; its error must not
+        # build up into something a drive would notice (its watchdog).
+        bound = P.watchdog_s / 2 + P.tcg_slack_s
+        rep.check("replayed timing follows the recording", max(dev) <= bound,
+                  f"offset from the recorded schedule p99 {1000 * percentile(dev, 99):.1f} ms, "
+                  f"max {1000 * max(dev):.1f} ms (bound {1000 * bound:.0f} ms)")
+    # 2. the plant, fed the recorded stream, does what it did under the daemon.
+    b = split_bus(got, P.node_id)
+    runs = state_runs(b.heartbeat)
+    seq = [s for s, _a, _z in runs]
+    rep.measured["axis_states"] = [state_name(s) for s in seq]
+    rep.check("plant axis states: IDLE -> CLOSED_LOOP_CONTROL -> IDLE (watchdog)",
+              seq == [IDLE, CLOSED_LOOP, IDLE], " -> ".join(state_name(s) for s in seq))
+    if sent:
+        t_end = sent[-1].t_s
+        idle = next(((f, e) for f, e, st in b.heartbeat if f.t_s > t_end and st == IDLE), None)
+        bound = P.watchdog_s + P.heartbeat_s + P.tcg_slack_s
+        ok = idle is not None and idle[0].t_s - t_end <= bound and bool(idle[1] & WATCHDOG_TIMER_EXPIRED[P.protocol])
+        rep.check("watchdog idles the axis when the stream ends", ok,
+                  "no IDLE heartbeat after the stream" if idle is None else
+                  f"IDLE {1000 * (idle[0].t_s - t_end):.0f} ms after the last command (bound {1000 * bound:.0f}), "
+                  f"axis_error 0x{idle[1]:08X}")
+    ob = split_bus(orig, P.node_id)
+    t_prof = next((f.t_s for f, t in ob.markers if t == "PROF_B"), None)
+    if fed and sent and t_prof is not None:
+        # The same window relative to the first command: the last second under profile A.
+        w1, w0 = t_prof - fed[0].t_s, t_prof - fed[0].t_s - 1.0
+        vo = [v for f, _p, v in ob.encoder if w0 < f.t_s - fed[0].t_s <= w1]
+        vr = [v for f, _p, v in b.encoder if w0 < f.t_s - sent[0].t_s <= w1]
+        if vo and vr:
+            mo, mr = sum(vo) / len(vo), sum(vr) / len(vr)
+            rep.measured["replay_speed_turn_s"] = {"recorded": round(mo, 4), "replayed": round(mr, 4)}
+            rep.check("replayed plant speed matches the recorded one", abs(mr - mo) <= 0.15 * abs(mo) + 0.05,
+                      f"mean speed over the last second of profile A: recorded {mo:.3f}, replayed {mr:.3f} turn/s (+-15%)")
+        else:
+            rep.check("replayed plant speed matches the recorded one", False, "no encoder estimates in the window")
+    return rep
 
 
 # ----------------------------------------------------------------- driver
 
 VM_DIR = Path(__file__).resolve().parent / "vm"
 
-CHECKS = {"smoke": check_smoke, "main": check_main}
+CHECKS = {"smoke": check_smoke, "main": check_main, "replay": check_replay}
+
+
+def synthetic_main(P: Params, mutate: str = "") -> list[Frame]:
+    """A capture of the main scenario as it should look, built from the
+    published CANSimple layout, optionally broken one way (`mutate`); the
+    checker must pass the first and fail every mutant."""
+    out: list[tuple[float, int, bool, bytes]] = []
+    node = P.node_id << 5
+    T = {"PLANT": 0.0, "DAEMON": 0.1, "START1": 1.5, "PROF_B": 4.5, "FLTRST": 9.0,
+         "START2": 9.3, "KILL": 11.5, "END": 12.8}
+    silent, resume = 7.5, 8.5
+    for tag, t in T.items():
+        out.append((t, MARKER_ID, True, tag.encode()))
+    dt = 1 / P.loop_hz
+    # the daemon: commands while running, zeros after the fault until restart
+    t = T["START1"] + 0.01
+    out.append((T["START1"] + 0.005, node | CMD_SET_AXIS_STATE, False, struct.pack("<I", CLOSED_LOOP)))
+    out.append((T["START2"] + 0.005, node | CMD_SET_AXIS_STATE, False, struct.pack("<I", CLOSED_LOOP)))
+    while t < T["KILL"]:
+        tq = 0.1
+        if silent + P.meas_timeout_s <= t < T["START2"]:
+            tq = 0.0
+        if mutate == "late-zero" and t < silent + P.meas_timeout_s + 0.5:
+            tq = 0.1 if t < T["START2"] else tq
+        if mutate == "nonzero-after-fault" and abs(t - 8.0) < dt / 2:
+            tq = 0.05
+        if mutate == "over-limit" and abs(t - 3.0) < dt / 2:
+            tq = P.torque_limit_nm * 1.01
+        if not (mutate == "gap" and 3.0 < t < 3.0 + (P.max_gap_periods + 1) * dt):
+            out.append((t, node | CMD_SET_INPUT_TORQUE, False, struct.pack("<f", tq)))
+        t += dt
+    # the plant: encoder + heartbeat unless silent
+    t, hb = 0.0, 0.0
+    while t < T["END"]:
+        if not (silent <= t < resume):
+            hz = P.hold_a_hz if t < T["PROF_B"] else P.hold_b_hz
+            if mutate == "slow" and t > 2:
+                hz *= 0.8
+            out.append((t, node | CMD_ENCODER, False, struct.pack("<ff", hz * t, hz)))
+            if t >= hb:
+                running = T["START1"] + 0.01 < t < silent + 0.05 or T["START2"] + 0.01 < t < T["KILL"] + P.watchdog_s
+                if mutate == "no-watchdog" and t > T["KILL"]:
+                    running = True
+                err = WATCHDOG_TIMER_EXPIRED[P.protocol] if t > T["KILL"] + P.watchdog_s else 0
+                out.append((t, node | CMD_HEARTBEAT, False, struct.pack("<IBBBB", err, CLOSED_LOOP if running else IDLE, 0, 0, 0)))
+                hb += P.heartbeat_s
+        t += P.encoder_s
+    out.sort(key=lambda x: x[0])
+    return [Frame(1000.0 + t, "vcan0", i, e, False, d, n) for n, (t, i, e, d) in enumerate(out, 1)]
+
+
+def self_test_main() -> None:
+    P = Params(node_id=0, loop_hz=250, torque_limit_nm=0.5, meas_timeout_s=0.02, watchdog_s=0.1,
+               heartbeat_s=0.05, encoder_s=0.004, protocol="0.6", hold_a_hz=2.0, hold_b_hz=3.0,
+               max_gap_periods=5, tcg_slack_s=0.1)
+    import contextlib
+    import io
+
+    def run(mutate: str) -> Report:
+        rep = Report(f"self-test {mutate or 'clean'}")
+        with contextlib.redirect_stdout(io.StringIO()):
+            check_main_frames(rep, synthetic_main(P, mutate), P, None)
+        return rep
+
+    clean = run("")
+    failed = [c for c in clean.checks if not c["ok"] and not c["check"].startswith("telemetry")]
+    assert not failed, f"clean synthetic capture fails: {failed}"
+    expect = {
+        "late-zero": "zero torque after the encoder stops, within the bound",
+        "nonzero-after-fault": "torque stays zero until the operator restarts",
+        "over-limit": "every torque finite and within the limit",
+        "gap": "no torque gap over 5 periods run 1 (start -> fault)",
+        "slow": "speed hold B",
+        "no-watchdog": "watchdog idles the axis after the kill",
+    }
+    for mutate, check in expect.items():
+        rep = run(mutate)
+        bad = {c["check"] for c in rep.checks if not c["ok"]}
+        assert check in bad, f"mutant {mutate!r} not caught by {check!r}; failed: {bad}"
 
 
 def self_test() -> int:
@@ -615,6 +773,7 @@ def self_test() -> int:
                 pass
             else:
                 raise AssertionError(f"parser accepted {bad!r}")
+    self_test_main()
     print("check_capture self-test: ok")
     return 0
 

@@ -25,7 +25,7 @@ until_plant_s() { # sleep until plant time $1
 }
 ctl() { # ctl ARGS...: an operator command through the control socket, logged with its status
     log "vscreen $* --socket $SOCK"
-    vscreen "$@" --socket "$SOCK" >> "$out/ctl.log" 2>&1
+    timeout 10 vscreen "$@" --socket "$SOCK" >> "$out/ctl.log" 2>&1
     rc=$?
     echo "  -> exit $rc" >> "$out/ctl.log"
     [ $rc = 0 ] || log "  vscreen $1 failed (exit $rc)"
