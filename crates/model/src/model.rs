@@ -1,0 +1,839 @@
+//! The mechanism model: closed-form kinematics on jets, the dynamic response equation
+//! (paper Eq. 6) from the principle of virtual work (Eqs. 4-12), forward and inverse
+//! dynamics, the platform's motion law and the energies.
+//!
+//! Everything here is a pure function of the crank angle `q` (and `qd`, `qdd`, `tau`),
+//! allocation-free, and refuses non-finite input with a typed [`ModelError`].
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::jet::{Jet, Jet3};
+use crate::params::{ConfigError, Params};
+
+/// Standard gravity used to express accelerations in g (`acc_g`), m/s^2. Kept separate
+/// from [`Params::gravity_m_s2`] so that a zero-gravity study still reports accelerations
+/// in the usual unit.
+pub const G_UNIT_M_S2: f64 = 9.81;
+
+/// Number of crank angles [`Model::new`] checks over one turn (spacing 0.088 deg). Dense
+/// enough that a branch jump or a loss of assembly between two samples would need a
+/// feature narrower than 1.5 mrad of crank travel.
+pub const ASSEMBLY_CHECK_SAMPLES: usize = 4096;
+
+/// Relative margin below which a square-root discriminant counts as singular rather than
+/// merely small: at `1e-10` the derivatives there are ~1e5 times their usual size and the
+/// velocity coefficients stop being meaningful for a real machine.
+const SINGULAR_MARGIN: f64 = 1e-10;
+
+/// Largest accepted deviation of beta from its first-order prediction between two
+/// consecutive check samples, rad. Any smooth motion of the reference prototype deviates
+/// by ~1e-6 rad; a switch to the other strut branch jumps by twice the half-angle, far
+/// more than this.
+const BRANCH_JUMP_RAD: f64 = 0.05;
+
+/// Why the mechanism cannot be put together at a crank angle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum AssemblyFailure {
+    /// The circles (R2, l2) and (R4, l3) do not intersect: the four-bar loop is open.
+    FourBarLoopOpen,
+    /// No beta puts S6 at distance l5 from S7: the strut cannot reach.
+    StrutCannotReach,
+}
+
+impl core::fmt::Display for AssemblyFailure {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            AssemblyFailure::FourBarLoopOpen => {
+                "the four-bar loop R1-R2-R3-R4 does not close (|R2R4| outside [|l2-l3|, l2+l3])"
+            }
+            AssemblyFailure::StrutCannotReach => {
+                "the strut S6-S7 cannot reach (no beta with |S6 - S7| = l5)"
+            }
+        })
+    }
+}
+
+/// Why the mechanism is singular at a crank angle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Singularity {
+    /// R3 on the line R2R4 (coupler and rocker aligned): the loop is at its limit.
+    FourBarToggle,
+    /// The beta equation `A cos(beta) + B sin(beta) = C` has a double root: the strut is
+    /// tangent to the circle S6 sweeps about the hinge, beta's derivative is infinite.
+    StrutTangent,
+    /// The generalized inertia H is not positive.
+    MassMatrixNotPositive,
+    /// Beta left the smaller-|beta| branch between two samples of the assembly check
+    /// (the two roots exchange order).
+    BetaBranchJump,
+}
+
+impl core::fmt::Display for Singularity {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Singularity::FourBarToggle => "four-bar toggle: R3 lies on the line R2R4",
+            Singularity::StrutTangent => {
+                "strut tangent: the beta equation has a double root (beta' infinite)"
+            }
+            Singularity::MassMatrixNotPositive => "generalized inertia H(q) is not positive",
+            Singularity::BetaBranchJump => "beta jumps off the smaller-|beta| branch",
+        })
+    }
+}
+
+/// Errors of the model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelError {
+    /// A parameter is invalid (names the field).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The mechanism cannot be assembled at this crank angle.
+    #[error("cannot assemble at q = {q_rad} rad: {reason}")]
+    CannotAssemble {
+        /// Crank angle, rad.
+        q_rad: f64,
+        /// What fails.
+        reason: AssemblyFailure,
+    },
+    /// The mechanism is singular at this crank angle.
+    #[error("singular at q = {q_rad} rad: {reason}")]
+    Singular {
+        /// Crank angle, rad.
+        q_rad: f64,
+        /// Which singularity.
+        reason: Singularity,
+    },
+    /// An input (or a computed output) is NaN or infinite.
+    #[error("{what} is not finite ({value})")]
+    NonFinite {
+        /// Name of the quantity, with its unit (e.g. `qd_rad_s`).
+        what: &'static str,
+        /// The value found.
+        value: f64,
+    },
+    /// An argument is out of its domain (e.g. `dt_s <= 0`).
+    #[error("{what} = {value} is invalid: expected {expected}")]
+    InvalidArgument {
+        /// Name of the argument, with its unit.
+        what: &'static str,
+        /// The value given.
+        value: f64,
+        /// What was expected.
+        expected: &'static str,
+    },
+}
+
+#[inline]
+fn finite(what: &'static str, value: f64) -> Result<f64, ModelError> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(ModelError::NonFinite { what, value })
+    }
+}
+
+// Small fixed-size vector helpers on [f64; 3] (cheaper to read than nalgebra here and
+// trivially inlined).
+#[inline]
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+#[inline]
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline]
+fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
+    [a[0] * k, a[1] * k, a[2] * k]
+}
+#[inline]
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+/// Index of each body in the per-body arrays.
+pub mod body {
+    /// Link 1, the crank R1R2.
+    pub const CRANK: usize = 0;
+    /// Link 2, the coupler R2R3 (carries the hinge R5).
+    pub const COUPLER: usize = 1;
+    /// Link 3, the rocker R4R3.
+    pub const ROCKER: usize = 2;
+    /// Link 4, the screen platform.
+    pub const PLATFORM: usize = 3;
+    /// Link 5, the strut S6S7.
+    pub const STRUT: usize = 4;
+}
+
+/// Velocity coefficients of one body at a crank angle (paper Eqs. 13-14 with `qd = 1`,
+/// `qdd = 0`). Multiply by `qd` (and `qd^2`) to get velocities (and the velocity-product
+/// accelerations).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BodyCoeffs {
+    /// COM position r_i, world, m.
+    pub com_m: [f64; 3],
+    /// dr_i/dq, m/rad (the rows of the paper's B).
+    pub dr_m_per_rad: [f64; 3],
+    /// d2r_i/dq2, m/rad^2: the COM acceleration is `dr qdd + d2r qd^2`.
+    pub d2r_m_per_rad2: [f64; 3],
+    /// Angular velocity coefficient c_i = vee(R' R^T) (rows of the paper's C), rad/rad:
+    /// omega_i = c_i qd. For the slender rods it is `e x e'` (the axis spin is idle).
+    pub c: [f64; 3],
+    /// dc_i/dq, rad/rad^2: the angular acceleration is `c qdd + c' qd^2`.
+    pub dc_dq: [f64; 3],
+}
+
+/// Coefficients of the 1-DOF dynamic response equation (paper Eq. 6) at a crank angle:
+///
+/// `H(q) qdd + P(q) qd^2 + G(q) = tau - tau_friction(qd)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Terms {
+    /// Crank angle the terms are evaluated at, rad.
+    pub q_rad: f64,
+    /// Generalized inertia H (Eq. 7), kg*m^2.
+    pub h_kg_m2: f64,
+    /// Velocity-product coefficient (Eq. 8 with the gyroscopic term): `P qd^2` is a
+    /// generalized force in N*m. Equals `dH/dq / 2` (Lagrange), kg*m^2 (per rad).
+    pub p_kg_m2: f64,
+    /// Part of `p_kg_m2` contributed by the gyroscopic torques `omega x (J omega)`
+    /// projected on the virtual rotations: `sum_i c_i . (c_i x J_i c_i)`. For a 1-DOF
+    /// mechanism this is identically zero (a triple product with a repeated vector); it
+    /// is computed, not assumed, and reported so a test can show it.
+    pub p_gyro_kg_m2: f64,
+    /// Gravity generalized force G = dV/dq (Eq. 12 with gravity as the external force),
+    /// N*m.
+    pub g_nm: f64,
+    /// Per-body coefficients, indexed by [`body`].
+    pub bodies: [BodyCoeffs; 5],
+    /// The material load's point coefficients (zero when there is no load).
+    pub load: BodyCoeffs,
+}
+
+/// Positions and orientations at a crank angle, world frame, m and rad.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// Crank angle, rad.
+    pub q_rad: f64,
+    /// R1, the crank pivot (origin).
+    pub r1_m: Vector3<f64>,
+    /// R2, crank-coupler joint.
+    pub r2_m: Vector3<f64>,
+    /// R3, coupler-rocker joint.
+    pub r3_m: Vector3<f64>,
+    /// R4, rocker pivot.
+    pub r4_m: Vector3<f64>,
+    /// M, midpoint of R2R3 on the hinge R5.
+    pub m_m: Vector3<f64>,
+    /// S6, platform end of the strut.
+    pub s6_m: Vector3<f64>,
+    /// S7, fixed ball joint.
+    pub s7_m: Vector3<f64>,
+    /// Platform COM.
+    pub platform_com_m: Vector3<f64>,
+    /// Material load position (equals the platform COM when there is no load).
+    pub load_m: Vector3<f64>,
+    /// Platform orientation: columns are the body axes `u` (along R2 -> R3), `e2` (in the
+    /// plate, from the hinge toward S6) and `e3 = u x e2`, in world coordinates.
+    pub platform_rotation: Matrix3<f64>,
+    /// Coupler angle about +x from +y (direction of R2 -> R3); also the platform's
+    /// rotation alpha about x, rad.
+    pub coupler_angle_rad: f64,
+    /// Rocker angle about +x from +y (direction of R4 -> R3), rad.
+    pub rocker_angle_rad: f64,
+    /// Platform rotation about the hinge R5, rad (spec branch: about -28..-20 deg).
+    pub beta_rad: f64,
+}
+
+/// The platform's motion at an instant (paper Figs. 4-8), world frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct PlatformState {
+    /// COM position, m.
+    pub com_m: [f64; 3],
+    /// COM velocity, m/s.
+    pub vel_m_s: [f64; 3],
+    /// COM acceleration, m/s^2 (kinematic, gravity not included).
+    pub acc_m_s2: [f64; 3],
+    /// Angular velocity, rad/s.
+    pub omega_rad_s: [f64; 3],
+    /// Angular acceleration, rad/s^2.
+    pub omega_dot_rad_s2: [f64; 3],
+    /// COM height z, m.
+    pub z_m: f64,
+    /// dz/dt, m/s.
+    pub z_m_s: f64,
+    /// d2z/dt2, m/s^2.
+    pub z_m_s2: f64,
+    /// Rotation alpha about x (the coupler angle: direction of the hinge line from +y),
+    /// rad.
+    pub alpha_rad: f64,
+    /// d alpha/dt, rad/s.
+    pub alpha_rad_s: f64,
+    /// d2 alpha/dt2, rad/s^2.
+    pub alpha_rad_s2: f64,
+    /// Rotation beta about the hinge R5, rad.
+    pub beta_rad: f64,
+    /// d beta/dt, rad/s.
+    pub beta_rad_s: f64,
+    /// d2 beta/dt2, rad/s^2.
+    pub beta_rad_s2: f64,
+    /// |COM acceleration| in g (divided by [`G_UNIT_M_S2`]).
+    pub acc_g: f64,
+}
+
+/// Kinetic and potential energy of the whole mechanism (with the load), J.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Energy {
+    /// Kinetic energy `H qd^2 / 2`, J.
+    pub kinetic_j: f64,
+    /// Gravitational potential energy, zero at z = 0 (the plane of R1), J.
+    pub potential_j: f64,
+}
+
+impl Energy {
+    /// kinetic + potential, J.
+    pub fn total_j(&self) -> f64 {
+        self.kinetic_j + self.potential_j
+    }
+}
+
+/// Everything the closed-form kinematics produces at one crank angle, as jets.
+#[derive(Debug, Clone, Copy)]
+struct Kin {
+    r2: Jet3,
+    r3: Jet3,
+    m: Jet3,
+    s6: Jet3,
+    /// Platform axes u, e2, e3.
+    axes: [Jet3; 3],
+    beta: Jet,
+    /// COMs of links 1..5.
+    com: [Jet3; 5],
+    /// Unit axes of the rods: crank, coupler, rocker, -, strut (index 3 unused).
+    rod_axis: [Jet3; 5],
+    load: Jet3,
+}
+
+/// The validated mechanism model. Cheap to clone, `Send + Sync`, no interior state:
+/// every method is a pure function.
+#[derive(Debug, Clone)]
+pub struct Model {
+    params: Params,
+    /// Inertia per unit mass about normal axes for the rods: L^2/12, m^2.
+    rod_j_per_kg: [f64; 5],
+    /// Platform body inertia per unit mass along (u, e2, e3), m^2.
+    plate_j_per_kg: [f64; 3],
+    load_mass_kg: f64,
+    load_offset_m: [f64; 3],
+    s7: [f64; 3],
+}
+
+impl Model {
+    /// Validate the parameters and check that the mechanism assembles, on the spec's
+    /// branches, without singularity, at [`ASSEMBLY_CHECK_SAMPLES`] crank angles over a
+    /// full turn, with H > 0 and beta continuous on the smaller-|beta| branch. The error
+    /// names the field, or the crank angle and the reason.
+    pub fn new(params: Params) -> Result<Model, ModelError> {
+        params.validate()?;
+        let g = params.geometry;
+        let (load_mass_kg, load_offset_m) = match params.load {
+            Some(l) => (l.mass_kg, l.offset_m),
+            None => (0.0, [0.0; 3]),
+        };
+        let model = Model {
+            params,
+            rod_j_per_kg: [
+                g.l1_m * g.l1_m / 12.0,
+                g.l2_m * g.l2_m / 12.0,
+                g.l3_m * g.l3_m / 12.0,
+                0.0,
+                g.l5_m * g.l5_m / 12.0,
+            ],
+            plate_j_per_kg: [
+                g.l4_m * g.l4_m / 12.0,
+                g.l2_m * g.l2_m / 12.0,
+                (g.l2_m * g.l2_m + g.l4_m * g.l4_m) / 12.0,
+            ],
+            load_mass_kg,
+            load_offset_m,
+            s7: [g.l8_m, g.l7_m / 2.0, g.h_m],
+        };
+        let n = ASSEMBLY_CHECK_SAMPLES;
+        let dq = core::f64::consts::TAU / n as f64;
+        let mut prev: Option<(f64, Jet)> = None;
+        for i in 0..=n {
+            // Sample n + 1 closes the turn so the last interval is checked too.
+            let q = i as f64 * dq;
+            let k = model.kin(q)?;
+            let t = model.terms_from_kin(q, &k);
+            if !(t.h_kg_m2 > 0.0) {
+                return Err(ModelError::Singular {
+                    q_rad: q,
+                    reason: Singularity::MassMatrixNotPositive,
+                });
+            }
+            if let Some((_, b0)) = prev {
+                let predicted = b0.v + b0.d1 * dq;
+                if (k.beta.v - predicted).abs() > BRANCH_JUMP_RAD {
+                    return Err(ModelError::Singular {
+                        q_rad: q,
+                        reason: Singularity::BetaBranchJump,
+                    });
+                }
+            }
+            prev = Some((q, k.beta));
+        }
+        Ok(model)
+    }
+
+    /// The parameters this model was built from.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// Closed-form kinematics on jets (see the crate docs for frames and branches).
+    #[inline]
+    fn kin(&self, q_rad: f64) -> Result<Kin, ModelError> {
+        let g = &self.params.geometry;
+        let q = Jet::var(q_rad);
+        let (s, c) = q.sin_cos();
+        let zero = Jet::cst(0.0);
+        let r2 = Jet3([zero, c.scale(g.l1_m), s.scale(g.l1_m)]);
+
+        // Four-bar: R3 = R2 + k d + m perp(d), d = R4 - R2, perp = +90 deg about +x,
+        // k = a/D, m = h/D with a the foot of R3 along d and h its height above it.
+        let dy = Jet::cst(g.l7_m) - r2.0[1];
+        let dz = -r2.0[2];
+        let d2 = dy * dy + dz * dz;
+        let l2sq = g.l2_m * g.l2_m;
+        let l3sq = g.l3_m * g.l3_m;
+        let k = (Jet::cst(l2sq - l3sq) + d2) / d2.scale(2.0);
+        let msq = Jet::cst(l2sq) / d2 - k * k; // (h/D)^2
+        if !(msq.v > 0.0) {
+            return Err(if msq.v.is_nan() {
+                ModelError::NonFinite {
+                    what: "four-bar discriminant",
+                    value: msq.v,
+                }
+            } else {
+                ModelError::CannotAssemble {
+                    q_rad,
+                    reason: AssemblyFailure::FourBarLoopOpen,
+                }
+            });
+        }
+        // h^2 / l2^2 = msq * D^2 / l2^2: a dimensionless toggle margin.
+        if msq.v * d2.v / l2sq < SINGULAR_MARGIN {
+            return Err(ModelError::Singular {
+                q_rad,
+                reason: Singularity::FourBarToggle,
+            });
+        }
+        let m = msq.sqrt();
+        let r3 = Jet3([zero, r2.0[1] + k * dy - m * dz, r2.0[2] + k * dz + m * dy]);
+
+        // Hinge line: u along R2 -> R3, n = x cross u; M its midpoint.
+        let inv_l2 = 1.0 / g.l2_m;
+        let u = (r3 - r2).scale(inv_l2);
+        let n = Jet3([zero, -u.0[2], u.0[1]]);
+        let mid = (r2 + r3).scale(0.5);
+
+        // Strut: |M + l4 e2(beta) - S7| = l5 gives A cos(beta) + B sin(beta) = C with
+        // w = M - S7, A = w.x, B = w.n, C = (l5^2 - |w|^2 - l4^2) / (2 l4).
+        let w = mid - Jet3::cst(self.s7);
+        let a = w.0[0];
+        let b = w.dot(&n);
+        let cc = (Jet::cst(g.l5_m * g.l5_m - g.l4_m * g.l4_m) - w.dot(&w)).scale(0.5 / g.l4_m);
+        let rho2 = a * a + b * b;
+        let rho = rho2.sqrt();
+        let cos_gamma = cc / rho;
+        let disc = 1.0 - cos_gamma.v * cos_gamma.v;
+        if !(disc > 0.0) {
+            return Err(if disc.is_nan() {
+                ModelError::NonFinite {
+                    what: "strut discriminant",
+                    value: disc,
+                }
+            } else {
+                ModelError::CannotAssemble {
+                    q_rad,
+                    reason: AssemblyFailure::StrutCannotReach,
+                }
+            });
+        }
+        if disc < SINGULAR_MARGIN {
+            return Err(ModelError::Singular {
+                q_rad,
+                reason: Singularity::StrutTangent,
+            });
+        }
+        let phi = b.atan2(a);
+        let gamma = cos_gamma.acos();
+        // The two roots phi +- gamma, each wrapped to (-pi, pi]; the spec's branch is the
+        // one with the smaller |beta|. Wrapping shifts only the value.
+        let wrap = |mut x: Jet| {
+            let tau = core::f64::consts::TAU;
+            x.v -= tau * (x.v / tau).round();
+            x
+        };
+        let b_plus = wrap(phi + gamma);
+        let b_minus = wrap(phi - gamma);
+        let beta = if b_plus.v.abs() <= b_minus.v.abs() {
+            b_plus
+        } else {
+            b_minus
+        };
+        let (sb, cb) = beta.sin_cos();
+        let e2 = Jet3([cb, -(sb * u.0[2]), sb * u.0[1]]);
+        let e3 = u.cross(&e2);
+        let s6 = mid + e2.scale(g.l4_m);
+
+        let plate_com = mid + e2.scale(0.5 * g.l4_m);
+        let r4 = Jet3::cst([0.0, g.l7_m, 0.0]);
+        let s7 = Jet3::cst(self.s7);
+        let com = [
+            r2.scale(0.5),
+            mid,
+            (r3 + r4).scale(0.5),
+            plate_com,
+            (s6 + s7).scale(0.5),
+        ];
+        let e1 = r2.scale(1.0 / g.l1_m);
+        let e3rod = (r3 - r4).scale(1.0 / g.l3_m);
+        let e5 = (s7 - s6).scale(1.0 / g.l5_m);
+        let o = self.load_offset_m;
+        let load = plate_com + u.scale(o[0]) + e2.scale(o[1]) + e3.scale(o[2]);
+        Ok(Kin {
+            r2,
+            r3,
+            m: mid,
+            s6,
+            axes: [u, e2, e3],
+            beta,
+            com,
+            rod_axis: [e1, u, e3rod, Jet3::default(), e5],
+            load,
+        })
+    }
+
+    /// H, P, G and the per-body coefficients from the jets (paper Eqs. 7-12).
+    #[inline]
+    fn terms_from_kin(&self, q_rad: f64, k: &Kin) -> Terms {
+        let p = &self.params;
+        let mut bodies = [BodyCoeffs::default(); 5];
+        let mut h = 0.0;
+        let mut pp = 0.0;
+        let mut gyro = 0.0;
+        let mut gz = 0.0;
+        for i in 0..5 {
+            let com = &k.com[i];
+            let v = com.d1();
+            let a = com.d2();
+            let (c, cd, jc, jcd) = if i == body::PLATFORM {
+                // c = vee(R' R^T) = 1/2 sum_k e_k x e_k'; c' = 1/2 sum_k e_k x e_k''
+                // (the e_k' x e_k' terms vanish). J_world = sum_k J_k e_k e_k^T.
+                let mut c = [0.0; 3];
+                let mut cd = [0.0; 3];
+                for ax in &k.axes {
+                    c = add(c, cross(ax.v(), ax.d1()));
+                    cd = add(cd, cross(ax.v(), ax.d2()));
+                }
+                c = scale(c, 0.5);
+                cd = scale(cd, 0.5);
+                let mut jc = [0.0; 3];
+                let mut jcd = [0.0; 3];
+                for (ax, &jk) in k.axes.iter().zip(&self.plate_j_per_kg) {
+                    let e = ax.v();
+                    jc = add(jc, scale(e, jk * dot(e, c)));
+                    jcd = add(jcd, scale(e, jk * dot(e, cd)));
+                }
+                (c, cd, jc, jcd)
+            } else {
+                // Slender rod with unit axis e: omega = e x e' (no spin, which carries no
+                // inertia); omega' = e x e''. J_world = (L^2/12)(I - e e^T) acts on
+                // vectors normal to e, which c and its derivative's useful part are.
+                let e = &k.rod_axis[i];
+                let c = cross(e.v(), e.d1());
+                let cd = cross(e.v(), e.d2());
+                let j = self.rod_j_per_kg[i];
+                let ev = e.v();
+                let jc = scale(add(c, scale(ev, -dot(ev, c))), j);
+                let jcd = scale(add(cd, scale(ev, -dot(ev, cd))), j);
+                (c, cd, jc, jcd)
+            };
+            let m = p.masses_kg[i];
+            h += m * (dot(v, v) + dot(c, jc));
+            // Virtual-work projection of the inertia forces at qdd = 0 (Eq. 11): the COM
+            // velocity-product acceleration, J eps(qd) and the gyroscopic omega x J omega.
+            let g_i = dot(c, cross(c, jc));
+            pp += m * (dot(v, a) + dot(c, jcd) + g_i);
+            gyro += m * g_i;
+            gz += m * v[2];
+            bodies[i] = BodyCoeffs {
+                com_m: com.v(),
+                dr_m_per_rad: v,
+                d2r_m_per_rad2: a,
+                c,
+                dc_dq: cd,
+            };
+        }
+        let lv = k.load.d1();
+        let la = k.load.d2();
+        let ml = self.load_mass_kg;
+        h += ml * dot(lv, lv);
+        pp += ml * dot(lv, la);
+        gz += ml * lv[2];
+        Terms {
+            q_rad,
+            h_kg_m2: h,
+            p_kg_m2: pp,
+            p_gyro_kg_m2: gyro,
+            g_nm: p.gravity_m_s2 * gz,
+            bodies,
+            load: BodyCoeffs {
+                com_m: k.load.v(),
+                dr_m_per_rad: lv,
+                d2r_m_per_rad2: la,
+                c: [0.0; 3],
+                dc_dq: [0.0; 3],
+            },
+        }
+    }
+
+    #[inline]
+    fn checked_terms(&self, q_rad: f64) -> Result<(Kin, Terms), ModelError> {
+        finite("q_rad", q_rad)?;
+        let k = self.kin(q_rad)?;
+        let t = self.terms_from_kin(q_rad, &k);
+        finite("h_kg_m2", t.h_kg_m2)?;
+        finite("p_kg_m2", t.p_kg_m2)?;
+        finite("g_nm", t.g_nm)?;
+        if !(t.h_kg_m2 > 0.0) {
+            return Err(ModelError::Singular {
+                q_rad,
+                reason: Singularity::MassMatrixNotPositive,
+            });
+        }
+        Ok((k, t))
+    }
+
+    /// Positions and orientations at crank angle `q_rad`.
+    pub fn pose(&self, q_rad: f64) -> Result<Pose, ModelError> {
+        finite("q_rad", q_rad)?;
+        let k = self.kin(q_rad)?;
+        let v3 = |j: &Jet3| Vector3::from(j.v());
+        let [u, e2, e3] = k.axes.map(|a| Vector3::from(a.v()));
+        let r4 = [0.0, self.params.geometry.l7_m, 0.0];
+        let r3 = k.r3.v();
+        Ok(Pose {
+            q_rad,
+            r1_m: Vector3::zeros(),
+            r2_m: v3(&k.r2),
+            r3_m: v3(&k.r3),
+            r4_m: Vector3::from(r4),
+            m_m: v3(&k.m),
+            s6_m: v3(&k.s6),
+            s7_m: Vector3::from(self.s7),
+            platform_com_m: v3(&k.com[body::PLATFORM]),
+            load_m: v3(&k.load),
+            platform_rotation: Matrix3::from_columns(&[u, e2, e3]),
+            coupler_angle_rad: u[2].atan2(u[1]),
+            rocker_angle_rad: (r3[2] - r4[2]).atan2(r3[1] - r4[1]),
+            beta_rad: k.beta.v,
+        })
+    }
+
+    /// The coefficients of the dynamic response equation at `q_rad`.
+    pub fn terms(&self, q_rad: f64) -> Result<Terms, ModelError> {
+        self.checked_terms(q_rad).map(|(_, t)| t)
+    }
+
+    /// Friction torque at R1 opposing the motion, N*m, and the crank acceleration, from
+    /// the terms. See [`Model::forward`] for the zero-speed rule.
+    #[inline]
+    fn qdd_from_terms(&self, t: &Terms, qd_rad_s: f64, tau_nm: f64) -> f64 {
+        let f = &self.params.friction;
+        let drive = tau_nm - t.p_kg_m2 * qd_rad_s * qd_rad_s - t.g_nm;
+        let friction = if qd_rad_s > 0.0 {
+            f.viscous_nm_s_per_rad * qd_rad_s + f.coulomb_nm
+        } else if qd_rad_s < 0.0 {
+            f.viscous_nm_s_per_rad * qd_rad_s - f.coulomb_nm
+        } else if drive.abs() <= f.coulomb_nm {
+            // Stuck: static friction balances whatever the drive and gravity apply.
+            drive
+        } else {
+            f.coulomb_nm.copysign(drive)
+        };
+        (drive - friction) / t.h_kg_m2
+    }
+
+    /// Forward dynamics: the crank acceleration qdd (rad/s^2) under the drive torque
+    /// `tau_nm` at R1 (counterclockwise about +x positive), solving Eq. 6 for qdd.
+    ///
+    /// Friction at R1 is `viscous * qd + coulomb * sign(qd)` while moving. At exactly
+    /// `qd == 0` the Coulomb part is static: if the net torque `tau - G(q)` does not exceed
+    /// the Coulomb level in magnitude, the crank sticks (qdd = 0, and it stays stuck as
+    /// long as that holds); otherwise it breaks away with the friction at the Coulomb
+    /// level opposing the net torque. (An integrator stepping across `qd = 0` sees the
+    /// kinetic friction change sign; [`crate::integrate`] documents how it treats that.)
+    pub fn forward(&self, q_rad: f64, qd_rad_s: f64, tau_nm: f64) -> Result<f64, ModelError> {
+        finite("qd_rad_s", qd_rad_s)?;
+        finite("tau_nm", tau_nm)?;
+        let (_, t) = self.checked_terms(q_rad)?;
+        finite("qdd_rad_s2", self.qdd_from_terms(&t, qd_rad_s, tau_nm))
+    }
+
+    /// Inverse dynamics: the drive torque (N*m) that produces `qdd_rad_s2` at
+    /// `(q_rad, qd_rad_s)`, including friction. At `qd == 0` the Coulomb level is added
+    /// in the direction of the demanded acceleration (the torque needed to break away);
+    /// for `qd == 0, qdd == 0` no friction is added (holding needs only `G`).
+    pub fn inverse(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, ModelError> {
+        finite("qd_rad_s", qd_rad_s)?;
+        finite("qdd_rad_s2", qdd_rad_s2)?;
+        let (_, t) = self.checked_terms(q_rad)?;
+        let f = &self.params.friction;
+        let friction = if qd_rad_s != 0.0 {
+            f.viscous_nm_s_per_rad * qd_rad_s + f.coulomb_nm.copysign(qd_rad_s)
+        } else if qdd_rad_s2 != 0.0 {
+            f.coulomb_nm.copysign(qdd_rad_s2)
+        } else {
+            0.0
+        };
+        let tau = t.h_kg_m2 * qdd_rad_s2 + t.p_kg_m2 * qd_rad_s * qd_rad_s + t.g_nm + friction;
+        finite("tau_nm", tau)
+    }
+
+    #[inline]
+    fn platform_from(
+        &self,
+        k: &Kin,
+        t: &Terms,
+        qd: f64,
+        qdd: f64,
+    ) -> Result<PlatformState, ModelError> {
+        let b = &t.bodies[body::PLATFORM];
+        let qd2 = qd * qd;
+        let vel = scale(b.dr_m_per_rad, qd);
+        let acc = add(scale(b.dr_m_per_rad, qdd), scale(b.d2r_m_per_rad2, qd2));
+        let omega = scale(b.c, qd);
+        let omega_dot = add(scale(b.c, qdd), scale(b.dc_dq, qd2));
+        let u = &k.axes[0];
+        let alpha = u.0[2].atan2(u.0[1]);
+        let beta = k.beta;
+        let s = PlatformState {
+            com_m: b.com_m,
+            vel_m_s: vel,
+            acc_m_s2: acc,
+            omega_rad_s: omega,
+            omega_dot_rad_s2: omega_dot,
+            z_m: b.com_m[2],
+            z_m_s: vel[2],
+            z_m_s2: acc[2],
+            alpha_rad: alpha.v,
+            alpha_rad_s: alpha.d1 * qd,
+            alpha_rad_s2: alpha.d1 * qdd + alpha.d2 * qd2,
+            beta_rad: beta.v,
+            beta_rad_s: beta.d1 * qd,
+            beta_rad_s2: beta.d1 * qdd + beta.d2 * qd2,
+            acc_g: norm(acc) / G_UNIT_M_S2,
+        };
+        let all_finite = s
+            .vel_m_s
+            .iter()
+            .chain(&s.acc_m_s2)
+            .chain(&s.omega_rad_s)
+            .chain(&s.omega_dot_rad_s2)
+            .all(|x| x.is_finite())
+            && s.alpha_rad_s2.is_finite()
+            && s.beta_rad_s2.is_finite()
+            && s.acc_g.is_finite();
+        if !all_finite {
+            return Err(ModelError::NonFinite {
+                what: "platform state",
+                value: s.acc_g,
+            });
+        }
+        Ok(s)
+    }
+
+    /// The platform's motion at `(q, qd, qdd)`: COM position, velocity, acceleration,
+    /// angular velocity and acceleration, z, alpha, beta and their rates.
+    pub fn platform(
+        &self,
+        q_rad: f64,
+        qd_rad_s: f64,
+        qdd_rad_s2: f64,
+    ) -> Result<PlatformState, ModelError> {
+        finite("qd_rad_s", qd_rad_s)?;
+        finite("qdd_rad_s2", qdd_rad_s2)?;
+        let (k, t) = self.checked_terms(q_rad)?;
+        self.platform_from(&k, &t, qd_rad_s, qdd_rad_s2)
+    }
+
+    /// Forward dynamics and the platform's acceleration-level state in one pass (the
+    /// controller's per-tick call; no allocation).
+    #[inline]
+    pub fn forward_full(
+        &self,
+        q_rad: f64,
+        qd_rad_s: f64,
+        tau_nm: f64,
+    ) -> Result<(f64, PlatformState), ModelError> {
+        finite("qd_rad_s", qd_rad_s)?;
+        finite("tau_nm", tau_nm)?;
+        let (k, t) = self.checked_terms(q_rad)?;
+        let qdd = finite("qdd_rad_s2", self.qdd_from_terms(&t, qd_rad_s, tau_nm))?;
+        let s = self.platform_from(&k, &t, qd_rad_s, qdd)?;
+        Ok((qdd, s))
+    }
+
+    /// Kinetic and potential energy at `(q, qd)`.
+    pub fn energy(&self, q_rad: f64, qd_rad_s: f64) -> Result<Energy, ModelError> {
+        finite("qd_rad_s", qd_rad_s)?;
+        let (_, t) = self.checked_terms(q_rad)?;
+        let p = &self.params;
+        let mut z_mass = self.load_mass_kg * t.load.com_m[2];
+        for (b, &m) in t.bodies.iter().zip(&p.masses_kg) {
+            z_mass += m * b.com_m[2];
+        }
+        Ok(Energy {
+            kinetic_j: 0.5 * t.h_kg_m2 * qd_rad_s * qd_rad_s,
+            potential_j: p.gravity_m_s2 * z_mass,
+        })
+    }
+
+    /// Kinetic energy per unit mass and per `qd^2/2` of each body and of the load at
+    /// `q_rad`: `k_i = |dr_i/dq|^2 + c_i . (J_i/m_i) c_i`, m^2. The kinetic energy is
+    /// `qd^2/2 * (sum_i m_i k_i + m_load k_load)`; used by [`crate::efficiency`].
+    pub fn unit_kinetic(&self, q_rad: f64) -> Result<([f64; 5], f64), ModelError> {
+        let (k, t) = self.checked_terms(q_rad)?;
+        let mut out = [0.0; 5];
+        for (i, o) in out.iter_mut().enumerate() {
+            let b = &t.bodies[i];
+            let jc = if i == body::PLATFORM {
+                let mut jc = [0.0; 3];
+                for (ax, &jk) in k.axes.iter().zip(&self.plate_j_per_kg) {
+                    let e = ax.v();
+                    jc = add(jc, scale(e, jk * dot(e, b.c)));
+                }
+                jc
+            } else {
+                let e = k.rod_axis[i].v();
+                scale(add(b.c, scale(e, -dot(e, b.c))), self.rod_j_per_kg[i])
+            };
+            *o = dot(b.dr_m_per_rad, b.dr_m_per_rad) + dot(b.c, jc);
+        }
+        let lv = t.load.dr_m_per_rad;
+        Ok((out, dot(lv, lv)))
+    }
+}
