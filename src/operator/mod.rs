@@ -8,10 +8,21 @@
 //!   validated (against the daemon's limits and the mechanism model) into the
 //!   loop's fixed-size [`crate::control::profile::TorqueProfile`].
 //! - [`persist`]: the active profile saved atomically under the state
-//!   directory and restored, whole or not at all, after a restart.
+//!   directory and restored, whole or not at all, after a restart; the change log.
+//! - [`auth`]: who is on the other end of the socket (SO_PEERCRED) and what
+//!   they may do.
+//! - [`server`]: the control socket (one JSON object per line each way),
+//!   robust against bad clients, talking to the loop over bounded channels.
+//! - [`client`]: the CLI's side of the socket.
+//! - [`cli`]: `vscreen status|start|stop|fault-reset|profile ...`.
 //!
 //! Data flows one way into the loop: a client's request is parsed, authorized
 //! and validated here, then handed to the loop over a bounded channel with a
 //! timeout; the loop never waits on anything in this module.
+pub mod auth;
 pub mod cli;
+pub mod client;
+pub mod model_adapter;
+pub mod persist;
 pub mod profile_file;
+pub mod server;

@@ -1,0 +1,295 @@
+//! Who may do what on the control socket.
+//!
+//! The kernel tells a Unix-socket server who is on the other end
+//! (SO_PEERCRED: the peer's pid, uid and gid at connect time); nothing the
+//! client sends can change that. Reading status needs membership of the
+//! configured status group; changing anything (start, stop, fault reset,
+//! profile apply) needs a privileged uid (root) or membership of the operator
+//! group. An operator may also read. A policy without a status group lets
+//! every local user who can reach the socket read status.
+
+use std::ffi::{CStr, CString};
+use std::io;
+use std::os::fd::AsRawFd;
+use std::os::unix::net::UnixStream;
+
+/// The peer's credentials as the kernel reported them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PeerCred {
+    /// Process id.
+    pub pid: i32,
+    /// User id.
+    pub uid: u32,
+    /// Primary group id.
+    pub gid: u32,
+}
+
+/// What a request needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Access {
+    /// Read status or the active profile.
+    Read,
+    /// Change the daemon's state or profile.
+    Change,
+}
+
+/// Who may read and who may change.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AccessPolicy {
+    /// Users who may do anything (root: `[0]`).
+    pub privileged_uids: Vec<u32>,
+    /// Members may read status; `None`: anyone who can connect may.
+    pub status_gid: Option<u32>,
+    /// Members may change state and profile; `None`: only privileged uids.
+    pub operator_gid: Option<u32>,
+}
+
+impl Default for AccessPolicy {
+    fn default() -> Self {
+        AccessPolicy {
+            privileged_uids: vec![0],
+            status_gid: None,
+            operator_gid: None,
+        }
+    }
+}
+
+/// Why a request was refused.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum AuthError {
+    /// Not in the status group (nor an operator).
+    #[error("permission denied: uid {uid} may not read status (needs membership of group {gid})")]
+    NotReader {
+        /// The peer's uid.
+        uid: u32,
+        /// The required group.
+        gid: u32,
+    },
+    /// Not an operator.
+    #[error("permission denied: uid {uid} may not change the daemon (needs root or membership of the operator group{})", gid.map(|g| format!(" {g}")).unwrap_or_else(|| ", and none is configured".into()))]
+    NotOperator {
+        /// The peer's uid.
+        uid: u32,
+        /// The operator group, if configured.
+        gid: Option<u32>,
+    },
+}
+
+impl AccessPolicy {
+    /// Decides whether a peer with `cred` and supplementary `groups` may
+    /// perform a request needing `access`. Pure: the policy's core.
+    pub fn authorize(
+        &self,
+        cred: &PeerCred,
+        groups: &[u32],
+        access: Access,
+    ) -> Result<(), AuthError> {
+        let member = |g: Option<u32>| g.is_some_and(|g| cred.gid == g || groups.contains(&g));
+        let privileged = self.privileged_uids.contains(&cred.uid);
+        let operator = privileged || member(self.operator_gid);
+        match access {
+            Access::Change if operator => Ok(()),
+            Access::Change => Err(AuthError::NotOperator {
+                uid: cred.uid,
+                gid: self.operator_gid,
+            }),
+            Access::Read => match self.status_gid {
+                None => Ok(()),
+                Some(_) if operator || member(self.status_gid) => Ok(()),
+                Some(gid) => Err(AuthError::NotReader { uid: cred.uid, gid }),
+            },
+        }
+    }
+}
+
+/// The credentials of the process on the other end of `stream`.
+pub fn peer_cred(stream: &UnixStream) -> io::Result<PeerCred> {
+    let mut cred = libc::ucred {
+        pid: 0,
+        uid: 0,
+        gid: 0,
+    };
+    let mut len = std::mem::size_of::<libc::ucred>() as libc::socklen_t;
+    // SAFETY: `cred` and `len` are valid for writes of the sizes passed; the
+    // fd is open for the lifetime of `stream`.
+    let rc = unsafe {
+        libc::getsockopt(
+            stream.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_PEERCRED,
+            (&mut cred as *mut libc::ucred).cast(),
+            &mut len,
+        )
+    };
+    if rc != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(PeerCred {
+        pid: cred.pid,
+        uid: cred.uid,
+        gid: cred.gid,
+    })
+}
+
+/// The supplementary groups of user `uid` (from the user database, with
+/// `gid` as the primary group); empty if the user is unknown.
+pub fn groups_of(uid: u32, gid: u32) -> Vec<u32> {
+    let Some(name) = user_name(uid) else {
+        return Vec::new();
+    };
+    let Ok(cname) = CString::new(name) else {
+        return Vec::new();
+    };
+    let mut n: libc::c_int = 64;
+    loop {
+        let mut buf: Vec<libc::gid_t> = vec![0; n as usize];
+        let mut count = n;
+        // SAFETY: `buf` holds `count` entries; getgrouplist writes at most that
+        // many and updates `count`.
+        let rc = unsafe { libc::getgrouplist(cname.as_ptr(), gid, buf.as_mut_ptr(), &mut count) };
+        if rc >= 0 {
+            buf.truncate(count.max(0) as usize);
+            return buf;
+        }
+        if count <= n || n > 65536 {
+            return Vec::new();
+        }
+        n = count;
+    }
+}
+
+fn user_name(uid: u32) -> Option<String> {
+    let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
+    let mut result: *mut libc::passwd = std::ptr::null_mut();
+    let mut buf = vec![0 as libc::c_char; 16384];
+    // SAFETY: all pointers are valid for the sizes passed; on success `result`
+    // points at `pwd`, whose strings live in `buf`.
+    let rc = unsafe { libc::getpwuid_r(uid, &mut pwd, buf.as_mut_ptr(), buf.len(), &mut result) };
+    if rc != 0 || result.is_null() {
+        return None;
+    }
+    // SAFETY: pw_name is a NUL-terminated string in `buf`.
+    Some(
+        unsafe { CStr::from_ptr(pwd.pw_name) }
+            .to_string_lossy()
+            .into_owned(),
+    )
+}
+
+/// The gid of the group named `name`, if it exists.
+pub fn group_id(name: &str) -> Option<u32> {
+    let cname = CString::new(name).ok()?;
+    let mut grp: libc::group = unsafe { std::mem::zeroed() };
+    let mut result: *mut libc::group = std::ptr::null_mut();
+    let mut buf = vec![0 as libc::c_char; 65536];
+    // SAFETY: as for getpwuid_r above.
+    let rc = unsafe {
+        libc::getgrnam_r(
+            cname.as_ptr(),
+            &mut grp,
+            buf.as_mut_ptr(),
+            buf.len(),
+            &mut result,
+        )
+    };
+    if rc != 0 || result.is_null() {
+        return None;
+    }
+    Some(grp.gr_gid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const POLICY: AccessPolicy = AccessPolicy {
+        privileged_uids: Vec::new(),
+        status_gid: Some(100),
+        operator_gid: Some(200),
+    };
+
+    fn cred(uid: u32, gid: u32) -> PeerCred {
+        PeerCred { pid: 1, uid, gid }
+    }
+
+    #[test]
+    fn root_may_do_anything() {
+        let p = AccessPolicy {
+            privileged_uids: vec![0],
+            ..POLICY
+        };
+        assert_eq!(p.authorize(&cred(0, 0), &[], Access::Change), Ok(()));
+        assert_eq!(p.authorize(&cred(0, 0), &[], Access::Read), Ok(()));
+    }
+
+    #[test]
+    fn status_group_reads_but_does_not_change() {
+        assert_eq!(
+            POLICY.authorize(&cred(1000, 1000), &[100], Access::Read),
+            Ok(())
+        );
+        assert_eq!(
+            POLICY.authorize(&cred(1000, 100), &[], Access::Read),
+            Ok(())
+        );
+        assert!(matches!(
+            POLICY.authorize(&cred(1000, 1000), &[100], Access::Change),
+            Err(AuthError::NotOperator {
+                uid: 1000,
+                gid: Some(200)
+            })
+        ));
+    }
+
+    #[test]
+    fn operators_change_and_read() {
+        assert_eq!(
+            POLICY.authorize(&cred(1001, 1001), &[200], Access::Change),
+            Ok(())
+        );
+        assert_eq!(
+            POLICY.authorize(&cred(1001, 1001), &[200], Access::Read),
+            Ok(())
+        );
+    }
+
+    #[test]
+    fn strangers_are_refused() {
+        assert!(matches!(
+            POLICY.authorize(&cred(1002, 1002), &[5, 6], Access::Read),
+            Err(AuthError::NotReader {
+                uid: 1002,
+                gid: 100
+            })
+        ));
+        let open = AccessPolicy {
+            status_gid: None,
+            ..POLICY
+        };
+        assert_eq!(open.authorize(&cred(1002, 1002), &[], Access::Read), Ok(()));
+        let no_ops = AccessPolicy {
+            operator_gid: None,
+            ..POLICY
+        };
+        let e = no_ops
+            .authorize(&cred(1002, 1002), &[200], Access::Change)
+            .unwrap_err();
+        assert!(e.to_string().contains("none is configured"), "{e}");
+    }
+
+    #[test]
+    fn peer_cred_of_a_socketpair_is_ourselves() {
+        let (a, _b) = UnixStream::pair().unwrap();
+        let c = peer_cred(&a).unwrap();
+        assert_eq!(c.pid as u32, std::process::id());
+        assert_eq!(c.uid, unsafe { libc::geteuid() });
+    }
+
+    #[test]
+    fn root_group_resolves() {
+        assert_eq!(group_id("root"), Some(0));
+        assert_eq!(group_id("no-such-group-vscreen-test"), None);
+        assert!(groups_of(0, 0).contains(&0));
+    }
+}

@@ -1,0 +1,281 @@
+//! The active profile, kept across restarts and power cuts.
+//!
+//! After every acknowledged `profile apply` the profile's text is saved under
+//! the state directory (`/var/lib/vscreen/active-profile.toml` by default):
+//! written to a temporary file in the same directory, fsynced, renamed over
+//! the old file, and the directory fsynced, so that at any instant the path
+//! holds either the old profile or the new one, complete.
+//!
+//! Rename is atomic only on a file system that honours the order of these
+//! calls; to refuse anything torn regardless (an SD card that lied about a
+//! flush, a hand edit gone wrong), the file ends with a trailer line that
+//! records the profile's length and content hash:
+//!
+//! ```text
+//! <the profile's TOML, byte for byte as applied>
+//! # vscreen-active-profile v1 bytes=312 fnv1a64=5c3a0e7f1d2b9a44
+//! ```
+//!
+//! The trailer is a TOML comment, so the file still checks with
+//! `vscreen profile check`. A file whose trailer is missing, cut, or does not
+//! match its body is refused with a clear error and never half-applied.
+//!
+//! Each change is also appended to `changes.log` (one JSON object per line:
+//! time, peer uid, what changed, content hash) next to it, for audit.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+
+use super::profile_file::{
+    content_hash, parse_profile, CheckedProfile, InverseDynamics, ProfileErrors,
+};
+use crate::daemon::config::Limits;
+
+/// File name of the active profile under the state directory.
+pub const ACTIVE_PROFILE_FILE: &str = "active-profile.toml";
+/// File name of the change log under the state directory.
+pub const CHANGE_LOG_FILE: &str = "changes.log";
+/// Start of the trailer line; a profile containing it cannot be saved (it
+/// could fake a trailer).
+pub const TRAILER_MARKER: &str = "# vscreen-active-profile";
+/// Prefix of temporary files, ignored (and removed) on load.
+const TEMP_PREFIX: &str = ".active-profile.toml.tmp.";
+
+/// What can go wrong saving or loading the active profile.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PersistError {
+    /// A file system call failed.
+    #[error("{op} {}: {source}", path.display())]
+    Io {
+        /// What was being done.
+        op: &'static str,
+        /// On which path.
+        path: PathBuf,
+        /// The OS error.
+        source: io::Error,
+    },
+    /// The file is torn or not one this daemon wrote: refused whole.
+    #[error("{}: refusing a torn or foreign active-profile file: {reason}", path.display())]
+    Torn {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        reason: String,
+    },
+    /// The file is whole but no longer validates (e.g. the daemon's limits
+    /// were tightened since it was applied).
+    #[error("saved profile no longer valid:\n{0}")]
+    Invalid(ProfileErrors),
+    /// The profile text contains the trailer marker.
+    #[error("profile text contains the reserved line prefix \"{TRAILER_MARKER}\"")]
+    ReservedMarker,
+}
+
+fn io_err<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> PersistError + 'a {
+    move |source| PersistError::Io {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The file's full bytes for a profile text: body, newline, trailer.
+pub fn encode(profile_text: &str) -> Result<String, PersistError> {
+    if profile_text.contains(TRAILER_MARKER) {
+        return Err(PersistError::ReservedMarker);
+    }
+    let body = profile_text.as_bytes();
+    Ok(format!(
+        "{profile_text}\n{TRAILER_MARKER} v1 bytes={} fnv1a64={:016x}\n",
+        body.len(),
+        content_hash(body)
+    ))
+}
+
+/// The profile text inside a saved file's bytes, if the file is whole.
+pub fn decode(bytes: &[u8]) -> Result<&str, String> {
+    let text = std::str::from_utf8(bytes).map_err(|e| format!("not UTF-8 ({e})"))?;
+    let Some(without_nl) = text.strip_suffix('\n') else {
+        return Err("does not end with a complete trailer line".into());
+    };
+    let trailer_start = without_nl.rfind('\n').map_or(0, |i| i + 1);
+    let trailer = &without_nl[trailer_start..];
+    let Some(fields) = trailer.strip_prefix(TRAILER_MARKER) else {
+        return Err("last line is not the trailer (file cut short?)".into());
+    };
+    let mut parts = fields.split_ascii_whitespace();
+    let (Some("v1"), Some(b), Some(h), None) =
+        (parts.next(), parts.next(), parts.next(), parts.next())
+    else {
+        return Err(format!("malformed trailer \"{trailer}\""));
+    };
+    let bytes_n: usize = b
+        .strip_prefix("bytes=")
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| format!("malformed length in trailer \"{trailer}\""))?;
+    let hash = h
+        .strip_prefix("fnv1a64=")
+        .filter(|s| s.len() == 16)
+        .and_then(|s| u64::from_str_radix(s, 16).ok())
+        .ok_or_else(|| format!("malformed hash in trailer \"{trailer}\""))?;
+    // body, then exactly one newline, then the trailer
+    if bytes_n + 1 != trailer_start || text.as_bytes()[bytes_n] != b'\n' {
+        return Err(format!(
+            "trailer says {bytes_n} bytes but the body has {}",
+            trailer_start.saturating_sub(1)
+        ));
+    }
+    let body = &text[..bytes_n];
+    if content_hash(body.as_bytes()) != hash {
+        return Err("content hash does not match the trailer".into());
+    }
+    Ok(body)
+}
+
+/// Saves `profile_text` as the active profile under `state_dir`, atomically
+/// and durably. Returns the path written.
+pub fn save_active(state_dir: &Path, profile_text: &str) -> Result<PathBuf, PersistError> {
+    let data = encode(profile_text)?;
+    let path = state_dir.join(ACTIVE_PROFILE_FILE);
+    let tmp = state_dir.join(format!("{TEMP_PREFIX}{}", std::process::id()));
+    {
+        let mut f = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&tmp)
+            .map_err(io_err("create", &tmp))?;
+        f.write_all(data.as_bytes())
+            .map_err(io_err("write", &tmp))?;
+        f.sync_all().map_err(io_err("fsync", &tmp))?;
+    }
+    if let Err(e) = fs::rename(&tmp, &path) {
+        let _ = fs::remove_file(&tmp);
+        return Err(io_err("rename to active profile", &path)(e));
+    }
+    // the rename itself is durable only once the directory is
+    File::open(state_dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io_err("fsync directory", state_dir))?;
+    Ok(path)
+}
+
+/// A profile restored from the state directory.
+#[derive(Debug, Clone)]
+pub struct Restored {
+    /// The validated profile.
+    pub checked: CheckedProfile,
+    /// Its TOML text (for `profile show` and re-saving).
+    pub text: String,
+    /// Where it came from.
+    pub path: PathBuf,
+}
+
+/// Loads the last acknowledged profile from `state_dir`: `Ok(None)` if there
+/// is none; an error if the file is torn, foreign or no longer valid against
+/// `limits` (the caller then starts Idle without a profile and logs why).
+/// Leftover temporary files from an interrupted save are removed.
+pub fn load_active(
+    state_dir: &Path,
+    limits: &Limits,
+    model: &dyn InverseDynamics,
+) -> Result<Option<Restored>, PersistError> {
+    remove_leftover_temps(state_dir);
+    let path = state_dir.join(ACTIVE_PROFILE_FILE);
+    let bytes = match fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(io_err("read", &path)(e)),
+    };
+    let body = decode(&bytes).map_err(|reason| PersistError::Torn {
+        path: path.clone(),
+        reason,
+    })?;
+    let checked = parse_profile(&path.display().to_string(), body, limits, model)
+        .map_err(PersistError::Invalid)?;
+    Ok(Some(Restored {
+        checked,
+        text: body.to_string(),
+        path,
+    }))
+}
+
+fn remove_leftover_temps(state_dir: &Path) {
+    let Ok(entries) = fs::read_dir(state_dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        if e.file_name().to_string_lossy().starts_with(TEMP_PREFIX) {
+            let p = e.path();
+            match fs::remove_file(&p) {
+                Ok(()) => log::info!(
+                    "removed leftover temporary file {} of an interrupted save",
+                    p.display()
+                ),
+                Err(err) => log::warn!(
+                    "cannot remove leftover temporary file {}: {err}",
+                    p.display()
+                ),
+            }
+        }
+    }
+}
+
+/// Appends one JSON line to the change log under `state_dir`.
+pub fn append_change(state_dir: &Path, record: &serde_json::Value) -> Result<(), PersistError> {
+    let path = state_dir.join(CHANGE_LOG_FILE);
+    let mut f = OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(&path)
+        .map_err(io_err("open change log", &path))?;
+    let mut line = record.to_string();
+    line.push('\n');
+    f.write_all(line.as_bytes())
+        .map_err(io_err("append to change log", &path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn encode_decode_round_trip() {
+        for text in ["", "a", "name = \"x\"\n", "no newline at end"] {
+            let data = encode(text).unwrap();
+            assert_eq!(decode(data.as_bytes()).unwrap(), text);
+        }
+    }
+
+    #[test]
+    fn every_truncation_is_refused() {
+        let text = "name = \"x\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n";
+        let data = encode(text).unwrap();
+        for k in 0..data.len() {
+            assert!(
+                decode(&data.as_bytes()[..k]).is_err(),
+                "truncation at {k} accepted"
+            );
+        }
+    }
+
+    #[test]
+    fn a_flipped_byte_is_refused() {
+        let data = encode("name = \"x\"\n").unwrap();
+        for k in 0..data.len() {
+            let mut b = data.clone().into_bytes();
+            b[k] ^= 0x01;
+            assert!(decode(&b).is_err(), "flip at {k} accepted");
+        }
+    }
+
+    #[test]
+    fn reserved_marker_refused() {
+        assert!(matches!(
+            encode("# vscreen-active-profile v1 bytes=0 fnv1a64=0\n"),
+            Err(PersistError::ReservedMarker)
+        ));
+    }
+}

@@ -1,0 +1,799 @@
+//! The control socket server: the operators' way into the running daemon.
+//!
+//! A Unix stream socket in the runtime directory (`/run/vscreen/control.sock`
+//! by default). Each request is one JSON object on one line, and each gets
+//! exactly one JSON line back:
+//!
+//! | request | needs | reply |
+//! | --- | --- | --- |
+//! | `{"cmd":"status"}` | read | `{"ok":true,"status":{..},"active_profile":{..}}` |
+//! | `{"cmd":"profile-show"}` | read | `{"ok":true,"profile":{"name","hash","toml",..}}` (`null` if none) |
+//! | `{"cmd":"start"}`, `{"cmd":"stop"}`, `{"cmd":"fault-reset"}` | change | `{"ok":true,"message":".."}` |
+//! | `{"cmd":"profile-apply","toml":"..","file":"name.toml"}` | change | `{"ok":true,"message":"..","profile":{..},"persisted":true}` |
+//!
+//! Refusals are `{"ok":false,"error":".."}`, always answered and logged.
+//!
+//! What keeps a bad client from hurting the daemon: a line over 64 KiB is
+//! refused and the connection closed; a client idle (or trickling bytes) past
+//! the I/O timeout, or not reading its replies, is dropped; at most
+//! `max_clients` connections are served at once and extra ones get an error
+//! and are closed; each connection has its own thread, so one slow client
+//! delays nobody else. The real-time loop never waits on any of this: requests
+//! reach it over a bounded channel with `send_timeout`, and it answers at a
+//! tick boundary; the server waits for the answer, the loop does not wait.
+//!
+//! A profile apply is validated here (with file, line and field in the
+//! errors), then by the loop again; only a profile the loop acknowledged is
+//! persisted (see [`super::persist`]) and becomes the one `profile-show`
+//! reports. A refused profile leaves the running one untouched.
+
+use std::io::{self, BufRead, BufReader, Write};
+use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use crossbeam_channel::{Receiver, RecvTimeoutError, SendTimeoutError, Sender};
+use serde_json::{json, Value};
+
+use super::auth::{groups_of, peer_cred, Access, AccessPolicy, PeerCred};
+use super::persist;
+use super::profile_file::{parse_profile, InverseDynamics};
+use crate::daemon::config::Limits;
+use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
+
+/// Longest request line accepted, bytes (the 64 KiB; a 256-point
+/// table profile is about 4 KiB).
+pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// Where the loop's status comes from (the daemon's status cell; a fake in
+/// tests). Called on server threads only, so it may allocate.
+pub trait StatusSource: Send + Sync {
+    /// The loop's current status as a JSON object.
+    fn status_json(&self) -> Value;
+}
+
+/// The server's side of the hand-off to the real-time loop.
+pub struct LoopHandle {
+    /// Requests to the loop (bounded; the server sends with a timeout).
+    pub requests: Sender<LoopRequest>,
+    /// The loop's replies, matched by id.
+    pub replies: Receiver<LoopReply>,
+    /// The loop's status.
+    pub status: Arc<dyn StatusSource>,
+}
+
+/// How the server runs.
+#[derive(Clone)]
+pub struct ServerConfig {
+    /// The socket's path (`/run/vscreen/control.sock`).
+    pub socket_path: PathBuf,
+    /// The socket file's permission bits. Authorization is by peer
+    /// credentials, so the default lets every local user connect (0o666).
+    pub socket_mode: u32,
+    /// Where the active profile and the change log live (`/var/lib/vscreen`).
+    pub state_dir: PathBuf,
+    /// Who may read and who may change.
+    pub access: AccessPolicy,
+    /// The daemon's limits, which profiles may only tighten.
+    pub limits: Limits,
+    /// The model that checks speed-hold targets.
+    pub model: Arc<dyn InverseDynamics + Send + Sync>,
+    /// Most connections served at once (16: a handful of operators and
+    /// monitoring scripts, far below what a thread each costs).
+    pub max_clients: usize,
+    /// A connection idle this long, or whose reply cannot be written in this
+    /// time, is dropped (10 s: ample for a human-driven CLI).
+    pub io_timeout: Duration,
+    /// How long to wait for the loop's answer (1 s is a thousand ticks at
+    /// 1 kHz: a loop that does not answer in that time is not running).
+    pub loop_timeout: Duration,
+    /// Restore the persisted active profile at start-up.
+    pub restore_profile: bool,
+    /// After restoring a profile, start the screen (the config's `autostart`).
+    pub autostart: bool,
+}
+
+impl ServerConfig {
+    /// A configuration with the documented defaults for everything but the paths.
+    pub fn new(
+        socket_path: PathBuf,
+        state_dir: PathBuf,
+        limits: Limits,
+        model: Arc<dyn InverseDynamics + Send + Sync>,
+    ) -> Self {
+        ServerConfig {
+            socket_path,
+            socket_mode: 0o666,
+            state_dir,
+            access: AccessPolicy::default(),
+            limits,
+            model,
+            max_clients: 16,
+            io_timeout: Duration::from_secs(10),
+            loop_timeout: Duration::from_secs(1),
+            restore_profile: true,
+            autostart: false,
+        }
+    }
+}
+
+/// Why the server could not start.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServerError {
+    /// Another daemon already answers on the socket.
+    #[error("{}: another daemon is already listening on this socket", .0.display())]
+    AlreadyRunning(PathBuf),
+    /// Something that is not a socket is in the way.
+    #[error("{}: exists and is not a socket; refusing to replace it", .0.display())]
+    NotASocket(PathBuf),
+    /// Binding or preparing the socket failed.
+    #[error("control socket {}: {op}: {source}", path.display())]
+    Io {
+        /// What was being done.
+        op: &'static str,
+        /// The socket path.
+        path: PathBuf,
+        /// The OS error.
+        source: io::Error,
+    },
+}
+
+/// The profile the daemon is running, as acknowledged by the loop.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActiveProfile {
+    /// Its name.
+    pub name: String,
+    /// Its content hash.
+    pub content_hash: u64,
+    /// Its TOML text.
+    pub toml: String,
+    /// Who applied it (None: restored at start-up).
+    pub applied_by_uid: Option<u32>,
+    /// When, s since the Unix epoch.
+    pub applied_at_unix_s: u64,
+    /// One-line human description.
+    pub summary: String,
+}
+
+impl ActiveProfile {
+    fn to_json(&self, with_toml: bool) -> Value {
+        let mut v = json!({
+            "name": self.name,
+            "hash": format!("{:016x}", self.content_hash),
+            "applied_by_uid": self.applied_by_uid,
+            "applied_at_unix_s": self.applied_at_unix_s,
+            "summary": self.summary,
+        });
+        if with_toml {
+            v["toml"] = Value::String(self.toml.clone());
+        }
+        v
+    }
+}
+
+struct LoopPort {
+    requests: Sender<LoopRequest>,
+    replies: Receiver<LoopReply>,
+    next_id: u64,
+}
+
+struct Shared {
+    cfg: ServerConfig,
+    /// Held for a whole exchange with the loop (and an apply's persist), so
+    /// replies match requests and the saved profile is the last acknowledged.
+    port: Mutex<LoopPort>,
+    status: Arc<dyn StatusSource>,
+    active: Mutex<Option<ActiveProfile>>,
+    clients: AtomicUsize,
+    shutdown: AtomicBool,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // a panicked client thread must not take the server down with it
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn now_unix_s() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// A running server; dropping it (or [`ServerHandle::shutdown`]) stops it and
+/// removes the socket file.
+pub struct ServerHandle {
+    shared: Arc<Shared>,
+    accept: Option<JoinHandle<()>>,
+}
+
+impl ServerHandle {
+    /// The socket's path.
+    pub fn socket_path(&self) -> &Path {
+        &self.shared.cfg.socket_path
+    }
+
+    /// The active profile, if any.
+    pub fn active_profile(&self) -> Option<ActiveProfile> {
+        lock(&self.shared.active).clone()
+    }
+
+    /// Connections being served now.
+    pub fn clients(&self) -> usize {
+        self.shared.clients.load(Ordering::Relaxed)
+    }
+
+    /// Stops accepting, removes the socket file and waits for the accept
+    /// thread (client threads end at their next timeout or request).
+    pub fn shutdown(mut self) {
+        self.stop();
+    }
+
+    fn stop(&mut self) {
+        if self.shared.shutdown.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        // wake the blocking accept
+        let _ = UnixStream::connect(&self.shared.cfg.socket_path);
+        if let Some(t) = self.accept.take() {
+            let _ = t.join();
+        }
+        let _ = std::fs::remove_file(&self.shared.cfg.socket_path);
+    }
+}
+
+impl Drop for ServerHandle {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// Binds the control socket and serves it on its own threads. If
+/// `cfg.restore_profile`, first restores the persisted active profile (a torn
+/// or invalid file is logged and the daemon stays without a profile), then,
+/// if `cfg.autostart` and a profile is active, starts the screen.
+pub fn spawn(cfg: ServerConfig, lp: LoopHandle) -> Result<ServerHandle, ServerError> {
+    let listener = bind(&cfg.socket_path, cfg.socket_mode)?;
+    let shared = Arc::new(Shared {
+        port: Mutex::new(LoopPort {
+            requests: lp.requests,
+            replies: lp.replies,
+            next_id: 1,
+        }),
+        status: lp.status,
+        active: Mutex::new(None),
+        clients: AtomicUsize::new(0),
+        shutdown: AtomicBool::new(false),
+        cfg,
+    });
+    if shared.cfg.restore_profile {
+        restore(&shared);
+    }
+    let s = Arc::clone(&shared);
+    let accept = std::thread::Builder::new()
+        .name("vscreen-ctl".into())
+        .spawn(move || accept_loop(listener, s))
+        .map_err(|source| ServerError::Io {
+            op: "spawn accept thread",
+            path: shared.cfg.socket_path.clone(),
+            source,
+        })?;
+    log::info!(
+        "control socket listening on {}",
+        shared.cfg.socket_path.display()
+    );
+    Ok(ServerHandle {
+        shared,
+        accept: Some(accept),
+    })
+}
+
+fn bind(path: &Path, mode: u32) -> Result<UnixListener, ServerError> {
+    let io = |op| {
+        move |source| ServerError::Io {
+            op,
+            path: path.to_path_buf(),
+            source,
+        }
+    };
+    if let Ok(meta) = std::fs::symlink_metadata(path) {
+        if !meta.file_type().is_socket() {
+            return Err(ServerError::NotASocket(path.to_path_buf()));
+        }
+        if UnixStream::connect(path).is_ok() {
+            return Err(ServerError::AlreadyRunning(path.to_path_buf()));
+        }
+        // a socket nobody answers on: left by a daemon that died
+        std::fs::remove_file(path).map_err(io("remove stale socket"))?;
+    }
+    let listener = UnixListener::bind(path).map_err(io("bind"))?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
+        .map_err(io("set permissions"))?;
+    Ok(listener)
+}
+
+fn restore(shared: &Shared) {
+    let cfg = &shared.cfg;
+    match persist::load_active(&cfg.state_dir, &cfg.limits, cfg.model.as_ref()) {
+        Ok(None) => log::info!(
+            "no saved profile in {}: starting Idle without a profile",
+            cfg.state_dir.display()
+        ),
+        Err(e) => log::error!("{e}; starting Idle without a profile"),
+        Ok(Some(r)) => {
+            let summary = r.checked.summary();
+            let name = r.checked.profile.name.to_string();
+            let hash = r.checked.profile.content_hash;
+            match ask_loop(
+                shared,
+                LoopCommand::ApplyProfile(Box::new(r.checked.profile)),
+            ) {
+                Ok(reply) if reply.ok => {
+                    log::info!("restored profile {summary} from {}", r.path.display());
+                    *lock(&shared.active) = Some(ActiveProfile {
+                        name,
+                        content_hash: hash,
+                        toml: r.text,
+                        applied_by_uid: None,
+                        applied_at_unix_s: now_unix_s(),
+                        summary,
+                    });
+                    if cfg.autostart {
+                        match ask_loop(shared, LoopCommand::Start) {
+                            Ok(reply) if reply.ok => log::info!("autostart: {}", reply.message),
+                            Ok(reply) => {
+                                log::error!("autostart refused by the loop: {}", reply.message)
+                            }
+                            Err(e) => log::error!("autostart: {e}"),
+                        }
+                    }
+                }
+                Ok(reply) => log::error!(
+                    "loop refused the saved profile {summary}: {}; starting Idle",
+                    reply.message
+                ),
+                Err(e) => log::error!("restoring the saved profile: {e}; starting Idle"),
+            }
+        }
+    }
+    if cfg.autostart && lock(&shared.active).is_none() {
+        log::warn!("autostart is set but there is no active profile: staying Idle");
+    }
+}
+
+/// Sends `command` to the loop and waits for its reply, bounded in time.
+fn ask_loop(shared: &Shared, command: LoopCommand) -> Result<LoopReply, String> {
+    let mut port = lock(&shared.port);
+    ask_loop_locked(&mut port, shared.cfg.loop_timeout, command)
+}
+
+fn ask_loop_locked(
+    port: &mut LoopPort,
+    timeout: Duration,
+    command: LoopCommand,
+) -> Result<LoopReply, String> {
+    // replies to earlier requests that timed out are stale now
+    while port.replies.try_recv().is_ok() {}
+    let id = port.next_id;
+    port.next_id += 1;
+    let deadline = Instant::now() + timeout;
+    match port
+        .requests
+        .send_timeout(LoopRequest { id, command }, timeout)
+    {
+        Ok(()) => {}
+        Err(SendTimeoutError::Timeout(_)) => {
+            return Err(format!(
+                "the control loop is not taking requests (queue full for {timeout:?})"
+            ))
+        }
+        Err(SendTimeoutError::Disconnected(_)) => return Err("the control loop has stopped".into()),
+    }
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match port.replies.recv_timeout(left) {
+            Ok(r) if r.id == id => return Ok(r),
+            Ok(_) => continue,
+            Err(RecvTimeoutError::Timeout) => {
+                return Err(format!(
+                    "the control loop did not answer within {timeout:?}; the request may still take effect, check status"
+                ))
+            }
+            Err(RecvTimeoutError::Disconnected) => return Err("the control loop has stopped".into()),
+        }
+    }
+}
+
+fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
+    for conn in listener.incoming() {
+        if shared.shutdown.load(Ordering::SeqCst) {
+            break;
+        }
+        let stream = match conn {
+            Ok(s) => s,
+            Err(e) => {
+                // EMFILE and friends: back off instead of spinning
+                log::warn!("control socket accept: {e}");
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
+            }
+        };
+        let n = shared.clients.fetch_add(1, Ordering::SeqCst);
+        if n >= shared.cfg.max_clients {
+            shared.clients.fetch_sub(1, Ordering::SeqCst);
+            let who = peer_cred(&stream).map_or_else(
+                |_| "unknown".into(),
+                |c| format!("uid {} pid {}", c.uid, c.pid),
+            );
+            log::warn!(
+                "control socket: refusing {who}: {} clients already connected",
+                shared.cfg.max_clients
+            );
+            // a short write timeout: a refused client cannot hold the accept thread
+            let _ = stream.set_write_timeout(Some(Duration::from_millis(100)));
+            let msg = format!(
+                "too many clients (limit {}); try again later",
+                shared.cfg.max_clients
+            );
+            let _ = write_reply(&stream, &refusal(&msg));
+            continue;
+        }
+        let s = Arc::clone(&shared);
+        let spawned = std::thread::Builder::new()
+            .name("vscreen-ctl-client".into())
+            .spawn(move || {
+                serve_client(stream, &s);
+                s.clients.fetch_sub(1, Ordering::SeqCst);
+            });
+        if let Err(e) = spawned {
+            shared.clients.fetch_sub(1, Ordering::SeqCst);
+            log::error!("control socket: cannot start a client thread: {e}");
+        }
+    }
+}
+
+fn refusal(msg: &str) -> Value {
+    json!({"ok": false, "error": msg})
+}
+
+fn write_reply(mut stream: &UnixStream, v: &Value) -> io::Result<()> {
+    let mut line = v.to_string();
+    line.push('\n');
+    stream.write_all(line.as_bytes())?;
+    stream.flush()
+}
+
+/// How reading one request line ended.
+enum Line {
+    /// A complete line (without its newline).
+    Text(String),
+    /// The client closed the connection.
+    Eof,
+    /// Over the size limit.
+    TooLong,
+    /// Idle or trickling past the timeout.
+    TimedOut,
+    /// Not UTF-8.
+    NotUtf8,
+    /// Another I/O error.
+    Failed(io::Error),
+}
+
+/// Reads one line of at most `max` bytes, all of it within `timeout`.
+fn read_line(reader: &mut BufReader<UnixStream>, max: usize, timeout: Duration) -> Line {
+    let deadline = Instant::now() + timeout;
+    let mut buf = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Line::TimedOut;
+        }
+        if let Err(e) = reader.get_ref().set_read_timeout(Some(left)) {
+            return Line::Failed(e);
+        }
+        let chunk = match reader.fill_buf() {
+            Ok(c) => c,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                ) =>
+            {
+                return Line::TimedOut
+            }
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            Err(e) => return Line::Failed(e),
+        };
+        if chunk.is_empty() {
+            return Line::Eof;
+        }
+        if let Some(i) = chunk.iter().position(|&b| b == b'\n') {
+            if buf.len() + i > max {
+                return Line::TooLong;
+            }
+            buf.extend_from_slice(&chunk[..i]);
+            reader.consume(i + 1);
+            return match String::from_utf8(buf) {
+                Ok(s) => Line::Text(s),
+                Err(_) => Line::NotUtf8,
+            };
+        }
+        let n = chunk.len();
+        if buf.len() + n > max {
+            return Line::TooLong;
+        }
+        buf.extend_from_slice(chunk);
+        reader.consume(n);
+    }
+}
+
+fn serve_client(stream: UnixStream, shared: &Shared) {
+    let cfg = &shared.cfg;
+    let cred = match peer_cred(&stream) {
+        Ok(c) => c,
+        Err(e) => {
+            log::warn!("control socket: no peer credentials ({e}); closing");
+            return;
+        }
+    };
+    let groups = groups_of(cred.uid, cred.gid);
+    if stream.set_write_timeout(Some(cfg.io_timeout)).is_err() {
+        return;
+    }
+    let Ok(read_half) = stream.try_clone() else {
+        return;
+    };
+    let mut reader = BufReader::with_capacity(8192, read_half);
+    loop {
+        let reply = match read_line(&mut reader, MAX_LINE_BYTES, cfg.io_timeout) {
+            Line::Text(t) if t.trim().is_empty() => continue,
+            Line::Text(t) => handle_line(shared, &cred, &groups, &t),
+            Line::Eof => return,
+            Line::TooLong => {
+                log::warn!(
+                    "control socket: uid {} sent a line over {MAX_LINE_BYTES} bytes; closing",
+                    cred.uid
+                );
+                let _ = write_reply(
+                    &stream,
+                    &refusal(&format!(
+                        "request line over {MAX_LINE_BYTES} bytes; closing"
+                    )),
+                );
+                return;
+            }
+            Line::TimedOut => {
+                log::info!(
+                    "control socket: uid {} idle for {:?}; closing",
+                    cred.uid,
+                    cfg.io_timeout
+                );
+                let _ = write_reply(
+                    &stream,
+                    &refusal(&format!(
+                        "no complete request within {:?}; closing",
+                        cfg.io_timeout
+                    )),
+                );
+                return;
+            }
+            Line::NotUtf8 => refusal("request is not UTF-8"),
+            Line::Failed(e) => {
+                log::info!("control socket: uid {}: {e}; closing", cred.uid);
+                return;
+            }
+        };
+        if let Err(e) = write_reply(&stream, &reply) {
+            // a client that does not read its replies is dropped here
+            log::info!(
+                "control socket: cannot answer uid {} ({e}); closing",
+                cred.uid
+            );
+            return;
+        }
+        if shared.shutdown.load(Ordering::SeqCst) {
+            return;
+        }
+    }
+}
+
+/// Commands the socket knows, as spelled on the wire.
+pub const COMMANDS: [&str; 6] = [
+    "status",
+    "start",
+    "stop",
+    "fault-reset",
+    "profile-apply",
+    "profile-show",
+];
+
+/// Answers one request line (parsed, authorized, executed).
+fn handle_line(shared: &Shared, cred: &PeerCred, groups: &[u32], line: &str) -> Value {
+    let req: Value = match serde_json::from_str(line) {
+        Ok(v) => v,
+        Err(e) => return refusal(&format!("malformed JSON: {e}")),
+    };
+    let Some(obj) = req.as_object() else {
+        return refusal("expected a JSON object like {\"cmd\":\"status\"}");
+    };
+    let Some(cmd) = obj.get("cmd").and_then(Value::as_str) else {
+        return refusal("missing string field \"cmd\"");
+    };
+    if !COMMANDS.contains(&cmd) {
+        return refusal(&format!(
+            "unknown command \"{cmd}\": expected one of {}",
+            COMMANDS.join(", ")
+        ));
+    }
+    let allowed: &[&str] = match cmd {
+        "profile-apply" => &["cmd", "toml", "file"],
+        _ => &["cmd"],
+    };
+    if let Some(k) = obj.keys().find(|k| !allowed.contains(&k.as_str())) {
+        return refusal(&format!("unknown field \"{k}\" for command \"{cmd}\""));
+    }
+    let access = if matches!(cmd, "status" | "profile-show") {
+        Access::Read
+    } else {
+        Access::Change
+    };
+    if let Err(e) = shared.cfg.access.authorize(cred, groups, access) {
+        log::warn!(
+            "control socket: refused \"{cmd}\" from uid {} pid {}: {e}",
+            cred.uid,
+            cred.pid
+        );
+        return refusal(&e.to_string());
+    }
+    match cmd {
+        "status" => status(shared),
+        "profile-show" => match lock(&shared.active).as_ref() {
+            Some(p) => json!({"ok": true, "profile": p.to_json(true)}),
+            None => json!({"ok": true, "profile": null}),
+        },
+        "start" => simple(shared, cred, "start", LoopCommand::Start),
+        "stop" => simple(shared, cred, "stop", LoopCommand::Stop),
+        "fault-reset" => simple(shared, cred, "fault-reset", LoopCommand::FaultReset),
+        _ => {
+            let Some(toml) = obj.get("toml").and_then(Value::as_str) else {
+                return refusal(
+                    "profile-apply needs a string field \"toml\" with the profile file's text",
+                );
+            };
+            let file = obj
+                .get("file")
+                .and_then(Value::as_str)
+                .unwrap_or("<request>");
+            apply(shared, cred, file, toml)
+        }
+    }
+}
+
+fn status(shared: &Shared) -> Value {
+    let active = lock(&shared.active).as_ref().map(|p| p.to_json(false));
+    json!({
+        "ok": true,
+        "status": shared.status.status_json(),
+        "active_profile": active,
+        "clients": shared.clients.load(Ordering::Relaxed),
+    })
+}
+
+fn change_record(cred: &PeerCred, what: &str, ok: bool, detail: &str, hash: Option<u64>) -> Value {
+    json!({
+        "time_unix_s": now_unix_s(),
+        "uid": cred.uid,
+        "pid": cred.pid,
+        "change": what,
+        "ok": ok,
+        "detail": detail,
+        "hash": hash.map(|h| format!("{h:016x}")),
+    })
+}
+
+fn log_change(shared: &Shared, record: &Value) {
+    log::info!("change: {record}");
+    if let Err(e) = persist::append_change(&shared.cfg.state_dir, record) {
+        log::warn!("{e}");
+    }
+}
+
+fn simple(shared: &Shared, cred: &PeerCred, what: &str, command: LoopCommand) -> Value {
+    let reply = match ask_loop(shared, command) {
+        Ok(r) => r,
+        Err(e) => {
+            log_change(shared, &change_record(cred, what, false, &e, None));
+            return refusal(&e);
+        }
+    };
+    log_change(
+        shared,
+        &change_record(cred, what, reply.ok, reply.message, None),
+    );
+    if reply.ok {
+        json!({"ok": true, "message": reply.message})
+    } else {
+        refusal(reply.message)
+    }
+}
+
+fn apply(shared: &Shared, cred: &PeerCred, file: &str, text: &str) -> Value {
+    let cfg = &shared.cfg;
+    let hash = super::profile_file::content_hash(text.as_bytes());
+    let checked = match parse_profile(file, text, &cfg.limits, cfg.model.as_ref()) {
+        Ok(c) => c,
+        Err(errors) => {
+            let msg = format!("profile refused:\n{errors}");
+            log_change(
+                shared,
+                &change_record(cred, "profile-apply", false, &msg, Some(hash)),
+            );
+            return refusal(&msg);
+        }
+    };
+    if text.contains(persist::TRAILER_MARKER) {
+        return refusal(&format!(
+            "profile refused: it contains the reserved line prefix \"{}\"",
+            persist::TRAILER_MARKER
+        ));
+    }
+    let summary = checked.summary();
+    let name = checked.profile.name.to_string();
+    // one apply at a time from acknowledgement to persistence, so the saved
+    // file is always the profile the loop acknowledged last
+    let mut port = lock(&shared.port);
+    let reply = match ask_loop_locked(
+        &mut port,
+        cfg.loop_timeout,
+        LoopCommand::ApplyProfile(Box::new(checked.profile)),
+    ) {
+        Ok(r) => r,
+        Err(e) => {
+            log_change(
+                shared,
+                &change_record(cred, "profile-apply", false, &e, Some(hash)),
+            );
+            return refusal(&e);
+        }
+    };
+    if !reply.ok {
+        let msg = format!("the control loop refused the profile: {}", reply.message);
+        log_change(
+            shared,
+            &change_record(cred, "profile-apply", false, &msg, Some(hash)),
+        );
+        return refusal(&msg);
+    }
+    let persisted = persist::save_active(&cfg.state_dir, text);
+    *lock(&shared.active) = Some(ActiveProfile {
+        name,
+        content_hash: hash,
+        toml: text.to_string(),
+        applied_by_uid: Some(cred.uid),
+        applied_at_unix_s: now_unix_s(),
+        summary: summary.clone(),
+    });
+    drop(port);
+    let detail = format!("{summary}: {}", reply.message);
+    log_change(
+        shared,
+        &change_record(cred, "profile-apply", true, &detail, Some(hash)),
+    );
+    let profile = lock(&shared.active).as_ref().map(|p| p.to_json(false));
+    match persisted {
+        Ok(_) => {
+            json!({"ok": true, "message": reply.message, "profile": profile, "persisted": true})
+        }
+        Err(e) => {
+            log::error!("profile applied but not saved: {e}");
+            json!({
+                "ok": true, "message": reply.message, "profile": profile, "persisted": false,
+                "warning": format!("applied, but not saved for the next restart: {e}"),
+            })
+        }
+    }
+}
