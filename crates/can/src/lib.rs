@@ -16,9 +16,11 @@
 #![deny(missing_docs)]
 
 pub mod bus;
+pub mod candump;
 pub mod cansimple;
 pub mod clock;
 pub mod frame;
+pub mod telemetry;
 pub mod vbus;
 
 pub use bus::{BusError, BusEvent, BusStats, CanBus, Received, Rx};
