@@ -32,6 +32,8 @@ pub enum BusEvent {
     NoAck,
     /// The controller restarted after bus-off.
     Restarted,
+    /// The controller recovered to error-active (error counters back below 128).
+    ErrorActive,
     /// Frames were lost because a receive queue overflowed.
     RxOverflow,
     /// Any other error frame; the raw error class bits.
