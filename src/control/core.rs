@@ -120,6 +120,7 @@ pub struct ControlCore<D> {
     last_step_ns: Option<u64>,
     last_idle_request_ns: u64,
     prev_torque_nm: f64,
+    prev_qdd_pred_rad_s2: f64,
     last_crank: Option<CrankState>,
 }
 
@@ -143,6 +144,7 @@ impl<D: CrankDynamics> ControlCore<D> {
             last_step_ns: None,
             last_idle_request_ns: 0,
             prev_torque_nm: 0.0,
+            prev_qdd_pred_rad_s2: 0.0,
             last_crank: None,
         }
     }
@@ -393,9 +395,7 @@ impl<D: CrankDynamics> ControlCore<D> {
         };
 
         // 1. Crank state.
-        let est = self
-            .estimator
-            .estimate(now_ns, self.prev_torque_nm, &self.model);
+        let est = self.estimator.estimate(now_ns, self.prev_qdd_pred_rad_s2);
         let crank = est.ok();
         if let Some(c) = crank {
             out.crank = c;
@@ -520,6 +520,10 @@ impl<D: CrankDynamics> ControlCore<D> {
             out.torque_nm = 0.0;
         }
         self.prev_torque_nm = out.torque_nm;
+        // The prediction was made under the torque before a fault zeroed it; under zero
+        // torque it is not known without another evaluation, and one tick of age
+        // compensation with a stale acceleration is harmless.
+        self.prev_qdd_pred_rad_s2 = out.qdd_pred_rad_s2;
         out.state = self.state;
         out
     }

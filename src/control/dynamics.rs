@@ -96,3 +96,95 @@ impl CrankDynamics for ConstantInertia {
         Ok(self.inertia_kg_m2 * qdd_rad_s2 + self.load_nm)
     }
 }
+
+/// The reference prototype's model (`vscreen_model::Model`) as the control step
+/// uses it, optionally with an extra inertia at R1 that the mechanism model does
+/// not contain (the motor's rotor, reflected through the gear: `J_rotor * ratio^2`).
+///
+/// With no extra inertia, [`CrankDynamics::forward`] is one `forward_full` call;
+/// with it, the terms are evaluated once and the platform once more (the crank
+/// acceleration changes, and the platform's acceleration with it).
+#[derive(Clone, Debug)]
+pub struct ModelDynamics {
+    /// The mechanism model.
+    pub model: vscreen_model::Model,
+    /// Extra inertia at R1, kg*m^2 (0: the mechanism alone).
+    pub extra_inertia_kg_m2: f64,
+}
+
+impl ModelDynamics {
+    /// The model with no extra inertia.
+    pub fn new(model: vscreen_model::Model) -> ModelDynamics {
+        ModelDynamics {
+            model,
+            extra_inertia_kg_m2: 0.0,
+        }
+    }
+}
+
+fn motion_of(s: &vscreen_model::PlatformState) -> PlatformMotion {
+    PlatformMotion {
+        z_m: s.z_m,
+        z_m_s: s.z_m_s,
+        z_m_s2: s.z_m_s2,
+        alpha_rad: s.alpha_rad,
+        alpha_rad_s: s.alpha_rad_s,
+        alpha_rad_s2: s.alpha_rad_s2,
+        beta_rad: s.beta_rad,
+        beta_rad_s: s.beta_rad_s,
+        beta_rad_s2: s.beta_rad_s2,
+        acc_g: s.acc_g,
+    }
+}
+
+fn map_err(e: vscreen_model::ModelError) -> DynamicsError {
+    match e {
+        vscreen_model::ModelError::NonFinite { .. } => DynamicsError::NonFinite,
+        _ => DynamicsError::Singular,
+    }
+}
+
+impl CrankDynamics for ModelDynamics {
+    fn forward(
+        &self,
+        q_rad: f64,
+        qd_rad_s: f64,
+        tau_nm: f64,
+    ) -> Result<(f64, PlatformMotion), DynamicsError> {
+        if self.extra_inertia_kg_m2 == 0.0 {
+            let (qdd, s) = self
+                .model
+                .forward_full(q_rad, qd_rad_s, tau_nm)
+                .map_err(map_err)?;
+            return Ok((qdd, motion_of(&s)));
+        }
+        // (H + J) qdd = tau - P qd^2 - G - friction (kinetic friction; at exactly zero
+        // speed the static case is left to the PI loop: the prediction is for one tick).
+        if !(qd_rad_s.is_finite() && tau_nm.is_finite()) {
+            return Err(DynamicsError::NonFinite);
+        }
+        let t = self.model.terms(q_rad).map_err(map_err)?;
+        let f = &self.model.params().friction;
+        let friction = f.viscous_nm_s_per_rad * qd_rad_s
+            + if qd_rad_s != 0.0 {
+                f.coulomb_nm.copysign(qd_rad_s)
+            } else {
+                0.0
+            };
+        let rest = t.p_kg_m2 * qd_rad_s * qd_rad_s + t.g_nm + friction;
+        let qdd = (tau_nm - rest) / (t.h_kg_m2 + self.extra_inertia_kg_m2);
+        if !qdd.is_finite() {
+            return Err(DynamicsError::NonFinite);
+        }
+        let s = self.model.platform(q_rad, qd_rad_s, qdd).map_err(map_err)?;
+        Ok((qdd, motion_of(&s)))
+    }
+
+    fn inverse(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, DynamicsError> {
+        let tau = self
+            .model
+            .inverse(q_rad, qd_rad_s, qdd_rad_s2)
+            .map_err(map_err)?;
+        Ok(tau + self.extra_inertia_kg_m2 * qdd_rad_s2)
+    }
+}

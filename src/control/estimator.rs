@@ -6,9 +6,9 @@
 //! angle, enough to put the table profile and the feedforward off phase. The
 //! estimator maps the sample to the crank through the gear ratio, the direction
 //! and the zero offset, then carries it forward to the present with the model's
-//! acceleration under the torque that was being commanded.
+//! acceleration under the torque that was being commanded (the prediction the
+//! previous tick made).
 
-use super::dynamics::CrankDynamics;
 use super::params::EncoderConfig;
 use core::f64::consts::TAU;
 
@@ -92,13 +92,10 @@ impl CrankEstimator {
     }
 
     /// Hot path: the crank state at `now_ns`, carrying the newest sample forward
-    /// over its age with the model's acceleration under `tau_nm` (the torque in force).
-    pub fn estimate<D: CrankDynamics>(
-        &self,
-        now_ns: u64,
-        tau_nm: f64,
-        model: &D,
-    ) -> Result<CrankState, EstimateError> {
+    /// over its age with the crank acceleration `qdd_rad_s2` (the model's prediction
+    /// under the torque in force, from the previous tick: the state has barely moved
+    /// since, and reusing it saves a model evaluation per tick).
+    pub fn estimate(&self, now_ns: u64, qdd_rad_s2: f64) -> Result<CrankState, EstimateError> {
         let s = self.last.ok_or(EstimateError::NoSample)?;
         let (q0, qd0) = self.cfg.crank_from_motor(s.pos_turns, s.vel_turns_s);
         if !(q0.is_finite() && qd0.is_finite()) {
@@ -106,11 +103,11 @@ impl CrankEstimator {
         }
         let age_ns = now_ns.saturating_sub(s.rx_ns);
         let age_s = (age_ns as f64 * 1e-9).min(MAX_COMPENSATED_AGE_S);
-        // If the model fails here, fall back to constant speed: the age is small, and
-        // the prediction step reports a failing model as a fault on its own.
-        let qdd = match model.forward(q0, qd0, tau_nm) {
-            Ok((qdd, _)) if qdd.is_finite() => qdd,
-            _ => 0.0,
+        // A bad prediction must not poison the measurement: fall back to constant speed.
+        let qdd = if qdd_rad_s2.is_finite() {
+            qdd_rad_s2
+        } else {
+            0.0
         };
         let q = q0 + qd0 * age_s + 0.5 * qdd * age_s * age_s;
         let qd = qd0 + qdd * age_s;
@@ -125,12 +122,6 @@ impl CrankEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::dynamics::ConstantInertia;
-
-    const J: ConstantInertia = ConstantInertia {
-        inertia_kg_m2: 0.01,
-        load_nm: 0.0,
-    };
 
     #[test]
     fn mapping_gear_direction_offset() {
@@ -151,16 +142,16 @@ mod tests {
     }
 
     #[test]
-    fn age_compensation_uses_model_acceleration() {
+    fn age_compensation_uses_predicted_acceleration() {
         let mut e = CrankEstimator::new(EncoderConfig::default());
-        assert_eq!(e.estimate(0, 0.0, &J), Err(EstimateError::NoSample));
+        assert_eq!(e.estimate(0, 0.0), Err(EstimateError::NoSample));
         e.on_sample(EncoderSample {
             pos_turns: 0.0,
             vel_turns_s: 1.0,
             rx_ns: 1_000_000,
         });
-        // 1 ms old, torque 0.1 N*m on 0.01 kg*m^2: qdd = 10 rad/s^2.
-        let s = e.estimate(2_000_000, 0.1, &J).unwrap();
+        // 1 ms old, accelerating at 10 rad/s^2.
+        let s = e.estimate(2_000_000, 10.0).unwrap();
         assert_eq!(s.age_ns, 1_000_000);
         assert!((s.qd_rad_s - (TAU + 10.0 * 1e-3)).abs() < 1e-12);
         assert!((s.q_rad - (TAU * 1e-3 + 0.5 * 10.0 * 1e-6)).abs() < 1e-12);
@@ -174,7 +165,7 @@ mod tests {
             vel_turns_s: 1.0,
             rx_ns: 0,
         });
-        let s = e.estimate(1_000_000_000, 0.0, &J).unwrap();
+        let s = e.estimate(1_000_000_000, 0.0).unwrap();
         assert!((s.q_rad - TAU * MAX_COMPENSATED_AGE_S).abs() < 1e-12);
     }
 
@@ -197,6 +188,6 @@ mod tests {
             vel_turns_s: 0.0,
             rx_ns: 20,
         });
-        assert_eq!(e.estimate(20, 0.0, &J), Err(EstimateError::NonFinite));
+        assert_eq!(e.estimate(20, 0.0), Err(EstimateError::NonFinite));
     }
 }
