@@ -1,0 +1,216 @@
+//! Shipped profiles check clean, `vscreen profile check` reports located
+//! errors, and the persisted active profile survives torn writes: every
+//! truncation, a corrupted byte, or a leftover temporary file never yields a
+//! wrong profile.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use vscreen::daemon::config::Limits;
+use vscreen::operator::model_adapter::reference_model;
+use vscreen::operator::persist::{self, PersistError};
+use vscreen::operator::profile_file::parse_profile;
+
+fn profiles_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles")
+}
+
+fn shipped() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(profiles_dir())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    v.sort();
+    v
+}
+
+static N: AtomicUsize = AtomicUsize::new(0);
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "vscreen-prof-{tag}-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::SeqCst)
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn every_shipped_profile_checks_clean() {
+    let files = shipped();
+    let names: Vec<String> = files
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    for want in [
+        "constant.toml",
+        "speed-hold.toml",
+        "speed-5hz.toml",
+        "table-3hz.toml",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "missing shipped profile {want}"
+        );
+    }
+    let model = reference_model().unwrap();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        if let Err(e) = parse_profile(
+            &f.display().to_string(),
+            &text,
+            &Limits::default(),
+            model.as_ref(),
+        ) {
+            panic!("shipped profile refused:\n{e}");
+        }
+    }
+}
+
+#[test]
+fn cli_check_passes_shipped_and_locates_errors() {
+    let exe = env!("CARGO_BIN_EXE_vscreen");
+    let out = std::process::Command::new(exe)
+        .args(["profile", "check", "--config", "/nonexistent/vscreen.toml"])
+        .args(shipped())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout)
+            .matches(": ok: ")
+            .count(),
+        shipped().len()
+    );
+
+    let dir = temp_dir("cli");
+    let bad = dir.join("fast.toml");
+    let text = std::fs::read_to_string(profiles_dir().join("speed-5hz.toml")).unwrap();
+    std::fs::write(&bad, text.replace("target_hz = 5.0", "target_hz = 9.0")).unwrap();
+    let out = std::process::Command::new(exe)
+        .args(["profile", "check", "--config", "/nonexistent/vscreen.toml"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    // 9 Hz is 56.5 rad/s: over the profile's speed limit, and the model says
+    // the drive cannot hold it within the torque limit
+    assert!(
+        err.contains(&format!("{}:10:13: field `speed.target_hz`", bad.display())),
+        "{err}"
+    );
+    assert!(err.contains("above the speed limit 40 rad/s"), "{err}");
+    assert!(
+        err.contains("needs up to") && err.contains("above the torque limit 0.45 N*m"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn every_truncated_save_is_refused_never_a_wrong_profile() {
+    let dir = temp_dir("trunc");
+    let model = reference_model().unwrap();
+    let limits = Limits::default();
+    let text = std::fs::read_to_string(profiles_dir().join("table-3hz.toml")).unwrap();
+    let path = persist::save_active(&dir, &text).unwrap();
+    let whole = std::fs::read(&path).unwrap();
+    let expected = persist::load_active(&dir, &limits, model.as_ref())
+        .unwrap()
+        .unwrap();
+    assert_eq!(expected.text, text);
+    for k in 0..whole.len() {
+        std::fs::write(&path, &whole[..k]).unwrap();
+        match persist::load_active(&dir, &limits, model.as_ref()) {
+            Err(PersistError::Torn { .. }) => {}
+            Err(e) => panic!("truncation at {k}: unexpected error kind {e}"),
+            Ok(r) => panic!(
+                "truncation at {k} of {} accepted as {:?}",
+                whole.len(),
+                r.map(|r| r.text)
+            ),
+        }
+    }
+    // garbage
+    std::fs::write(&path, b"\x00\xff garbage\n").unwrap();
+    let e = persist::load_active(&dir, &limits, model.as_ref()).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("refusing a torn or foreign active-profile file"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_power_cut_mid_save_keeps_the_old_profile() {
+    let dir = temp_dir("cut");
+    let model = reference_model().unwrap();
+    let limits = Limits::default();
+    let old = std::fs::read_to_string(profiles_dir().join("speed-hold.toml")).unwrap();
+    let new = std::fs::read_to_string(profiles_dir().join("speed-5hz.toml")).unwrap();
+    persist::save_active(&dir, &old).unwrap();
+    // the new profile's temporary file, cut short by the power cut before rename
+    let encoded = persist::encode(&new).unwrap();
+    let tmp = dir.join(".active-profile.toml.tmp.4242");
+    std::fs::write(&tmp, &encoded.as_bytes()[..encoded.len() / 3]).unwrap();
+    let r = persist::load_active(&dir, &limits, model.as_ref())
+        .unwrap()
+        .unwrap();
+    assert_eq!(r.text, old);
+    assert!(!tmp.exists(), "leftover temporary file removed");
+    // a completed save replaces it whole
+    persist::save_active(&dir, &new).unwrap();
+    assert_eq!(
+        persist::load_active(&dir, &limits, model.as_ref())
+            .unwrap()
+            .unwrap()
+            .text,
+        new
+    );
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(
+        leftovers,
+        [std::ffi::OsString::from(persist::ACTIVE_PROFILE_FILE)]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_saved_profile_outside_tightened_limits_is_refused_whole() {
+    let dir = temp_dir("limits");
+    let model = reference_model().unwrap();
+    let text = std::fs::read_to_string(profiles_dir().join("speed-5hz.toml")).unwrap();
+    persist::save_active(&dir, &text).unwrap();
+    // the daemon's torque limit was lowered below the profile's since it was applied
+    let tight = Limits {
+        torque_nm: 0.3,
+        ..Limits::default()
+    };
+    let e = persist::load_active(&dir, &tight, model.as_ref()).unwrap_err();
+    assert!(matches!(e, PersistError::Invalid(_)), "{e}");
+    assert!(e.to_string().contains("limits.torque_nm"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn no_saved_profile_is_none_not_an_error() {
+    let dir = temp_dir("none");
+    let model = reference_model().unwrap();
+    assert!(
+        persist::load_active(&dir, &Limits::default(), model.as_ref())
+            .unwrap()
+            .is_none()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
