@@ -5,6 +5,10 @@
 //! Everything here is a pure function of the crank angle `q` (and `qd`, `qdd`, `tau`),
 //! allocation-free, and refuses non-finite input with a typed [`ModelError`].
 
+// `!(x > 0.0)` is used on purpose throughout: it is also true for NaN, which must be
+// refused as well.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::{Matrix3, Vector3};
 
 use crate::jet::{Jet, Jet3};
@@ -281,7 +285,9 @@ pub struct PlatformState {
     pub alpha_rad_s: f64,
     /// d2 alpha/dt2, rad/s^2.
     pub alpha_rad_s2: f64,
-    /// Rotation beta about the hinge R5, rad.
+    /// Rotation beta about the hinge R5, rad: the plate direction is
+    /// `e2 = cos(beta) x + sin(beta) n` (`n = x cross u`), so positive beta turns the
+    /// plate about `-u`; the angular velocity is `alpha' x - beta' u`.
     pub beta_rad: f64,
     /// d beta/dt, rad/s.
     pub beta_rad_s: f64,
@@ -528,6 +534,7 @@ impl Model {
 
     /// H, P, G and the per-body coefficients from the jets (paper Eqs. 7-12).
     #[inline]
+    #[allow(clippy::needless_range_loop)] // i indexes five parallel arrays
     fn terms_from_kin(&self, q_rad: f64, k: &Kin) -> Terms {
         let p = &self.params;
         let mut bodies = [BodyCoeffs::default(); 5];
