@@ -1,0 +1,406 @@
+//! The plant alone against scripted masters on the virtual bus, in simulated time:
+//! the drive's state machine, watchdog, broadcast rates, RTR answers and limits, as a
+//! master sees them on the wire.
+
+mod common;
+
+use common::{Harness, MS};
+use vscreen_can::cansimple::{
+    axis_error_v0_6 as e06, AxisState, CmdId, ControlMode, InputMode, Limits, Message, RebootAction,
+};
+use vscreen_plant::drive::AxisState as DriveState;
+use vscreen_plant::PlantConfig;
+
+/// The reference screen swings freely under gravity in IDLE (no friction): well past the
+/// factory 2 turn/s, which would trip the overspeed check in tests not about it.
+fn quiet() -> PlantConfig {
+    let mut cfg = PlantConfig::default();
+    cfg.drive.vel_limit_turn_s = 20.0;
+    cfg
+}
+
+fn closed_loop(h: &mut Harness) {
+    h.send(Message::SetAxisState(AxisState::ClosedLoopControl));
+    h.run_ms(1);
+    assert_eq!(h.plant.drive().state(), DriveState::ClosedLoopControl);
+}
+
+#[test]
+fn powers_up_idle_enters_and_leaves_closed_loop() {
+    let mut h = Harness::new(quiet());
+    h.run_ms(150);
+    let hb = h.last_heartbeat();
+    assert_eq!(hb.axis_state, AxisState::Idle);
+    assert_eq!(hb.axis_error.bits(), 0);
+    h.send(Message::SetAxisState(AxisState::ClosedLoopControl));
+    h.run_ms(101);
+    assert_eq!(h.last_heartbeat().axis_state, AxisState::ClosedLoopControl);
+    assert_eq!(h.last_heartbeat().procedure_result, 0);
+    h.send(Message::SetAxisState(AxisState::Idle));
+    h.run_ms(101);
+    assert_eq!(h.last_heartbeat().axis_state, AxisState::Idle);
+}
+
+#[test]
+fn closed_loop_is_refused_while_an_error_is_latched() {
+    let mut h = Harness::new(quiet());
+    closed_loop(&mut h);
+    h.send(Message::Estop);
+    h.run_ms(101);
+    let hb = h.last_heartbeat();
+    assert_eq!(hb.axis_state, AxisState::Idle);
+    assert!(hb.axis_error.contains(e06::ESTOP_REQUESTED));
+    // Refused: stays IDLE, procedure result DISARMED (3).
+    h.send(Message::SetAxisState(AxisState::ClosedLoopControl));
+    h.run_ms(101);
+    let hb = h.last_heartbeat();
+    assert_eq!(hb.axis_state, AxisState::Idle);
+    assert_eq!(hb.procedure_result, 3);
+    // Get_Error shows the active error and the disarm reason.
+    h.request(CmdId::GetError);
+    h.run_ms(1);
+    match h.last(CmdId::GetError) {
+        Some(Message::Error {
+            active_errors,
+            disarm_reason,
+        }) => {
+            assert!(active_errors.contains(e06::ESTOP_REQUESTED));
+            assert!(disarm_reason.contains(e06::ESTOP_REQUESTED));
+        }
+        other => panic!("{other:?}"),
+    }
+    h.send(Message::ClearErrors { identify: false });
+    h.run_ms(1);
+    h.send(Message::SetAxisState(AxisState::ClosedLoopControl));
+    h.run_ms(101);
+    let hb = h.last_heartbeat();
+    assert_eq!(hb.axis_state, AxisState::ClosedLoopControl);
+    assert_eq!(hb.axis_error.bits(), 0);
+}
+
+#[test]
+fn watchdog_expires_within_one_service_tick_of_its_timeout() {
+    let mut cfg = quiet();
+    cfg.drive.enable_watchdog = true;
+    cfg.drive.watchdog_timeout_s = 0.05;
+    let mut h = Harness::new(cfg);
+    closed_loop(&mut h);
+    // Feed it with torque commands every 1 ms for 200 ms: it never expires.
+    h.run_ms_with(200, |h| h.send(Message::set_input_torque(0.01)));
+    assert_eq!(h.plant.drive().state(), DriveState::ClosedLoopControl);
+    // The last command was read at the tick at now (it was sent 1 ms before).
+    let last_feed_ns = h.now_ns();
+    let mut tripped_at = None;
+    for _ in 0..100 {
+        h.run_ms(1);
+        if tripped_at.is_none() && h.plant.drive().state() == DriveState::Idle {
+            tripped_at = Some(h.now_ns());
+        }
+    }
+    let t = tripped_at.expect("watchdog never expired");
+    let tick = h.plant.tick_ns();
+    assert!(t > last_feed_ns + 50 * MS, "expired early at {t}");
+    assert!(t <= last_feed_ns + 50 * MS + tick, "expired late at {t}");
+    assert_eq!(h.plant.torque_nm(), 0.0);
+    assert!(h
+        .last_heartbeat()
+        .axis_error
+        .contains(e06::WATCHDOG_TIMER_EXPIRED));
+    assert_eq!(h.last_heartbeat().axis_state, AxisState::Idle);
+}
+
+#[test]
+fn rtr_requests_also_feed_the_watchdog() {
+    let mut cfg = quiet();
+    cfg.drive.enable_watchdog = true;
+    cfg.drive.watchdog_timeout_s = 0.02;
+    let mut h = Harness::new(cfg);
+    closed_loop(&mut h);
+    h.run_ms_with(300, |h| h.request(CmdId::GetEncoderEstimates));
+    assert_eq!(h.plant.drive().state(), DriveState::ClosedLoopControl);
+    h.run_ms(30);
+    assert_eq!(h.plant.drive().state(), DriveState::Idle);
+}
+
+#[test]
+fn broadcasts_at_default_rates_over_one_second() {
+    let mut h = Harness::new(PlantConfig::default());
+    h.run_ms(999);
+    // Ticks at 0, 1, ..., 999 ms: heartbeats at 0, 100, ..., 900; encoder every 10 ms.
+    assert_eq!(h.count(CmdId::Heartbeat, 0, 1000 * MS), 10);
+    assert_eq!(h.count(CmdId::GetEncoderEstimates, 0, 1000 * MS), 100);
+    // Off by default, as on ODrive.
+    assert_eq!(h.count(CmdId::GetIq, 0, 1000 * MS), 0);
+}
+
+#[test]
+fn encoder_period_of_1_ms_for_a_1_khz_master_and_optional_broadcasts() {
+    let mut cfg = PlantConfig::default();
+    cfg.can.encoder_msg_rate_ms = 1;
+    cfg.can.heartbeat_msg_rate_ms = 50;
+    cfg.can.iq_msg_rate_ms = 5;
+    cfg.can.torques_msg_rate_ms = 10;
+    cfg.can.bus_voltage_msg_rate_ms = 20;
+    cfg.can.error_msg_rate_ms = 100;
+    let mut h = Harness::new(cfg);
+    h.run_ms(999);
+    assert_eq!(h.count(CmdId::GetEncoderEstimates, 0, 1000 * MS), 1000);
+    assert_eq!(h.count(CmdId::Heartbeat, 0, 1000 * MS), 20);
+    assert_eq!(h.count(CmdId::GetIq, 0, 1000 * MS), 200);
+    assert_eq!(h.count(CmdId::GetTorques, 0, 1000 * MS), 100);
+    assert_eq!(h.count(CmdId::GetBusVoltageCurrent, 0, 1000 * MS), 50);
+    assert_eq!(h.count(CmdId::GetError, 0, 1000 * MS), 10);
+}
+
+#[test]
+fn rtr_requests_are_answered_with_the_drive_state() {
+    let mut cfg = quiet();
+    cfg.sim.qd0_rad_s = 3.0;
+    let mut h = Harness::new(cfg);
+    closed_loop(&mut h);
+    h.send(Message::set_input_torque(0.05));
+    h.run_ms(20);
+    for cmd in [
+        CmdId::GetVersion,
+        CmdId::Heartbeat,
+        CmdId::GetError,
+        CmdId::GetEncoderEstimates,
+        CmdId::GetIq,
+        CmdId::GetBusVoltageCurrent,
+        CmdId::GetTorques,
+    ] {
+        h.clear_seen();
+        h.request(cmd);
+        h.run_ms(1);
+        let reply = h
+            .last(cmd)
+            .unwrap_or_else(|| panic!("no answer to {cmd:?}"));
+        let enc = h.plant.encoder();
+        match reply {
+            Message::Version(v) => {
+                assert_eq!((v.fw_version_major, v.fw_version_minor), (0, 6));
+            }
+            Message::Heartbeat(hb) => assert_eq!(hb.axis_state, AxisState::ClosedLoopControl),
+            Message::Error { active_errors, .. } => assert_eq!(active_errors.bits(), 0),
+            Message::EncoderEstimates(e) => {
+                assert_eq!(e.pos_turns, enc.pos_estimate_turns() as f32);
+                assert_eq!(e.vel_turns_per_s, enc.vel_estimate_turn_s() as f32);
+                assert!(e.vel_turns_per_s > 0.0);
+            }
+            Message::Iq {
+                iq_setpoint_a,
+                iq_measured_a,
+            } => {
+                let expect = 0.05 / (8.27 / 270.0);
+                assert!(
+                    (iq_setpoint_a as f64 - expect).abs() < 1e-3,
+                    "{iq_setpoint_a}"
+                );
+                assert_eq!(iq_setpoint_a, iq_measured_a);
+            }
+            Message::BusVoltageCurrent {
+                bus_voltage_v,
+                bus_current_a,
+            } => {
+                assert_eq!(bus_voltage_v, 24.0);
+                // Driving forward: power drawn from the supply.
+                assert!(bus_current_a > 0.0, "{bus_current_a}");
+            }
+            Message::Torques {
+                torque_target_nm,
+                torque_estimate_nm,
+            } => {
+                assert!((torque_target_nm - 0.05).abs() < 1e-6);
+                assert!((torque_estimate_nm - 0.05).abs() < 1e-6);
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn torque_limit_follows_set_limits_current_limit() {
+    let mut h = Harness::new(quiet());
+    closed_loop(&mut h);
+    h.send(Message::SetLimits(Limits {
+        vel_limit_turns_per_s: 100.0,
+        current_limit_a: 1.0,
+    }));
+    h.send(Message::set_input_torque(0.5));
+    h.run_ms(2);
+    let kt = 8.27 / 270.0;
+    assert!(
+        (h.plant.torque_nm() - kt).abs() < 1e-9,
+        "{}",
+        h.plant.torque_nm()
+    );
+    assert!((h.plant.drive().torque_limit_nm() - kt).abs() < 1e-12);
+    h.send(Message::set_input_torque(-0.5));
+    h.run_ms(2);
+    assert!((h.plant.torque_nm() + kt).abs() < 1e-9);
+}
+
+#[test]
+fn default_vel_limit_holds_a_forgetful_master_near_2_turns_per_s() {
+    let mut cfg = PlantConfig::default();
+    // No overspeed trip, so the speed limiting itself is visible.
+    cfg.drive.enable_overspeed_error = false;
+    let mut h = Harness::new(cfg.clone());
+    closed_loop(&mut h);
+    h.send(Message::set_input_torque(0.3));
+    let mut max_vel = 0.0f64;
+    h.run_ms_with(3000, |h| {
+        max_vel = max_vel.max(h.plant.encoder().vel_estimate_turn_s())
+    });
+    // Torque fades as vel reaches 2 turn/s; gravity can push it a little beyond.
+    assert!(max_vel < 2.5, "max {max_vel} turn/s");
+    assert!(max_vel > 1.8, "max {max_vel} turn/s");
+    // The same master that raises vel_limit goes well past it.
+    let mut h = Harness::new(cfg);
+    closed_loop(&mut h);
+    h.send(Message::SetLimits(Limits {
+        vel_limit_turns_per_s: 50.0,
+        current_limit_a: 10.0,
+    }));
+    h.send(Message::set_input_torque(0.3));
+    let mut max_vel = 0.0f64;
+    h.run_ms_with(3000, |h| {
+        max_vel = max_vel.max(h.plant.encoder().vel_estimate_turn_s())
+    });
+    assert!(max_vel > 4.0, "max {max_vel} turn/s");
+}
+
+#[test]
+fn overspeed_trips_velocity_limit_violation() {
+    let mut cfg = PlantConfig::default();
+    // Speed limiting in torque mode switched off in the drive's config, so 0.3 N*m runs the
+    // crank away; the overspeed check (1.2 x 2 turn/s) must disarm the axis.
+    cfg.drive.enable_torque_mode_vel_limit = false;
+    let mut h = Harness::new(cfg);
+    closed_loop(&mut h);
+    h.send(Message::set_input_torque(0.3));
+    let mut max_vel_armed = 0.0f64;
+    h.run_ms_with(3000, |h| {
+        if h.plant.drive().state() == DriveState::ClosedLoopControl {
+            max_vel_armed = max_vel_armed.max(h.plant.encoder().vel_estimate_turn_s().abs());
+        }
+    });
+    assert!(h
+        .plant
+        .drive()
+        .errors()
+        .contains(vscreen_plant::drive::DriveErrors::VELOCITY_LIMIT_VIOLATION));
+    assert_eq!(h.plant.drive().state(), DriveState::Idle);
+    assert!(h
+        .last_heartbeat()
+        .axis_error
+        .contains(e06::VELOCITY_LIMIT_VIOLATION));
+    // Tripped within one tick of crossing 2.4 turn/s (a tick adds at most ~0.01 turn/s here).
+    assert!(max_vel_armed <= 2.45, "{max_vel_armed}");
+}
+
+#[test]
+fn torque_ramp_input_mode_slews_at_the_configured_rate() {
+    let mut cfg = quiet();
+    cfg.drive.torque_ramp_rate_nm_s = 0.5;
+    let mut h = Harness::new(cfg);
+    h.send(Message::SetControllerMode {
+        control_mode: ControlMode::TorqueControl,
+        input_mode: InputMode::TorqueRamp,
+    });
+    h.run_ms(1);
+    closed_loop(&mut h);
+    h.send(Message::set_input_torque(0.1));
+    h.run_ms(101);
+    // 100 ticks after the command: 0.5 N*m/s * 0.1 s = 0.05 N*m.
+    let t = h.plant.drive().torque_setpoint_nm();
+    assert!((t - 0.05).abs() < 1e-3, "{t}");
+    h.run_ms(200);
+    let t = h.plant.drive().torque_setpoint_nm();
+    // 0.1 as f32 on the wire.
+    assert!(
+        (t - 0.1).abs() < 1e-7,
+        "{t} {:?} {:?}",
+        h.plant.drive().state(),
+        h.plant.drive().errors()
+    );
+}
+
+#[test]
+fn reboot_takes_the_node_off_the_bus_then_back_idle_without_errors() {
+    let mut h = Harness::new(quiet());
+    closed_loop(&mut h);
+    h.send(Message::Estop);
+    h.run_ms(1);
+    h.send(Message::Reboot(RebootAction::Reboot));
+    h.run_ms(1);
+    let t0 = h.now_ns();
+    h.clear_seen();
+    h.run_ms(450);
+    assert!(
+        h.seen.is_empty(),
+        "node talked while rebooting: {:?}",
+        h.seen.first()
+    );
+    h.run_ms(200);
+    let hb = h.last_heartbeat();
+    assert_eq!(hb.axis_state, AxisState::Idle);
+    assert_eq!(hb.axis_error.bits(), 0);
+    assert!(h.seen.iter().all(|s| s.t_ns >= t0 + 500 * MS));
+}
+
+#[test]
+fn frames_for_other_nodes_are_ignored_and_node_id_is_configurable() {
+    let mut cfg = PlantConfig::default();
+    cfg.can.node_id = 5;
+    let mut h = Harness::new(cfg);
+    // Node 0's closed-loop request is not for us.
+    let other = vscreen_can::cansimple::encode(
+        vscreen_can::cansimple::NodeId::new(0).unwrap(),
+        &Message::SetAxisState(AxisState::ClosedLoopControl),
+    );
+    h.send_frame(other);
+    h.run_ms(101);
+    assert_eq!(h.plant.drive().state(), DriveState::Idle);
+    assert_eq!(h.plant.stats().rx_ignored, 1);
+    // Our heartbeat is on id 5 << 5 | 1.
+    let hb = h
+        .seen
+        .iter()
+        .find(|s| s.msg.map(|m| m.cmd()) == Some(CmdId::Heartbeat))
+        .unwrap();
+    assert_eq!(hb.frame.id(), vscreen_can::CanId::Standard(5 << 5 | 1));
+    h.send(Message::SetAxisState(AxisState::ClosedLoopControl));
+    h.run_ms(1);
+    assert_eq!(h.plant.drive().state(), DriveState::ClosedLoopControl);
+}
+
+#[test]
+fn protocol_0_5_heartbeat_layout_and_error_bits() {
+    let mut cfg = PlantConfig::default();
+    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    let mut h = Harness::new(cfg);
+    closed_loop(&mut h);
+    h.send(Message::Estop);
+    h.run_ms(101);
+    match h.last(CmdId::Heartbeat) {
+        Some(Message::HeartbeatV05(hb)) => {
+            assert_eq!(hb.axis_state, AxisState::Idle);
+            assert!(hb
+                .axis_error
+                .contains(vscreen_can::cansimple::axis_error_v0_5::ESTOP_REQUESTED));
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn malformed_frames_for_the_node_are_counted_not_fatal() {
+    let mut h = Harness::new(PlantConfig::default());
+    // Set_Input_Torque with 2 bytes instead of 4; an unknown command id 0x1F.
+    h.send_frame(vscreen_can::Frame::new(vscreen_can::CanId::Standard(0x0E), &[1, 2]).unwrap());
+    h.send_frame(vscreen_can::Frame::new(vscreen_can::CanId::Standard(0x1F), &[0; 8]).unwrap());
+    h.run_ms(101);
+    assert_eq!(h.plant.stats().rx_decode_errors, 2);
+    assert_eq!(h.last_heartbeat().axis_state, AxisState::Idle);
+}
