@@ -12,9 +12,12 @@ fn field_of(e: &ModelError) -> Option<&str> {
     }
 }
 
+/// A change to the reference parameters.
+type Mutation = Box<dyn Fn(&mut Params)>;
+
 #[test]
 fn zero_negative_and_nan_parameters_name_their_field() {
-    let cases: Vec<(Box<dyn Fn(&mut Params)>, &str)> = vec![
+    let cases: Vec<(Mutation, &str)> = vec![
         (Box::new(|p| p.masses_kg[2] = 0.0), "masses_kg[2]"),
         (Box::new(|p| p.masses_kg[0] = -0.01), "masses_kg[0]"),
         (Box::new(|p| p.geometry.l3_m = 0.0), "geometry.l3_m"),
