@@ -14,6 +14,8 @@
 //! - [`server`]: the control socket (one JSON object per line each way),
 //!   robust against bad clients, talking to the loop over bounded channels.
 //! - [`client`]: the CLI's side of the socket.
+//! - [`notify`]: sd_notify READY/WATCHDOG/STOPPING, the watchdog fed only
+//!   while the loop ticks; [`journal`]: a `log` backend with journald priorities.
 //! - [`cli`]: `vscreen status|start|stop|fault-reset|profile ...`.
 //!
 //! Data flows one way into the loop: a client's request is parsed, authorized
@@ -22,7 +24,9 @@
 pub mod auth;
 pub mod cli;
 pub mod client;
+pub mod journal;
 pub mod model_adapter;
+pub mod notify;
 pub mod persist;
 pub mod profile_file;
 pub mod server;
