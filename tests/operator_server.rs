@@ -687,3 +687,61 @@ fn a_stale_socket_is_replaced_and_a_live_one_is_not() {
     assert!(err.to_string().contains("not a socket"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_default_profile_applies_only_when_nothing_was_saved() {
+    let default = Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-hold.toml");
+    // nothing saved: the default profile is applied (and not claimed as saved)
+    let dir = temp_dir("default");
+    let state = Arc::new(FakeLoopState::default());
+    let mut cfg = config(&dir);
+    cfg.default_profile = Some(default.clone());
+    let server = spawn(cfg, fake_loop(Arc::clone(&state))).unwrap();
+    assert_eq!(server.active_profile().unwrap().name, "speed-hold-4hz");
+    assert!(!dir.join(persist::ACTIVE_PROFILE_FILE).exists());
+    drop(Fixture {
+        dir,
+        state,
+        server: Some(server),
+    });
+    // a torn saved file: Idle without a profile, the default is not substituted
+    let dir = temp_dir("default-torn");
+    std::fs::write(dir.join(persist::ACTIVE_PROFILE_FILE), b"name = \"half").unwrap();
+    let state = Arc::new(FakeLoopState::default());
+    let mut cfg = config(&dir);
+    cfg.default_profile = Some(default);
+    let server = spawn(cfg, fake_loop(Arc::clone(&state))).unwrap();
+    assert!(server.active_profile().is_none());
+    assert!(state.applied.lock().unwrap().is_empty());
+    drop(Fixture {
+        dir,
+        state,
+        server: Some(server),
+    });
+}
+
+#[test]
+fn server_config_from_the_daemon_config_resolves_groups() {
+    use vscreen::daemon::config::DaemonConfig;
+    let text =
+        "[operator]\nsocket_path = \"/tmp/x.sock\"\nstatus_group = \"root\"\nautostart = true\n";
+    let d = DaemonConfig::from_toml_str("vscreen.toml", text).unwrap();
+    let s = ServerConfig::from_daemon(&d, reference_model().unwrap()).unwrap();
+    assert_eq!(s.access.status_gid, Some(0));
+    assert_eq!(s.access.operator_gid, None);
+    assert_eq!(s.socket_path, Path::new("/tmp/x.sock"));
+    assert!(s.autostart);
+    let d = DaemonConfig::from_toml_str(
+        "t",
+        "[operator]\noperator_group = \"no-such-group-vscreen\"\n",
+    )
+    .unwrap();
+    let e = ServerConfig::from_daemon(&d, reference_model().unwrap())
+        .err()
+        .unwrap();
+    assert!(
+        e.to_string()
+            .contains("operator.operator_group = \"no-such-group-vscreen\": no such group"),
+        "{e}"
+    );
+}

@@ -14,7 +14,7 @@ use serde_json::{json, Value};
 
 use super::client::{self, DEFAULT_SOCKET};
 use super::profile_file::{parse_profile, InverseDynamics};
-use crate::daemon::config::Limits;
+use crate::daemon::config::{DaemonConfig, Limits};
 
 /// How the client reaches the daemon.
 #[derive(clap::Args, Debug, Clone)]
@@ -183,9 +183,21 @@ fn simple(conn: &Conn, cmd: &str) -> anyhow::Result<()> {
 pub fn check_context(
     config: &Path,
 ) -> anyhow::Result<(Limits, Arc<dyn InverseDynamics + Send + Sync>, String)> {
-    let _ = config;
-    let model = super::model_adapter::reference_model()?;
-    Ok((Limits::default(), model, "built-in default limits".into()))
+    if !config.exists() {
+        let model = super::model_adapter::reference_model()?;
+        let why = format!(
+            "built-in default limits and the reference model ({} not found)",
+            config.display()
+        );
+        return Ok((Limits::default(), model, why));
+    }
+    let cfg = DaemonConfig::load(config)?;
+    let model = super::model_adapter::model_from_config(&cfg)?;
+    Ok((
+        cfg.limits,
+        model,
+        format!("the limits and model of {}", config.display()),
+    ))
 }
 
 fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {

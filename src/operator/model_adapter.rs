@@ -2,7 +2,10 @@
 
 use std::sync::Arc;
 
+use anyhow::Context;
+
 use super::profile_file::InverseDynamics;
+use crate::daemon::config::DaemonConfig;
 use crate::model::{Model, Params};
 
 impl InverseDynamics for Model {
@@ -12,9 +15,27 @@ impl InverseDynamics for Model {
     }
 }
 
-/// The reference prototype's model (`/work/shared/reference-prototype.md`'s
+/// The reference prototype's model (`shared/reference-prototype.md`'s
 /// geometry and Table 3 masses), for checks made without a daemon config.
 pub fn reference_model() -> anyhow::Result<Arc<dyn InverseDynamics + Send + Sync>> {
     let m = Model::new(Params::reference()).map_err(|e| anyhow::anyhow!("reference model: {e}"))?;
+    Ok(Arc::new(m))
+}
+
+/// The model the daemon configured (`[model] params_file`, else the
+/// reference prototype). The rotor inertia is left out: the profile check
+/// evaluates holding torques at constant speed (qdd = 0), where it adds nothing.
+pub fn model_from_config(
+    cfg: &DaemonConfig,
+) -> anyhow::Result<Arc<dyn InverseDynamics + Send + Sync>> {
+    let Some(path) = &cfg.model.params_file else {
+        return reference_model();
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("model.params_file {}", path.display()))?;
+    let params = Params::from_toml_str(&text)
+        .map_err(|e| anyhow::anyhow!("model.params_file {}: {e}", path.display()))?;
+    let m = Model::new(params)
+        .map_err(|e| anyhow::anyhow!("model.params_file {}: {e}", path.display()))?;
     Ok(Arc::new(m))
 }

@@ -39,10 +39,10 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use crossbeam_channel::{Receiver, RecvTimeoutError, SendTimeoutError, Sender};
 use serde_json::{json, Value};
 
-use super::auth::{groups_of, peer_cred, Access, AccessPolicy, PeerCred};
+use super::auth::{group_id, groups_of, peer_cred, Access, AccessPolicy, PeerCred};
 use super::persist;
 use super::profile_file::{parse_profile, InverseDynamics};
-use crate::daemon::config::Limits;
+use crate::daemon::config::{DaemonConfig, Limits};
 use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
 
 /// Longest request line accepted, bytes (the 64 KiB; a 256-point
@@ -95,6 +95,10 @@ pub struct ServerConfig {
     pub restore_profile: bool,
     /// After restoring a profile, start the screen (the config's `autostart`).
     pub autostart: bool,
+    /// A profile file applied at start-up when none was saved (the config's
+    /// `operator.default_profile`). Not used when the saved file is torn: an
+    /// unreadable saved profile leaves the daemon Idle without a profile.
+    pub default_profile: Option<PathBuf>,
 }
 
 impl ServerConfig {
@@ -117,7 +121,42 @@ impl ServerConfig {
             loop_timeout: Duration::from_secs(1),
             restore_profile: true,
             autostart: false,
+            default_profile: None,
         }
+    }
+}
+
+impl ServerConfig {
+    /// The server's configuration from the daemon's `[operator]` and
+    /// `[limits]` sections, with the configured group names resolved to gids.
+    pub fn from_daemon(
+        cfg: &DaemonConfig,
+        model: Arc<dyn InverseDynamics + Send + Sync>,
+    ) -> Result<ServerConfig, ServerError> {
+        let op = &cfg.operator;
+        let gid = |field: &'static str, name: &Option<String>| match name {
+            None => Ok(None),
+            Some(n) => group_id(n)
+                .map(Some)
+                .ok_or_else(|| ServerError::UnknownGroup {
+                    field,
+                    name: n.clone(),
+                }),
+        };
+        let mut s = ServerConfig::new(
+            op.socket_path.clone(),
+            op.state_dir.clone(),
+            cfg.limits,
+            model,
+        );
+        s.access = AccessPolicy {
+            privileged_uids: vec![0],
+            status_gid: gid("operator.status_group", &op.status_group)?,
+            operator_gid: gid("operator.operator_group", &op.operator_group)?,
+        };
+        s.autostart = op.autostart;
+        s.default_profile = op.default_profile.clone();
+        Ok(s)
     }
 }
 
@@ -131,6 +170,14 @@ pub enum ServerError {
     /// Something that is not a socket is in the way.
     #[error("{}: exists and is not a socket; refusing to replace it", .0.display())]
     NotASocket(PathBuf),
+    /// A configured group does not exist.
+    #[error("config {field} = \"{name}\": no such group (create it, e.g. with systemd-sysusers, or remove the setting)")]
+    UnknownGroup {
+        /// The config field.
+        field: &'static str,
+        /// The group name.
+        name: String,
+    },
     /// Binding or preparing the socket failed.
     #[error("control socket {}: {op}: {source}", path.display())]
     Io {
@@ -318,46 +365,75 @@ fn bind(path: &Path, mode: u32) -> Result<UnixListener, ServerError> {
 
 fn restore(shared: &Shared) {
     let cfg = &shared.cfg;
-    match persist::load_active(&cfg.state_dir, &cfg.limits, cfg.model.as_ref()) {
-        Ok(None) => log::info!(
-            "no saved profile in {}: starting Idle without a profile",
-            cfg.state_dir.display()
-        ),
-        Err(e) => log::error!("{e}; starting Idle without a profile"),
-        Ok(Some(r)) => {
-            let summary = r.checked.summary();
-            let name = r.checked.profile.name.to_string();
-            let hash = r.checked.profile.content_hash;
-            match ask_loop(
-                shared,
-                LoopCommand::ApplyProfile(Box::new(r.checked.profile)),
-            ) {
-                Ok(reply) if reply.ok => {
-                    log::info!("restored profile {summary} from {}", r.path.display());
-                    *lock(&shared.active) = Some(ActiveProfile {
-                        name,
-                        content_hash: hash,
-                        toml: r.text,
-                        applied_by_uid: None,
-                        applied_at_unix_s: now_unix_s(),
-                        summary,
-                    });
-                    if cfg.autostart {
-                        match ask_loop(shared, LoopCommand::Start) {
-                            Ok(reply) if reply.ok => log::info!("autostart: {}", reply.message),
-                            Ok(reply) => {
-                                log::error!("autostart refused by the loop: {}", reply.message)
-                            }
-                            Err(e) => log::error!("autostart: {e}"),
+    let restored = match persist::load_active(&cfg.state_dir, &cfg.limits, cfg.model.as_ref()) {
+        Ok(Some(r)) => Some((r.checked, r.text, r.path.display().to_string())),
+        Ok(None) => match &cfg.default_profile {
+            None => {
+                log::info!(
+                    "no saved profile in {}: starting Idle without a profile",
+                    cfg.state_dir.display()
+                );
+                None
+            }
+            Some(path) => match std::fs::read_to_string(path) {
+                Err(e) => {
+                    log::error!(
+                        "default profile {}: {e}; starting Idle without a profile",
+                        path.display()
+                    );
+                    None
+                }
+                Ok(text) => match parse_profile(
+                    &path.display().to_string(),
+                    &text,
+                    &cfg.limits,
+                    cfg.model.as_ref(),
+                ) {
+                    Ok(c) => Some((c, text, format!("default profile {}", path.display()))),
+                    Err(e) => {
+                        log::error!(
+                            "default profile refused:\n{e}\nstarting Idle without a profile"
+                        );
+                        None
+                    }
+                },
+            },
+        },
+        Err(e) => {
+            log::error!("{e}; starting Idle without a profile");
+            None
+        }
+    };
+    if let Some((checked, text, source)) = restored {
+        let summary = checked.summary();
+        let name = checked.profile.name.to_string();
+        let hash = checked.profile.content_hash;
+        match ask_loop(shared, LoopCommand::ApplyProfile(Box::new(checked.profile))) {
+            Ok(reply) if reply.ok => {
+                log::info!("restored profile {summary} from {source}");
+                *lock(&shared.active) = Some(ActiveProfile {
+                    name,
+                    content_hash: hash,
+                    toml: text,
+                    applied_by_uid: None,
+                    applied_at_unix_s: now_unix_s(),
+                    summary,
+                });
+                if cfg.autostart {
+                    match ask_loop(shared, LoopCommand::Start) {
+                        Ok(reply) if reply.ok => log::info!("autostart: {}", reply.message),
+                        Ok(reply) => {
+                            log::error!("autostart refused by the loop: {}", reply.message)
                         }
+                        Err(e) => log::error!("autostart: {e}"),
                     }
                 }
-                Ok(reply) => log::error!(
-                    "loop refused the saved profile {summary}: {}; starting Idle",
-                    reply.message
-                ),
-                Err(e) => log::error!("restoring the saved profile: {e}; starting Idle"),
             }
+            Ok(reply) => log::error!(
+                "loop refused the profile {summary} from {source}: {}; starting Idle",
+                reply.message
+            ),
+            Err(e) => log::error!("restoring the profile from {source}: {e}; starting Idle"),
         }
     }
     if cfg.autostart && lock(&shared.active).is_none() {
