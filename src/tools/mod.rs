@@ -11,6 +11,7 @@
 //! These are edges: they parse and validate the command line, load the configuration,
 //! call the pure model in [`crate::model`] and format its results. Grams, degrees and
 //! N*mm appear only here, at the human boundary; everything passed to the model is SI.
+mod common;
 pub mod efficiency;
 pub mod optimize;
 pub mod plot;

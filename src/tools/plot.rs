@@ -212,11 +212,13 @@ fn widen((lo, hi): (f64, f64), frac: f64) -> (f64, f64) {
 }
 
 /// Tick label: plain decimals for ordinary magnitudes, scientific for tiny or huge
-/// ones, and always short (plotters' default prints every digit of an f64).
-fn tick(v: &f64) -> String {
+/// ones, and always short (plotters' default prints every digit of an f64). `span` is
+/// the axis' extent: a tick within 1e-9 of it from zero is zero (the tick positions are
+/// computed in floating point and land on -1.1e-16 rather than on 0).
+fn tick(v: f64, span: f64) -> String {
     let a = v.abs();
     let mut s = String::new();
-    if a == 0.0 {
+    if a <= 1e-9 * span.abs() || a == 0.0 {
         s.push('0');
     } else if !(1e-3..1e5).contains(&a) {
         let _ = write!(s, "{v:.2e}");
@@ -238,17 +240,22 @@ fn draw_panel<DB: DrawingBackend>(
     range: &Range,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let mut ctx = ChartBuilder::on(area)
-        .caption(chart.title, ("sans-serif", 18))
-        .margin(12)
-        .x_label_area_size(45)
-        .y_label_area_size(80)
+        .caption(chart.title, ("sans-serif", 20))
+        .margin(14)
+        .x_label_area_size(50)
+        .y_label_area_size(90)
         .build_cartesian_2d(range.x.0..range.x.1, range.y.0..range.y.1)?;
+    let (x_span, y_span) = (range.x.1 - range.x.0, range.y.1 - range.y.0);
+    let x_tick = move |v: &f64| tick(*v, x_span);
+    let y_tick = move |v: &f64| tick(*v, y_span);
     ctx.configure_mesh()
         .x_desc(chart.x_label)
         .y_desc(chart.y_label)
-        .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
-        .light_line_style(RGBColor(235, 235, 235))
+        .x_label_formatter(&x_tick)
+        .y_label_formatter(&y_tick)
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
+        .light_line_style(RGBColor(238, 238, 238))
         .draw()?;
     for (i, s) in chart.series.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
@@ -263,6 +270,7 @@ fn draw_panel<DB: DrawingBackend>(
         .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(160, 160, 160))
+        .label_font(("sans-serif", 15))
         .draw()?;
     Ok(())
 }
@@ -372,10 +380,11 @@ mod tests {
 
     #[test]
     fn tick_labels_are_short() {
-        assert_eq!(tick(&0.0), "0");
-        assert_eq!(tick(&0.15), "0.15");
-        assert_eq!(tick(&120.0), "120");
-        assert_eq!(tick(&1.25e-5), "1.25e-5");
-        assert_eq!(tick(&-2.5), "-2.5");
+        assert_eq!(tick(0.0, 1.0), "0");
+        assert_eq!(tick(-1.11e-16, 0.8), "0", "rounding residue is zero");
+        assert_eq!(tick(0.15, 0.15), "0.15");
+        assert_eq!(tick(120.0, 100.0), "120");
+        assert_eq!(tick(1.25e-5, 1e-4), "1.25e-5");
+        assert_eq!(tick(-2.5, 10.0), "-2.5");
     }
 }

@@ -1,10 +1,605 @@
-//! `vscreen simulate` (being written).
+//! `vscreen simulate`: integrate the forward dynamics and report the motion law.
+//!
+//! The paper's Sec. 4 drive case is the default: a constant 0.05 N*m (50 N*mm) drive
+//! torque at R1, crank angle q0 = 1.2 rad and speed qd0 = 1 rad/s at t = 0, integrated
+//! to 0.15 s by the paper's Euler scheme (Eq. 15) with a 1e-4 s step. After each step
+//! the platform's state (COM position, velocity, acceleration, angular velocity and
+//! acceleration; z, alpha, beta) is evaluated from the crank's (q, qd, qdd).
+//!
+//! Outputs: a short table of the final state (default), a JSON summary (`--json`), a CSV
+//! of every step (`--out`), SVG figures like the paper's Figs. 2 and 4-8 (`--plot DIR`).
+//! Every argument is checked before anything runs; the run is complete before any file
+//! is written, and each file is written whole (temporary file, then rename).
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
 
-/// Command-line arguments.
-#[derive(clap::Args, Debug)]
-pub struct Args {}
+use anyhow::Context as _;
+use serde_json::json;
+
+use super::common::{self, finite_f64, positive_f64, MM_PER_M, NMM_PER_NM};
+use super::plot::{self, Chart, Series};
+use crate::model::integrate::{self, State};
+use crate::model::{Method, Model, ModelError, Params, PlatformState};
+
+/// The most steps one run may take: 1e7 steps of ~300 bytes of record each is ~3 GB,
+/// beyond which a typo in `--dt` is far likelier than a real need.
+pub const MAX_STEPS: u64 = 10_000_000;
+
+/// Integration scheme, as named on the command line.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MethodArg {
+    /// The paper's Eq. (15): qd += qdd dt, q += qd dt + qdd dt^2 / 2 (first order).
+    Euler,
+    /// Classical fourth-order Runge-Kutta.
+    Rk4,
+}
+
+impl From<MethodArg> for Method {
+    fn from(m: MethodArg) -> Method {
+        match m {
+            MethodArg::Euler => Method::Euler,
+            MethodArg::Rk4 => Method::Rk4,
+        }
+    }
+}
+
+impl MethodArg {
+    /// Name as written on the command line and in the JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            MethodArg::Euler => "euler",
+            MethodArg::Rk4 => "rk4",
+        }
+    }
+}
+
+/// Command-line arguments of `vscreen simulate`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Constant drive torque at R1, N*m (counterclockwise about +x). Paper: 0.05.
+    #[arg(long = "torque", allow_hyphen_values = true, value_name = "N_M", value_parser = finite_f64,
+          default_value_t = 0.05, conflicts_with = "torque_nmm")]
+    pub torque_nm: f64,
+    /// The same drive torque in N*mm, as the paper writes it (50 N*mm = 0.05 N*m).
+    #[arg(long = "torque-nmm", allow_hyphen_values = true, value_name = "N_MM", value_parser = finite_f64)]
+    pub torque_nmm: Option<f64>,
+    /// Initial crank angle q0, rad. Paper: 1.2.
+    #[arg(long = "q0", allow_hyphen_values = true, value_name = "RAD", value_parser = finite_f64, default_value_t = 1.2)]
+    pub q0_rad: f64,
+    /// Initial crank speed qd0, rad/s. Paper: 1.
+    #[arg(long = "qd0", allow_hyphen_values = true, value_name = "RAD_S", value_parser = finite_f64, default_value_t = 1.0)]
+    pub qd0_rad_s: f64,
+    /// End time, s (> 0). Paper: 0.15.
+    #[arg(long = "t-end", allow_hyphen_values = true, value_name = "S", value_parser = positive_f64, default_value_t = 0.15)]
+    pub t_end_s: f64,
+    /// Integration step, s (> 0). Paper: 1e-4.
+    #[arg(long = "dt", allow_hyphen_values = true, value_name = "S", value_parser = positive_f64, default_value_t = 1e-4)]
+    pub dt_s: f64,
+    /// Integration scheme. The paper uses Euler.
+    #[arg(long = "method", value_enum, default_value_t = MethodArg::Euler)]
+    pub method: MethodArg,
+    /// Write every step to this CSV file (header names each column and its unit).
+    #[arg(long = "out", value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Write SVG figures (the paper's Figs. 2, 4-8) into this directory.
+    #[arg(long = "plot", value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Print a machine-readable JSON summary instead of the table.
+    #[arg(long = "json")]
+    pub json: bool,
+    /// Mechanism parameters (TOML) over the reference prototype.
+    #[arg(long = "config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+}
+
+/// A validated run: what to integrate, SI throughout.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    /// Drive torque, N*m.
+    pub torque_nm: f64,
+    /// Initial crank angle, rad.
+    pub q0_rad: f64,
+    /// Initial crank speed, rad/s.
+    pub qd0_rad_s: f64,
+    /// End time, s.
+    pub t_end_s: f64,
+    /// Nominal step, s.
+    pub dt_s: f64,
+    /// Number of steps; a last, shorter step lands exactly on `t_end_s` if needed.
+    pub steps: u64,
+    /// Scheme.
+    pub method: MethodArg,
+}
+
+impl Plan {
+    /// Check the arguments' combination (each number was already checked by clap) and
+    /// fix the step count. Errors name the argument.
+    pub fn from_args(a: &Args) -> anyhow::Result<Plan> {
+        let torque_nm = match a.torque_nmm {
+            Some(nmm) => nmm / NMM_PER_NM,
+            None => a.torque_nm,
+        };
+        // The step count of `integrate::simulate`: t_end/dt rounded when it is a whole
+        // number to within rounding (0.15/1e-4 = 1500.0000000000002 gives 1500 steps),
+        // otherwise one more, shortened, step. Checked here so a typo is refused at once.
+        let ratio = a.t_end_s / a.dt_s;
+        let steps = if (ratio - ratio.round()).abs() <= 1e-9 * ratio.max(1.0) {
+            ratio.round()
+        } else {
+            ratio.ceil()
+        };
+        if steps > MAX_STEPS as f64 {
+            anyhow::bail!(
+                "--t-end {} s / --dt {} s gives {steps} steps, more than the limit of {MAX_STEPS}",
+                a.t_end_s,
+                a.dt_s,
+            );
+        }
+        Ok(Plan {
+            torque_nm,
+            q0_rad: a.q0_rad,
+            qd0_rad_s: a.qd0_rad_s,
+            t_end_s: a.t_end_s,
+            dt_s: a.dt_s,
+            steps: steps as u64,
+            method: a.method,
+        })
+    }
+}
+
+/// The crank's and the platform's state at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample {
+    /// Time, s.
+    pub t_s: f64,
+    /// Crank angle, rad.
+    pub q_rad: f64,
+    /// Crank speed, rad/s.
+    pub qd_rad_s: f64,
+    /// Crank acceleration, rad/s^2.
+    pub qdd_rad_s2: f64,
+    /// Kinetic + potential energy of the mechanism, J.
+    pub energy_j: f64,
+    /// The platform's motion (COM, velocity, acceleration, angular rates, z/alpha/beta).
+    pub platform: PlatformState,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// What was integrated.
+    pub plan: Plan,
+    /// The initial state and one sample after every step (`plan.steps + 1` samples).
+    pub samples: Vec<Sample>,
+}
+
+/// Integrate the plan on the given parameters (pure: no I/O). The model is built first,
+/// so a configuration that cannot be assembled over a full crank turn is refused before
+/// the first step.
+pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
+    let model = Model::new(*params)?;
+    let mut samples = Vec::with_capacity(usize::try_from(plan.steps + 1).unwrap_or(0));
+    let mut energy_err = None;
+    integrate::simulate(
+        &model,
+        State {
+            t_s: 0.0,
+            q_rad: plan.q0_rad,
+            qd_rad_s: plan.qd0_rad_s,
+        },
+        plan.torque_nm,
+        plan.dt_s,
+        plan.t_end_s,
+        plan.method.into(),
+        |s| {
+            let energy_j = match model.energy(s.state.q_rad, s.state.qd_rad_s) {
+                Ok(e) => e.total_j(),
+                Err(e) => {
+                    energy_err.get_or_insert(e);
+                    f64::NAN
+                }
+            };
+            samples.push(Sample {
+                t_s: s.state.t_s,
+                q_rad: s.state.q_rad,
+                qd_rad_s: s.state.qd_rad_s,
+                qdd_rad_s2: s.qdd_rad_s2,
+                energy_j,
+                platform: s.platform,
+            });
+        },
+    )?;
+    if let Some(e) = energy_err {
+        return Err(e);
+    }
+    Ok(Run {
+        plan: *plan,
+        samples,
+    })
+}
+
+/// CSV header: one column per quantity, each named with its unit. `z_m_s` is dz/dt in
+/// m/s, `alpha_rad_s2` is d2(alpha)/dt2 in rad/s^2, and so on.
+pub const CSV_HEADER: &str = "t_s,q_rad,qd_rad_s,qdd_rad_s2,\
+com_x_m,com_y_m,com_z_m,z_m,alpha_rad,beta_rad,\
+v_x_m_s,v_y_m_s,v_z_m_s,a_x_m_s2,a_y_m_s2,a_z_m_s2,\
+omega_x_rad_s,omega_y_rad_s,omega_z_rad_s,eps_x_rad_s2,eps_y_rad_s2,eps_z_rad_s2,\
+z_m_s,alpha_rad_s,beta_rad_s,z_m_s2,alpha_rad_s2,beta_rad_s2,acc_g,energy_j";
+
+/// Number of columns of [`CSV_HEADER`].
+pub const CSV_COLUMNS: usize = 30;
+
+/// One CSV row's values, in [`CSV_HEADER`]'s order.
+fn csv_row(s: &Sample) -> [f64; CSV_COLUMNS] {
+    let p = &s.platform;
+    [
+        s.t_s,
+        s.q_rad,
+        s.qd_rad_s,
+        s.qdd_rad_s2,
+        p.com_m[0],
+        p.com_m[1],
+        p.com_m[2],
+        p.z_m,
+        p.alpha_rad,
+        p.beta_rad,
+        p.vel_m_s[0],
+        p.vel_m_s[1],
+        p.vel_m_s[2],
+        p.acc_m_s2[0],
+        p.acc_m_s2[1],
+        p.acc_m_s2[2],
+        p.omega_rad_s[0],
+        p.omega_rad_s[1],
+        p.omega_rad_s[2],
+        p.omega_dot_rad_s2[0],
+        p.omega_dot_rad_s2[1],
+        p.omega_dot_rad_s2[2],
+        p.z_m_s,
+        p.alpha_rad_s,
+        p.beta_rad_s,
+        p.z_m_s2,
+        p.alpha_rad_s2,
+        p.beta_rad_s2,
+        p.acc_g,
+        s.energy_j,
+    ]
+}
+
+/// The run as CSV text, header first, one row per sample, full precision (Rust prints
+/// the shortest text that reads back to the same f64).
+pub fn to_csv(run: &Run) -> String {
+    let mut out = String::with_capacity(CSV_HEADER.len() + 1 + run.samples.len() * 600);
+    out.push_str(CSV_HEADER);
+    out.push('\n');
+    for s in &run.samples {
+        for (i, v) in csv_row(s).iter().enumerate() {
+            if i > 0 {
+                out.push(',');
+            }
+            let _ = write!(out, "{v}");
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// The JSON summary: the final state, every quantity named with its unit, and the
+/// configuration used.
+pub fn to_json(run: &Run, params: &Params, config: Option<&Path>) -> serde_json::Value {
+    let f = run.samples.last().copied().unwrap_or_default();
+    let p = &run.plan;
+    json!({
+        "t_s": f.t_s,
+        "q_rad": f.q_rad,
+        "q_deg": f.q_rad.to_degrees(),
+        "qd_rad_s": f.qd_rad_s,
+        "qdd_rad_s2": f.qdd_rad_s2,
+        "energy_j": f.energy_j,
+        "platform": f.platform,
+        "steps": p.steps,
+        "run": {
+            "torque_nm": p.torque_nm,
+            "q0_rad": p.q0_rad,
+            "qd0_rad_s": p.qd0_rad_s,
+            "t_end_s": p.t_end_s,
+            "dt_s": p.dt_s,
+            "method": p.method.name(),
+        },
+        "config": common::config_json(params, config),
+    })
+}
+
+/// The human-readable final-state table.
+pub fn to_table(run: &Run) -> String {
+    let f = run.samples.last().copied().unwrap_or_default();
+    let pf = &f.platform;
+    let p = &run.plan;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "vscreen simulate: {} steps of {} s ({}), torque {} N*m, q0 {} rad, qd0 {} rad/s",
+        p.steps,
+        p.dt_s,
+        p.method.name(),
+        p.torque_nm,
+        p.q0_rad,
+        p.qd0_rad_s
+    );
+    let _ = writeln!(s, "final state:");
+    let v3 = |v: [f64; 3]| format!("({:+.6e}, {:+.6e}, {:+.6e})", v[0], v[1], v[2]);
+    let deg = |r: f64| format!("{r:.6} ({:.3} deg)", r.to_degrees());
+    let rows: [(&str, String, &str); 14] = [
+        ("t", format!("{:.6}", f.t_s), "s"),
+        ("q", deg(f.q_rad), "rad"),
+        ("qd", format!("{:.6}", f.qd_rad_s), "rad/s"),
+        ("qdd", format!("{:.6}", f.qdd_rad_s2), "rad/s^2"),
+        ("platform COM (x, y, z)", v3(pf.com_m), "m"),
+        ("platform z", format!("{:.6e}", pf.z_m), "m"),
+        ("platform alpha", deg(pf.alpha_rad), "rad"),
+        ("platform beta", deg(pf.beta_rad), "rad"),
+        ("COM velocity", v3(pf.vel_m_s), "m/s"),
+        ("COM acceleration", v3(pf.acc_m_s2), "m/s^2"),
+        ("|COM acceleration|", format!("{:.4}", pf.acc_g), "g"),
+        ("angular velocity", v3(pf.omega_rad_s), "rad/s"),
+        ("angular acceleration", v3(pf.omega_dot_rad_s2), "rad/s^2"),
+        (
+            "energy, kinetic + potential",
+            format!("{:.6e}", f.energy_j),
+            "J",
+        ),
+    ];
+    let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
+    for (name, value, unit) in rows {
+        let _ = writeln!(s, "  {name:<w$}  {value}  {unit}");
+    }
+    s
+}
+
+/// Which vector of a sample a figure shows.
+type VectorOf = fn(&Sample) -> [f64; 3];
+
+/// Write the paper's figures into `dir`: Fig. 2 (crank) and Figs. 4-8 (platform),
+/// plus the platform's z, alpha, beta. Returns the files written.
+pub fn write_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let n = run.samples.len();
+    let col = |f: &dyn Fn(&Sample) -> f64| -> Vec<(f64, f64)> {
+        run.samples.iter().map(|s| (s.t_s, f(s))).collect()
+    };
+    let xyz = |f: &dyn Fn(&Sample) -> [f64; 3], scale: f64| -> [Vec<(f64, f64)>; 3] {
+        let mut out = [
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        ];
+        for s in &run.samples {
+            let v = f(s);
+            for (o, c) in out.iter_mut().zip(v) {
+                o.push((s.t_s, c * scale));
+            }
+        }
+        out
+    };
+    let t = "t (s)";
+    let mut written = Vec::new();
+
+    // Fig. 2: the crank. The paper plots q in degrees (60 .. 146 deg).
+    let q = col(&|s| s.q_rad.to_degrees());
+    let qd = col(&|s| s.qd_rad_s);
+    let qdd = col(&|s| s.qdd_rad_s2);
+    let path = dir.join("fig2_crank.svg");
+    plot::figure(
+        &path,
+        "Fig. 2: crank (generalized coordinate q) vs time",
+        &[
+            Chart {
+                title: "(a) generalized coordinate",
+                x_label: t,
+                y_label: "q (deg)",
+                series: &[Series {
+                    name: "q",
+                    points: &q,
+                }],
+            },
+            Chart {
+                title: "(b) generalized speed",
+                x_label: t,
+                y_label: "qd (rad/s)",
+                series: &[Series {
+                    name: "qd",
+                    points: &qd,
+                }],
+            },
+            Chart {
+                title: "(c) generalized acceleration",
+                x_label: t,
+                y_label: "qdd (rad/s^2)",
+                series: &[Series {
+                    name: "qdd",
+                    points: &qdd,
+                }],
+            },
+        ],
+    )
+    .with_context(|| format!("--plot: {}", path.display()))?;
+    written.push(path);
+
+    // Fig. 4: COM displacement from its initial position, one panel per component
+    // (their absolute positions differ by far more than their motions).
+    let c0 = run
+        .samples
+        .first()
+        .map(|s| s.platform.com_m)
+        .unwrap_or_default();
+    let [dx, dy, dz] = xyz(
+        &|s| {
+            [
+                s.platform.com_m[0] - c0[0],
+                s.platform.com_m[1] - c0[1],
+                s.platform.com_m[2] - c0[2],
+            ]
+        },
+        MM_PER_M,
+    );
+    let path = dir.join("fig4_displacement.svg");
+    plot::figure(
+        &path,
+        &format!(
+            "Fig. 4: platform COM displacement from ({:.1}, {:.1}, {:.1}) mm",
+            c0[0] * MM_PER_M,
+            c0[1] * MM_PER_M,
+            c0[2] * MM_PER_M
+        ),
+        &[
+            Chart {
+                title: "x",
+                x_label: t,
+                y_label: "dx (mm)",
+                series: &[Series {
+                    name: "x",
+                    points: &dx,
+                }],
+            },
+            Chart {
+                title: "y",
+                x_label: t,
+                y_label: "dy (mm)",
+                series: &[Series {
+                    name: "y",
+                    points: &dy,
+                }],
+            },
+            Chart {
+                title: "z",
+                x_label: t,
+                y_label: "dz (mm)",
+                series: &[Series {
+                    name: "z",
+                    points: &dz,
+                }],
+            },
+        ],
+    )
+    .with_context(|| format!("--plot: {}", path.display()))?;
+    written.push(path);
+
+    // Figs. 5-8: vectors, the three components in one panel.
+    let vector_figs: [(&str, &str, &str, VectorOf); 4] = [
+        (
+            "fig5_velocity.svg",
+            "Fig. 5: platform COM velocity",
+            "v (m/s)",
+            |s| s.platform.vel_m_s,
+        ),
+        (
+            "fig6_acceleration.svg",
+            "Fig. 6: platform COM acceleration",
+            "a (m/s^2)",
+            |s| s.platform.acc_m_s2,
+        ),
+        (
+            "fig7_angular_velocity.svg",
+            "Fig. 7: platform angular velocity",
+            "omega (rad/s)",
+            |s| s.platform.omega_rad_s,
+        ),
+        (
+            "fig8_angular_acceleration.svg",
+            "Fig. 8: platform angular acceleration",
+            "epsilon (rad/s^2)",
+            |s| s.platform.omega_dot_rad_s2,
+        ),
+    ];
+    for (file, title, y_label, f) in vector_figs {
+        let [x, y, z] = xyz(&f, 1.0);
+        let path = dir.join(file);
+        plot::line_chart(
+            &path,
+            &Chart {
+                title,
+                x_label: t,
+                y_label,
+                series: &[
+                    Series {
+                        name: "x",
+                        points: &x,
+                    },
+                    Series {
+                        name: "y",
+                        points: &y,
+                    },
+                    Series {
+                        name: "z",
+                        points: &z,
+                    },
+                ],
+            },
+        )
+        .with_context(|| format!("--plot: {}", path.display()))?;
+        written.push(path);
+    }
+
+    // The paper's own output coordinates of the platform: z, alpha, beta.
+    let z = col(&|s| s.platform.z_m * MM_PER_M);
+    let alpha = col(&|s| s.platform.alpha_rad.to_degrees());
+    let beta = col(&|s| s.platform.beta_rad.to_degrees());
+    let path = dir.join("platform_pose.svg");
+    plot::figure(
+        &path,
+        "Platform output coordinates z, alpha, beta vs time",
+        &[
+            Chart {
+                title: "heave z",
+                x_label: t,
+                y_label: "z (mm)",
+                series: &[Series {
+                    name: "z",
+                    points: &z,
+                }],
+            },
+            Chart {
+                title: "rotation alpha about x",
+                x_label: t,
+                y_label: "alpha (deg)",
+                series: &[Series {
+                    name: "alpha",
+                    points: &alpha,
+                }],
+            },
+            Chart {
+                title: "rotation beta about R5",
+                x_label: t,
+                y_label: "beta (deg)",
+                series: &[Series {
+                    name: "beta",
+                    points: &beta,
+                }],
+            },
+        ],
+    )
+    .with_context(|| format!("--plot: {}", path.display()))?;
+    written.push(path);
+    Ok(written)
+}
 
 /// Run the command.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("vscreen simulate is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let plan = Plan::from_args(&args)?;
+    let params = common::load_params(args.config.as_deref())?;
+    let run =
+        simulate(&params, &plan).with_context(|| common::config_name(args.config.as_deref()))?;
+    // Files only once the whole run has succeeded: a failed run leaves nothing behind.
+    let plot_dir = args.plot.as_deref().map(common::plot_dir).transpose()?;
+    if let Some(out) = &args.out {
+        common::write_atomic(out, to_csv(&run).as_bytes(), "--out")
+            .with_context(|| out.display().to_string())?;
+    }
+    if let Some(dir) = &plot_dir {
+        write_plots(&run, dir)?;
+    }
+    if args.json {
+        common::print_json(&to_json(&run, &params, args.config.as_deref()))
+    } else {
+        common::print_out(&to_table(&run))
+    }
 }

@@ -1,0 +1,159 @@
+//! What the three tools share: argument parsers that refuse bad numbers at the command
+//! line (naming the argument, via clap), loading the configuration file, the unit
+//! conversions of the human edge, and all-or-nothing file output.
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+
+use crate::model::Params;
+
+/// Grams per kilogram: masses are grams on the command line and in tables, kg inside.
+pub const G_PER_KG: f64 = 1000.0;
+/// N*mm per N*m: the paper states its drive torque as 50 N*mm.
+pub const NMM_PER_NM: f64 = 1000.0;
+/// Millimetres per metre, for platform displacements in figures.
+pub const MM_PER_M: f64 = 1000.0;
+
+/// Link masses in grams from kilograms, rounded to 1e-9 g so that a configuration's
+/// 0.013 kg prints as 13 g and not as 13.000000000000002 g.
+pub fn kg_to_g(masses_kg: [f64; 5]) -> [f64; 5] {
+    masses_kg.map(|m| (m * G_PER_KG * 1e9).round() / 1e9)
+}
+
+/// clap value parser: a finite `f64` (NaN and infinities are refused, with the text).
+pub fn finite_f64(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number"))?;
+    if !v.is_finite() {
+        return Err(format!("{s:?} is not a finite number"));
+    }
+    Ok(v)
+}
+
+/// clap value parser: a finite, strictly positive `f64`.
+pub fn positive_f64(s: &str) -> Result<f64, String> {
+    let v = finite_f64(s)?;
+    if v <= 0.0 {
+        return Err(format!("must be > 0, got {v}"));
+    }
+    Ok(v)
+}
+
+/// clap value parser: a finite, non-negative `f64`.
+pub fn non_negative_f64(s: &str) -> Result<f64, String> {
+    let v = finite_f64(s)?;
+    if v < 0.0 {
+        return Err(format!("must be >= 0, got {v}"));
+    }
+    Ok(v)
+}
+
+/// clap value parser: exactly five comma-separated link masses m1..m5 in grams, each
+/// finite and strictly positive (a massless link makes the inertia singular).
+pub fn masses_g(s: &str) -> Result<[f64; 5], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 5 {
+        return Err(format!(
+            "expected 5 comma-separated masses m1..m5 in grams, got {}",
+            parts.len()
+        ));
+    }
+    let mut out = [0.0; 5];
+    for (i, (slot, p)) in out.iter_mut().zip(&parts).enumerate() {
+        let v = finite_f64(p).map_err(|e| format!("m{}: {e}", i + 1))?;
+        if v <= 0.0 {
+            return Err(format!("m{} must be > 0 g, got {v}", i + 1));
+        }
+        *slot = v;
+    }
+    Ok(out)
+}
+
+/// The parameters: the reference prototype, or `config` (a TOML file) over it.
+pub fn load_params(config: Option<&Path>) -> anyhow::Result<Params> {
+    let Some(path) = config else {
+        return Ok(Params::reference());
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--config: cannot read config file {}", path.display()))?;
+    Params::from_toml_str(&text)
+        .with_context(|| format!("--config: config file {} refused", path.display()))
+}
+
+/// What the parameters came from, for error context: `--config FILE` or the reference.
+pub fn config_name(config: Option<&Path>) -> String {
+    match config {
+        Some(p) => format!("--config: config file {}", p.display()),
+        None => "the reference prototype".to_owned(),
+    }
+}
+
+/// The configuration used, for JSON summaries: the file (or null) and every parameter.
+pub fn config_json(params: &Params, config: Option<&Path>) -> serde_json::Value {
+    serde_json::json!({
+        "file": config.map(|c| c.display().to_string()),
+        "params": serde_json::to_value(params).unwrap_or(serde_json::Value::Null),
+    })
+}
+
+/// Make sure the `--plot` directory exists (created if missing).
+pub fn plot_dir(dir: &Path) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("--plot: cannot create directory {}", dir.display()))?;
+    Ok(dir.to_path_buf())
+}
+
+/// Write a whole file at once through a temporary sibling and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8], what: &str) -> anyhow::Result<()> {
+    super::plot::write_atomic(path, bytes).with_context(|| format!("{what}: cannot write"))
+}
+
+/// Print a JSON value, pretty, to stdout.
+pub fn print_json(value: &serde_json::Value) -> anyhow::Result<()> {
+    let mut text = serde_json::to_string_pretty(value).context("formatting the JSON summary")?;
+    text.push('\n');
+    print_out(&text)
+}
+
+/// Write `text` to stdout. A closed pipe (`vscreen ... | head`) ends the output quietly
+/// instead of panicking as `print!` does.
+pub fn print_out(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e).context("writing to stdout"),
+        _ => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finite_parser_refuses_nan_and_inf() {
+        assert_eq!(finite_f64("1e-4"), Ok(1e-4));
+        assert!(finite_f64("nan").unwrap_err().contains("finite"));
+        assert!(finite_f64("inf").unwrap_err().contains("finite"));
+        assert!(finite_f64("abc").unwrap_err().contains("not a number"));
+        assert!(positive_f64("0").is_err());
+        assert!(positive_f64("-1").is_err());
+        assert!(non_negative_f64("-0.5").is_err());
+        assert_eq!(non_negative_f64("0"), Ok(0.0));
+    }
+
+    #[test]
+    fn masses_parser_checks_count_and_sign() {
+        assert_eq!(
+            masses_g("13,83,65,82,44"),
+            Ok([13.0, 83.0, 65.0, 82.0, 44.0])
+        );
+        assert!(masses_g("13,83,65,82").unwrap_err().contains("got 4"));
+        assert!(masses_g("13,83,65,82,44,1").unwrap_err().contains("got 6"));
+        assert!(masses_g("13,-83,65,82,44").unwrap_err().contains("m2"));
+        assert!(masses_g("13,83,0,82,44").unwrap_err().contains("m3"));
+        assert!(masses_g("13,83,65,nan,44").unwrap_err().contains("m4"));
+    }
+}
