@@ -756,7 +756,8 @@ pub fn run_realtime<B: CanBus, C: Clock>(
         if late > period {
             stats.overruns += 1;
         }
-        plant.advance_to(now);
+        // Never run past the end: a late last wake-up must not add ticks beyond `max_s`.
+        plant.advance_to(end.map_or(now, |e| now.min(e)));
         stats.periods += 1;
         // Next deadline after `now` keeps the phase; ticks in between were just run.
         k = (now - start) / period + 1;
@@ -765,4 +766,24 @@ pub fn run_realtime<B: CanBus, C: Clock>(
         stats.mean_late_us = late_sum_ns / stats.periods as f64 * 1e-3;
     }
     stats
+}
+
+/// Run a plant in real time on its own thread (the in-process demo's use). Returns the
+/// plant and the runner's statistics when `stop` is set or `max_s` has passed.
+pub fn spawn_realtime<B, C>(
+    mut plant: Plant<B>,
+    clock: C,
+    stop: std::sync::Arc<AtomicBool>,
+    max_s: Option<f64>,
+) -> std::io::Result<std::thread::JoinHandle<(Plant<B>, RealtimeStats)>>
+where
+    B: CanBus + 'static,
+    C: Clock + 'static,
+{
+    std::thread::Builder::new()
+        .name("vscreen-plant".into())
+        .spawn(move || {
+            let stats = run_realtime(&mut plant, &clock, &stop, max_s);
+            (plant, stats)
+        })
 }
