@@ -1,3 +1,447 @@
-//! The daemon's configuration file (`/etc/vscreen/vscreen.toml`) (being written).
+//! The daemon's configuration file (`/etc/vscreen/vscreen.toml`).
+//!
+//! Every section and field has a default, so an empty file is a 1 kHz daemon on
+//! `can0` driving node 0 (firmware 0.6.x) with the reference prototype's model.
+//! Unknown fields are refused (a typo never silently falls back to a default),
+//! and [`DaemonConfig::validate`] names the offending field by its TOML path.
+//!
+//! ```toml
+//! [bus]
+//! iface = "can0"            # or "virtual" (in-process bus, for tests)
+//! bitrate_bps = 1000000     # for the bus-load figure only; the kernel sets the bitrate
+//! [drive]
+//! node_id = 0
+//! protocol = "0.6"          # "0.5" for ODrive v3.x boards
+//! torque_constant_nm_per_a = 0.0306   # 8.27 / KV; maps the torque limit to Set_Limits' current
+//! [loop]
+//! rate_hz = 1000            # 100 ..= 4000
+//! telemetry_hz = 100
+//! [limits]
+//! torque_nm = 0.5
+//! slew_nm_per_s = 50.0
+//! speed_rad_s = 60.0        # overspeed fault
+//! [encoder]
+//! gear_ratio = 1.0          # motor turns per crank turn
+//! direction = 1
+//! zero_offset_rad = 0.0
+//! [faults]
+//! encoder_silent_periods = 5
+//! heartbeat_timeout_s = 0.3
+//! residual_bound_rad_s = 4.0
+//! residual_persistence_s = 0.1
+//! [rt]
+//! sched_fifo_priority = 80  # 0: leave the scheduler alone
+//! cpu_affinity = [1]
+//! mlockall = true
+//! [operator]
+//! socket_path = "/run/vscreen/control.sock"
+//! state_dir = "/var/lib/vscreen"
+//! status_group = "vscreen-status"
+//! operator_group = "vscreen-operator"
+//! autostart = false
+//! [model]
+//! params_file = "/etc/vscreen/model.toml"   # vscreen_model::Params overrides; absent: reference
+//! rotor_inertia_kg_m2 = 4e-5
+//! ```
+
+use crate::control::params::{
+    ControlParams, EncoderConfig, FaultThresholds, ParamError, StopConfig,
+};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
 
 pub use crate::control::params::Limits;
+
+/// Why a configuration was refused.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("config {}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML did not parse, or has an unknown or mistyped field (the message
+    /// names the key, the line and the column).
+    #[error("config {file}: {message}")]
+    Toml {
+        /// The file (or `<string>`).
+        file: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A control parameter is out of range.
+    #[error("config {file}: {source}")]
+    Param {
+        /// The file.
+        file: String,
+        /// The field and what was expected.
+        #[source]
+        source: ParamError,
+    },
+    /// Another field is out of range.
+    #[error("config {file}: {field} = {value}: {expected}")]
+    Invalid {
+        /// The file.
+        file: String,
+        /// TOML path of the field.
+        field: &'static str,
+        /// The value found, as text.
+        value: String,
+        /// What was expected.
+        expected: &'static str,
+    },
+}
+
+/// Which CANSimple dialect the drive speaks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Protocol {
+    /// ODrive firmware 0.6.x (S1, Pro, Micro). Default.
+    #[default]
+    #[serde(rename = "0.6")]
+    V06,
+    /// ODrive firmware 0.5.x (v3.x boards).
+    #[serde(rename = "0.5")]
+    V05,
+}
+
+/// `[bus]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BusConfig {
+    /// SocketCAN interface (`can0`, `vcan0`), or `virtual` for the in-process bus.
+    pub iface: String,
+    /// Bus bitrate, bit/s (for the bus-load figure; the interface's bitrate is set by
+    /// systemd-networkd or `ip link`).
+    pub bitrate_bps: u32,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        BusConfig {
+            iface: "can0".into(),
+            bitrate_bps: 1_000_000,
+        }
+    }
+}
+
+/// `[drive]`: the ODrive axis.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DriveSection {
+    /// CANSimple node id (`axis0.config.can.node_id`), 0..=62.
+    pub node_id: u8,
+    /// Firmware generation.
+    pub protocol: Protocol,
+    /// Motor torque constant, N*m/A (ODrive: 8.27 / KV). Used to send a current limit
+    /// that matches the daemon's torque limit.
+    pub torque_constant_nm_per_a: f64,
+    /// The drive's own velocity limit is set to this multiple of the daemon's overspeed
+    /// threshold (at the motor), so that the drive's torque-mode speed limiting never
+    /// acts before the daemon's overspeed fault does.
+    pub vel_limit_margin: f64,
+}
+
+impl Default for DriveSection {
+    fn default() -> Self {
+        DriveSection {
+            node_id: 0,
+            protocol: Protocol::V06,
+            // ODrive S1's onboard motor data: 8.27 / 270 KV.
+            torque_constant_nm_per_a: 8.27 / 270.0,
+            vel_limit_margin: 1.5,
+        }
+    }
+}
+
+/// `[loop]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopSection {
+    /// Loop rate, Hz (100 ..= 4000).
+    pub rate_hz: u32,
+    /// Telemetry rate, Hz (at most the loop rate; 0 disables telemetry).
+    pub telemetry_hz: u32,
+    /// Status snapshot rate for the control socket and the watchdog, Hz.
+    pub status_hz: u32,
+}
+
+impl Default for LoopSection {
+    fn default() -> Self {
+        LoopSection {
+            rate_hz: 1000,
+            telemetry_hz: 100,
+            status_hz: 100,
+        }
+    }
+}
+
+/// `[rt]`: optional real-time setup; each item is reported when refused.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RtConfig {
+    /// SCHED_FIFO priority of the loop thread, 1..=99; 0 leaves the scheduler alone.
+    pub sched_fifo_priority: u8,
+    /// CPUs the loop thread may run on (empty: any).
+    pub cpu_affinity: Vec<usize>,
+    /// Lock all memory (mlockall) so the loop never page-faults.
+    pub mlockall: bool,
+}
+
+/// `[operator]`: the control socket and persistence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OperatorSection {
+    /// Control socket path.
+    pub socket_path: PathBuf,
+    /// Where the active profile is persisted.
+    pub state_dir: PathBuf,
+    /// Group whose members may read status (absent: anyone who can connect).
+    pub status_group: Option<String>,
+    /// Group whose members may change state and profile (absent: root only).
+    pub operator_group: Option<String>,
+    /// Start the screen after a restart if a profile was restored.
+    pub autostart: bool,
+    /// A profile file to load at start when none is persisted (optional).
+    pub default_profile: Option<PathBuf>,
+}
+
+impl Default for OperatorSection {
+    fn default() -> Self {
+        OperatorSection {
+            socket_path: "/run/vscreen/control.sock".into(),
+            state_dir: "/var/lib/vscreen".into(),
+            status_group: None,
+            operator_group: None,
+            autostart: false,
+            default_profile: None,
+        }
+    }
+}
+
+/// `[model]`: the controller's model of the mechanism.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelSection {
+    /// A `vscreen_model::Params` TOML file (overrides on the reference prototype);
+    /// absent: the reference prototype.
+    pub params_file: Option<PathBuf>,
+    /// Rotor inertia reflected to the crank (`J_rotor * gear_ratio^2`), kg*m^2.
+    pub rotor_inertia_kg_m2: f64,
+}
+
+/// The whole daemon configuration.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// The CAN bus.
+    pub bus: BusConfig,
+    /// The drive.
+    pub drive: DriveSection,
+    /// Loop and telemetry rates.
+    #[serde(rename = "loop")]
+    pub loop_: LoopSection,
+    /// Limits the daemon enforces.
+    pub limits: Limits,
+    /// Encoder mapping.
+    pub encoder: EncoderConfig,
+    /// Fault thresholds.
+    pub faults: FaultThresholds,
+    /// Stopping behaviour.
+    pub stop: StopConfig,
+    /// Real-time setup.
+    pub rt: RtConfig,
+    /// Control socket and persistence.
+    pub operator: OperatorSection,
+    /// The controller's model.
+    pub model: ModelSection,
+}
+
+impl DaemonConfig {
+    /// Parse TOML text (`file` names it in errors), then validate.
+    pub fn from_toml_str(file: &str, text: &str) -> Result<DaemonConfig, ConfigError> {
+        let cfg: DaemonConfig = toml::from_str(text).map_err(|e| ConfigError::Toml {
+            file: file.into(),
+            message: e.to_string(),
+        })?;
+        cfg.validate(file)?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a file.
+    pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        DaemonConfig::from_toml_str(&path.display().to_string(), &text)
+    }
+
+    /// The control step's parameters.
+    pub fn control_params(&self) -> ControlParams {
+        ControlParams {
+            period_s: 1.0 / self.loop_.rate_hz as f64,
+            limits: self.limits,
+            encoder: self.encoder,
+            faults: self.faults,
+            stop: self.stop,
+        }
+    }
+
+    /// Check every field; the error names the first bad one.
+    pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
+        let invalid =
+            |field: &'static str, value: String, expected: &'static str| ConfigError::Invalid {
+                file: file.into(),
+                field,
+                value,
+                expected,
+            };
+        if !(100..=4000).contains(&self.loop_.rate_hz) {
+            return Err(invalid(
+                "loop.rate_hz",
+                self.loop_.rate_hz.to_string(),
+                "100 ..= 4000 Hz",
+            ));
+        }
+        if self.loop_.telemetry_hz > self.loop_.rate_hz {
+            return Err(invalid(
+                "loop.telemetry_hz",
+                self.loop_.telemetry_hz.to_string(),
+                "0 ..= loop.rate_hz",
+            ));
+        }
+        if self.loop_.status_hz == 0 || self.loop_.status_hz > self.loop_.rate_hz {
+            return Err(invalid(
+                "loop.status_hz",
+                self.loop_.status_hz.to_string(),
+                "1 ..= loop.rate_hz",
+            ));
+        }
+        if self.bus.iface.is_empty() || self.bus.iface.len() > 15 {
+            return Err(invalid(
+                "bus.iface",
+                self.bus.iface.clone(),
+                "an interface name of 1..=15 bytes, or \"virtual\"",
+            ));
+        }
+        if !(10_000..=1_000_000).contains(&self.bus.bitrate_bps) {
+            return Err(invalid(
+                "bus.bitrate_bps",
+                self.bus.bitrate_bps.to_string(),
+                "10000 ..= 1000000 bit/s",
+            ));
+        }
+        // 63 (0x3F) is CANSimple's broadcast id.
+        if self.drive.node_id > 62 {
+            return Err(invalid(
+                "drive.node_id",
+                self.drive.node_id.to_string(),
+                "0 ..= 62",
+            ));
+        }
+        let kt = self.drive.torque_constant_nm_per_a;
+        if !(kt.is_finite() && kt > 0.0) {
+            return Err(invalid(
+                "drive.torque_constant_nm_per_a",
+                kt.to_string(),
+                "a positive torque constant, N*m/A",
+            ));
+        }
+        let m = self.drive.vel_limit_margin;
+        if !(m.is_finite() && m >= 1.0) {
+            return Err(invalid(
+                "drive.vel_limit_margin",
+                m.to_string(),
+                "a factor >= 1",
+            ));
+        }
+        if self.rt.sched_fifo_priority > 99 {
+            return Err(invalid(
+                "rt.sched_fifo_priority",
+                self.rt.sched_fifo_priority.to_string(),
+                "0 (off) ..= 99",
+            ));
+        }
+        if let Some(cpu) = self.rt.cpu_affinity.iter().find(|&&c| c >= 1024) {
+            return Err(invalid(
+                "rt.cpu_affinity",
+                cpu.to_string(),
+                "CPU numbers below 1024",
+            ));
+        }
+        let j = self.model.rotor_inertia_kg_m2;
+        if !(j.is_finite() && j >= 0.0) {
+            return Err(invalid(
+                "model.rotor_inertia_kg_m2",
+                j.to_string(),
+                "an inertia >= 0, kg*m^2",
+            ));
+        }
+        self.control_params()
+            .validate()
+            .map_err(|source| ConfigError::Param {
+                file: file.into(),
+                source,
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_documented_default() {
+        let c = DaemonConfig::from_toml_str("t", "").unwrap();
+        assert_eq!(c.loop_.rate_hz, 1000);
+        assert_eq!(c.loop_.telemetry_hz, 100);
+        assert_eq!(c.faults.encoder_silent_periods, 5);
+        assert_eq!(c.bus.iface, "can0");
+    }
+
+    #[test]
+    fn module_doc_example_parses() {
+        let doc = include_str!("config.rs");
+        let start = doc.find("//! ```toml").unwrap();
+        let end = start + doc[start..].find("//! ```\n").unwrap();
+        let text: String = doc[start..end]
+            .lines()
+            .skip(1)
+            .map(|l| l.trim_start_matches("//!").strip_prefix(' ').unwrap_or(""))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let c = DaemonConfig::from_toml_str("doc", &text).unwrap();
+        assert_eq!(c.rt.sched_fifo_priority, 80);
+        assert_eq!(c.model.rotor_inertia_kg_m2, 4e-5);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let e = DaemonConfig::from_toml_str("t", "[loop]\nrate_hz = 5000\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("loop.rate_hz"), "{e}");
+        let e = DaemonConfig::from_toml_str("t", "[limits]\ntorque_nm = -1.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("limits.torque_nm"), "{e}");
+        let e = DaemonConfig::from_toml_str("t", "[faults]\nencoder_silent = 3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("encoder_silent"), "{e}");
+        let e = DaemonConfig::from_toml_str("t", "[drive]\nnode_id = 63\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("drive.node_id"), "{e}");
+        let e = DaemonConfig::from_toml_str("t", "[drive]\nprotocol = \"0.7\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("protocol"), "{e}");
+    }
+}

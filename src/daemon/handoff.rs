@@ -3,6 +3,12 @@
 //! The loop owns the bus. Other threads (the control socket server, the status
 //! publisher, the logger) talk to it only through bounded crossbeam channels of
 //! these fixed-size values: the loop never blocks on them and never allocates.
+//!
+//! A profile travels boxed ([`LoopCommand::ApplyProfile`]): a table profile is
+//! about 4 KiB, and a box keeps every channel slot small. Dropping that box inside
+//! the loop would free heap memory on the real-time thread, so the loop moves the
+//! profile out, and hands the empty box back out over a bounded *reclaim* channel
+//! to the logger thread, which drops it (see `crate::daemon::controller`).
 
 use crate::control::profile::TorqueProfile;
 

@@ -1,0 +1,213 @@
+//! Log events: the loop never formats a log line; it sends these fixed-size
+//! values over a bounded channel (`try_send`: a full queue drops the event and
+//! counts it) to a logger thread that writes them through the `log` facade.
+//!
+//! The logger thread also drops the profile boxes the loop hands back (see
+//! [`crate::daemon::handoff`]), so no heap memory is freed on the loop's thread.
+
+use crate::can::BusEvent;
+use crate::control::fault::FaultCode;
+use crate::control::profile::TorqueProfile;
+use crate::control::safety::SafetyState;
+use crossbeam_channel::{Receiver, Sender};
+use std::thread::JoinHandle;
+
+/// Capacity of the event queue: a burst of a few hundred events (a fault storm, a
+/// flood of overruns) is kept; beyond that they are counted as dropped.
+pub const EVENT_QUEUE_LEN: usize = 512;
+/// Capacity of the reclaim queue (profile boxes to drop).
+pub const RECLAIM_QUEUE_LEN: usize = 8;
+
+/// One thing worth a log line, as the loop saw it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LogEvent {
+    /// The safety state changed.
+    State {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// From.
+        from: SafetyState,
+        /// To.
+        to: SafetyState,
+    },
+    /// A fault latched.
+    Fault {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// The fault.
+        fault: FaultCode,
+    },
+    /// An operator request was answered.
+    Request {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// Request id.
+        id: u64,
+        /// Accepted.
+        ok: bool,
+        /// What happened.
+        message: &'static str,
+    },
+    /// A profile was applied (or refused).
+    Profile {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// Its content hash.
+        hash: u64,
+        /// Accepted.
+        ok: bool,
+        /// What happened.
+        message: &'static str,
+    },
+    /// A deadline was missed.
+    Overrun {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// How late the tick finished past its next deadline, ns.
+        late_ns: u64,
+        /// Periods skipped to re-anchor the schedule.
+        skipped: u64,
+    },
+    /// The bus reported a condition.
+    Bus {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// The event.
+        event: BusEvent,
+    },
+    /// A send failed.
+    TxError {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// Why (static text).
+        what: &'static str,
+    },
+}
+
+/// The loop's side: an event sender and a reclaim sender.
+#[derive(Clone, Debug)]
+pub struct EventSink {
+    events: Sender<LogEvent>,
+    reclaim: Sender<Box<TorqueProfile>>,
+}
+
+impl EventSink {
+    /// Hot path: queue an event; false if the queue was full (the caller counts it).
+    pub fn emit(&self, e: LogEvent) -> bool {
+        self.events.try_send(e).is_ok()
+    }
+    /// Hot path: hand a box back to be dropped elsewhere. Returns it if the queue is full.
+    pub fn reclaim(&self, b: Box<TorqueProfile>) -> Result<(), Box<TorqueProfile>> {
+        self.reclaim.try_send(b).map_err(|e| e.into_inner())
+    }
+}
+
+/// The logger thread.
+pub struct Logger {
+    handle: Option<JoinHandle<()>>,
+}
+
+fn write(e: &LogEvent) {
+    let s = |t_ns: u64| t_ns as f64 * 1e-9;
+    match *e {
+        LogEvent::State { t_ns, from, to } => log::info!("t={:.3}s state {} -> {}", s(t_ns), from.name(), to.name()),
+        LogEvent::Fault { t_ns, fault } => match fault {
+            FaultCode::AxisError(bits) => {
+                log::error!("t={:.3}s FAULT {} (drive axis error bits {bits:#x}); zero torque, axis idle", s(t_ns), fault.name())
+            }
+            _ => log::error!("t={:.3}s FAULT {}; zero torque, axis idle", s(t_ns), fault.name()),
+        },
+        LogEvent::Request { t_ns, id, ok, message } => {
+            if ok {
+                log::info!("t={:.3}s request {id}: {message}", s(t_ns))
+            } else {
+                log::warn!("t={:.3}s request {id} refused: {message}", s(t_ns))
+            }
+        }
+        LogEvent::Profile { t_ns, hash, ok, message } => {
+            if ok {
+                log::info!("t={:.3}s profile {hash:016x}: {message}", s(t_ns))
+            } else {
+                log::warn!("t={:.3}s profile {hash:016x} refused: {message}", s(t_ns))
+            }
+        }
+        LogEvent::Overrun { t_ns, late_ns, skipped } => log::warn!(
+            "t={:.3}s overrun: tick ended {:.1} us past its next deadline; {skipped} period(s) skipped",
+            s(t_ns),
+            late_ns as f64 * 1e-3
+        ),
+        LogEvent::Bus { t_ns, event } => log::warn!("t={:.3}s bus event {event:?}", s(t_ns)),
+        LogEvent::TxError { t_ns, what } => log::warn!("t={:.3}s send failed: {what}", s(t_ns)),
+    }
+}
+
+impl Logger {
+    /// Start the logger thread; returns it and the loop's sink. The thread ends
+    /// when every sink clone has been dropped.
+    pub fn spawn() -> std::io::Result<(Logger, EventSink)> {
+        let (etx, erx) = crossbeam_channel::bounded::<LogEvent>(EVENT_QUEUE_LEN);
+        let (rtx, rrx) = crossbeam_channel::bounded::<Box<TorqueProfile>>(RECLAIM_QUEUE_LEN);
+        let handle = std::thread::Builder::new()
+            .name("vscreen-log".into())
+            .spawn(move || run(erx, rrx))?;
+        Ok((
+            Logger {
+                handle: Some(handle),
+            },
+            EventSink {
+                events: etx,
+                reclaim: rtx,
+            },
+        ))
+    }
+
+    /// Wait for the thread to drain and end (drop every sink first).
+    pub fn join(mut self) {
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn run(events: Receiver<LogEvent>, reclaim: Receiver<Box<TorqueProfile>>) {
+    use crossbeam_channel::RecvTimeoutError;
+    loop {
+        match events.recv_timeout(std::time::Duration::from_millis(50)) {
+            Ok(e) => write(&e),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        while let Ok(b) = reclaim.try_recv() {
+            drop(b);
+        }
+    }
+    while let Ok(b) = reclaim.try_recv() {
+        drop(b);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn logger_drains_and_ends_when_sink_dropped() {
+        let (logger, sink) = Logger::spawn().unwrap();
+        assert!(sink.emit(LogEvent::TxError {
+            t_ns: 1,
+            what: "test"
+        }));
+        let b = Box::new(TorqueProfile::speed_hold(
+            "x",
+            1.0,
+            1.0,
+            crate::control::profile::ProfileLimits {
+                torque_nm: 0.1,
+                speed_rad_s: 10.0,
+            },
+        ));
+        assert!(sink.reclaim(b).is_ok());
+        drop(sink);
+        logger.join();
+    }
+}

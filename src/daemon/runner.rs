@@ -1,0 +1,153 @@
+//! The real-time loop: absolute deadlines on a clock, overruns, graceful stop.
+//!
+//! Each iteration sleeps to the absolute deadline `start + k * period` (never a
+//! relative sleep, so sleep error does not accumulate), records how late it woke
+//! (period jitter), runs [`Controller::tick`], and records the execution time.
+//! When a tick ends after the next deadline, the missed deadlines are counted as
+//! overruns and the schedule is re-anchored on the same phase, skipping them:
+//! there is never a burst of catch-up ticks.
+//!
+//! Stopping: a stop request (SIGTERM, SIGINT, or the caller's flag) puts the
+//! safety state machine into Stopping (ramp to rest, axis idle) and the loop
+//! exits once the state is Idle or Fault, or after the stopping timeout. A
+//! second signal exits at once. Every exit path ends with
+//! [`Controller::shutdown`], whose last frame is zero torque.
+
+use crate::can::{CanBus, Clock};
+use crate::control::core::Command;
+use crate::control::dynamics::CrankDynamics;
+use crate::control::safety::SafetyState;
+use crate::daemon::controller::{Controller, TickReport};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::Arc;
+
+static SIGNALS: AtomicU32 = AtomicU32::new(0);
+
+extern "C" fn on_signal(_sig: libc::c_int) {
+    // Async-signal-safe: one atomic add, nothing else.
+    SIGNALS.fetch_add(1, Ordering::SeqCst);
+}
+
+/// Install the SIGTERM/SIGINT handlers (process-wide; call once from `main` paths).
+/// Returns false if the kernel refused.
+pub fn install_signal_handlers() -> bool {
+    let mut ok = true;
+    for sig in [libc::SIGTERM, libc::SIGINT] {
+        // SAFETY: installing a handler that only touches an atomic; sa_mask empty.
+        unsafe {
+            let mut sa: libc::sigaction = core::mem::zeroed();
+            sa.sa_sigaction = on_signal as *const () as usize;
+            libc::sigemptyset(&mut sa.sa_mask);
+            ok &= libc::sigaction(sig, &sa, core::ptr::null_mut()) == 0;
+        }
+    }
+    ok
+}
+
+/// Signals received since start.
+pub fn signals_received() -> u32 {
+    SIGNALS.load(Ordering::SeqCst)
+}
+
+/// How the loop is told to end.
+#[derive(Clone, Debug, Default)]
+pub struct StopControl {
+    /// Graceful stop requested by the caller (Stopping, then exit).
+    pub stop: Arc<AtomicBool>,
+    /// Also stop on SIGTERM/SIGINT (a second signal exits at once).
+    pub watch_signals: bool,
+    /// Stop gracefully at this clock time, ns (e.g. the demo's length).
+    pub stop_at_ns: Option<u64>,
+    /// Exit (with zero torque) at this clock time however far stopping got, ns.
+    pub hard_deadline_ns: Option<u64>,
+}
+
+/// Why the loop ended, and its counters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LoopExit {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Deadlines missed.
+    pub overruns: u64,
+    /// State at exit.
+    pub state: SafetyState,
+    /// True if the exit was immediate (second signal or hard deadline) rather than after Stopping.
+    pub forced: bool,
+}
+
+/// Run the loop until stopped. `on_tick` sees each tick's report and its start time
+/// (keep it allocation-free in steady state; the demo records into a pre-sized buffer).
+pub fn run_loop<C, B, D, F>(
+    clock: &C,
+    bus: &mut B,
+    ctl: &mut Controller<D>,
+    stop: &StopControl,
+    mut on_tick: F,
+) -> LoopExit
+where
+    C: Clock,
+    B: CanBus,
+    D: CrankDynamics,
+    F: FnMut(&TickReport, u64),
+{
+    let period = ctl.period_ns();
+    let signals_at_start = signals_received();
+    let mut stopping_since: Option<u64> = None;
+    let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
+    let mut forced = false;
+    let mut next = clock.now_ns() + period;
+    loop {
+        clock.sleep_until_ns(next);
+        let wake = clock.now_ns();
+        let late = wake.saturating_sub(next);
+
+        // Graceful stop: one Stop command, then wait for Idle/Fault.
+        let sigs = if stop.watch_signals {
+            signals_received() - signals_at_start
+        } else {
+            0
+        };
+        let want_stop = stop.stop.load(Ordering::Relaxed)
+            || sigs > 0
+            || stop.stop_at_ns.is_some_and(|t| wake >= t);
+        if want_stop && stopping_since.is_none() {
+            stopping_since = Some(wake);
+            ctl.inject_command(Command::Stop);
+        }
+        let report = ctl.tick(wake, bus);
+        let end = clock.now_ns();
+        ctl.account(late, end.saturating_sub(wake));
+        on_tick(&report, wake);
+
+        if let Some(since) = stopping_since {
+            let state = report.step.state;
+            if matches!(state, SafetyState::Idle | SafetyState::Fault) {
+                break;
+            }
+            if sigs > 1 || wake.saturating_sub(since) > stop_grace_ns {
+                forced = true;
+                break;
+            }
+        }
+        if stop.hard_deadline_ns.is_some_and(|t| wake >= t) {
+            forced = true;
+            break;
+        }
+
+        next += period;
+        if end >= next {
+            let skipped = (end - next) / period + 1;
+            let missed_deadline = next;
+            next += skipped * period;
+            ctl.account_overrun(end, end - missed_deadline, skipped);
+        }
+    }
+    let now = clock.now_ns();
+    ctl.shutdown(bus, now);
+    LoopExit {
+        ticks: ctl.ticks(),
+        overruns: ctl.overruns(),
+        state: ctl.core().state(),
+        forced,
+    }
+}
