@@ -20,6 +20,7 @@ pub mod candump;
 pub mod cansimple;
 pub mod clock;
 pub mod frame;
+pub mod scenarios;
 pub mod socketcan_bus;
 pub mod telemetry;
 pub mod vbus;
