@@ -71,7 +71,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             &Chart {
                 title: &title,
                 x_label: "q (deg)",
-                y_label: "zeta_p = E_p / T (1)",
+                y_label: "zeta_p = E_p / T (dimensionless)",
                 series: &[
                     Series {
                         name: "zeta_p(q)",

@@ -258,19 +258,19 @@ pub fn write_plot(o: &Outcome, dir: &std::path::Path) -> anyhow::Result<std::pat
         &Chart {
             title: &title,
             x_label: "generation",
-            y_label: "f_p (1)",
+            y_label: "f_p (dimensionless)",
             series: &[
                 Series {
-                    name: "best f_p",
-                    points: &best,
+                    name: "before optimization",
+                    points: &before,
                 },
                 Series {
                     name: "exact optimum",
                     points: &exact,
                 },
                 Series {
-                    name: "before optimization",
-                    points: &before,
+                    name: "best f_p (DE)",
+                    points: &best,
                 },
             ],
         },

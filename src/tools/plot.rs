@@ -3,7 +3,8 @@
 //! One small API for every figure the project draws (the paper's Figs. 2, 4-9 from the
 //! engineering tools, traces from `vscreen demo`): a [`Chart`] is one panel with a title,
 //! labelled axes (put the unit in the label, e.g. `"q (deg)"`) and one or more named
-//! [`Series`]; [`line_chart`] writes one panel, [`figure`] stacks several panels
+//! [`Series`] (drawn in order, each over the previous ones: put reference lines first
+//! and the main curve last); [`line_chart`] writes one panel, [`figure`] stacks several panels
 //! vertically in one file under a common title.
 //!
 //! The SVG is rendered in memory with plotters' SVG backend (no system libraries, no
@@ -267,12 +268,48 @@ fn draw_panel<DB: DrawingBackend>(
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(2)));
     }
     ctx.configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
+        .position(legend_corner(chart, range))
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(160, 160, 160))
         .label_font(("sans-serif", 15))
         .draw()?;
     Ok(())
+}
+
+/// The corner of the panel whose box (a quarter of the width, a third of the height,
+/// about the legend's size) holds the fewest data points, so the legend hides as
+/// little of the curves as possible. Ties go to the upper right, then upper left.
+fn legend_corner(chart: &Chart<'_>, range: &Range) -> SeriesLabelPosition {
+    let (x_span, y_span) = (range.x.1 - range.x.0, range.y.1 - range.y.0);
+    // (right?, upper?) in order of preference.
+    let corners = [(true, true), (false, true), (true, false), (false, false)];
+    let mut counts = [0usize; 4];
+    for s in chart.series {
+        for &(x, y) in s.points {
+            let (u, v) = ((x - range.x.0) / x_span, (y - range.y.0) / y_span);
+            for (c, &(right, upper)) in counts.iter_mut().zip(&corners) {
+                let in_x = if right { u >= 0.75 } else { u <= 0.25 };
+                let in_y = if upper {
+                    v >= 2.0 / 3.0
+                } else {
+                    v <= 1.0 / 3.0
+                };
+                *c += usize::from(in_x && in_y);
+            }
+        }
+    }
+    let mut best = 0;
+    for i in 1..4 {
+        if counts[i] < counts[best] {
+            best = i;
+        }
+    }
+    match corners[best] {
+        (true, true) => SeriesLabelPosition::UpperRight,
+        (false, true) => SeriesLabelPosition::UpperLeft,
+        (true, false) => SeriesLabelPosition::LowerRight,
+        (false, false) => SeriesLabelPosition::LowerLeft,
+    }
 }
 
 /// Write `bytes` to `path` through a temporary sibling file and a rename, so readers
