@@ -584,7 +584,7 @@ fn another_user_is_refused_through_the_cli() {
     );
     let shown = String::from_utf8_lossy(&out.stdout);
     assert!(
-        shown.contains("state: Running") && shown.contains("profile: none active"),
+        shown.contains("state:     Running") && shown.contains("profile: none active"),
         "{shown}"
     );
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-5hz.toml");

@@ -231,26 +231,157 @@ fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The human form of a status reply: known sections first, in the order an
-/// operator reads them, then every field of the loop's status as indented
-/// `key: value` lines (so nothing the daemon reports is hidden).
+/// Fields of the loop's status that [`render_status`] lays out itself; any
+/// other field is listed after them, so nothing the daemon reports is hidden.
+const KNOWN_STATUS_FIELDS: [&str; 24] = [
+    "t_ns",
+    "state",
+    "fault",
+    "fault_history",
+    "profile_name",
+    "profile_hash",
+    "crank_q_rad",
+    "crank_speed_rad_s",
+    "crank_hz",
+    "speed_ref_rad_s",
+    "torque_nm",
+    "platform",
+    "peak_acc_g",
+    "residual_rad_s",
+    "limits",
+    "ticks",
+    "overruns",
+    "jitter",
+    "exec",
+    "frames",
+    "drive_axis_state",
+    "drive_axis_error",
+    "log_events_dropped",
+    "clients",
+];
+
+fn num(v: &Value, key: &str) -> Option<f64> {
+    v.get(key).and_then(Value::as_f64)
+}
+
+fn fmt_opt(x: Option<f64>, scale: f64, digits: usize, unit: &str) -> String {
+    x.map_or_else(
+        || "-".into(),
+        |x| format!("{:.*} {unit}", digits, x * scale),
+    )
+}
+
+fn us(p: &Value, key: &str) -> String {
+    fmt_opt(num(p, key), 1e-3, 1, "us")
+}
+
+/// The human form of a status reply: the state, the active profile, the
+/// crank, the platform's predicted motion, faults, the loop's timing and the
+/// bus counters, one topic per line.
 pub fn render_status(reply: &Value) -> String {
     let mut out = String::new();
     let st = &reply["status"];
+    let state = st["state"].as_str().unwrap_or("unknown");
+    let fault = match &st["fault"] {
+        Value::Null => "none".to_string(),
+        f => scalar(f),
+    };
+    out.push_str(&format!("state:     {state} (latched fault: {fault})\n"));
     match reply["active_profile"].as_object() {
         Some(p) => {
             let who = p
                 .get("applied_by_uid")
                 .and_then(Value::as_u64)
-                .map_or("restored".into(), |u| format!("uid {u}"));
+                .map_or("restored at start".into(), |u| format!("uid {u}"));
             out.push_str(&format!(
-                "profile: {} (by {who})\n",
+                "profile:   {} (applied by {who})\n",
                 p.get("summary").and_then(Value::as_str).unwrap_or("?")
             ));
         }
-        None => out.push_str("profile: none active\n"),
+        None => out.push_str("profile:   none active\n"),
     }
-    render_value(&mut out, st, 0);
+    if st.is_object() {
+        let target = num(st, "speed_ref_rad_s").map_or(String::new(), |w| {
+            format!(", target {:.3} Hz", w / std::f64::consts::TAU)
+        });
+        out.push_str(&format!(
+            "crank:     {}{target}, {}, angle {}, torque {}\n",
+            fmt_opt(num(st, "crank_hz"), 1.0, 3, "Hz"),
+            fmt_opt(num(st, "crank_speed_rad_s"), 1.0, 2, "rad/s"),
+            fmt_opt(
+                num(st, "crank_q_rad"),
+                180.0 / std::f64::consts::PI,
+                1,
+                "deg"
+            ),
+            fmt_opt(num(st, "torque_nm"), 1.0, 4, "N*m"),
+        ));
+        let pf = &st["platform"];
+        let deg = 180.0 / std::f64::consts::PI;
+        out.push_str(&format!(
+            "platform:  z {} ({}, {}), alpha {}, beta {}, acceleration {} (peak over the last turn {})\n",
+            fmt_opt(num(pf, "z_m"), 1e3, 2, "mm"),
+            fmt_opt(num(pf, "z_m_s"), 1e3, 1, "mm/s"),
+            fmt_opt(num(pf, "z_m_s2"), 1.0, 2, "m/s^2"),
+            fmt_opt(num(pf, "alpha_rad"), deg, 2, "deg"),
+            fmt_opt(num(pf, "beta_rad"), deg, 2, "deg"),
+            fmt_opt(num(pf, "acc_g"), 1.0, 3, "g"),
+            fmt_opt(num(st, "peak_acc_g"), 1.0, 3, "g"),
+        ));
+        out.push_str(&format!(
+            "model:     residual {} (measured - predicted crank speed)\n",
+            fmt_opt(num(st, "residual_rad_s"), 1.0, 3, "rad/s")
+        ));
+        match st["fault_history"].as_array() {
+            Some(h) if !h.is_empty() => {
+                let items: Vec<String> = h
+                    .iter()
+                    .map(|r| {
+                        let t = num(r, "t_ns").map_or("?".into(), |t| format!("{:.3}", t * 1e-9));
+                        format!("{} at {t} s", scalar(&r["fault"]))
+                    })
+                    .collect();
+                out.push_str(&format!("faults:    {}\n", items.join("; ")));
+            }
+            _ => out.push_str("faults:    none recorded\n"),
+        }
+        let (j, e) = (&st["jitter"], &st["exec"]);
+        out.push_str(&format!(
+            "loop:      {} ticks, {} overruns; jitter p50 {} p99 {} p99.9 {} max {}; tick work p99 {} max {}\n",
+            scalar(&st["ticks"]), scalar(&st["overruns"]),
+            us(j, "p50_ns"), us(j, "p99_ns"), us(j, "p999_ns"), us(j, "max_ns"),
+            us(e, "p99_ns"), us(e, "max_ns"),
+        ));
+        let f = &st["frames"];
+        if f.is_object() {
+            out.push_str(&format!(
+                "bus:       tx {} rx {} (unknown {}, malformed {}, wrong node {}), tx queue full {}, tx errors {}, bus events {}\n",
+                scalar(&f["tx"]), scalar(&f["rx"]), scalar(&f["rx_unknown"]), scalar(&f["rx_malformed"]),
+                scalar(&f["rx_wrong_node"]), scalar(&f["tx_queue_full"]), scalar(&f["tx_errors"]), scalar(&f["bus_events"]),
+            ));
+        }
+        if !st["drive_axis_state"].is_null() {
+            let err = st["drive_axis_error"]
+                .as_u64()
+                .map_or("-".into(), |e| format!("0x{e:x}"));
+            out.push_str(&format!(
+                "drive:     axis state {}, axis error {err}\n",
+                scalar(&st["drive_axis_state"])
+            ));
+        }
+        // whatever else the daemon reports
+        if let Some(m) = st.as_object() {
+            let rest: serde_json::Map<String, Value> = m
+                .iter()
+                .filter(|(k, _)| !KNOWN_STATUS_FIELDS.contains(&k.as_str()))
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect();
+            if !rest.is_empty() {
+                out.push_str("other:\n");
+                render_value(&mut out, &Value::Object(rest), 1);
+            }
+        }
+    }
     out
 }
 
@@ -294,5 +425,69 @@ fn scalar(v: &Value) -> String {
         Value::Array(a) if a.is_empty() => "none".into(),
         Value::Array(a) => a.iter().map(scalar).collect::<Vec<_>>().join(", "),
         other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::status::{Name, StatusSnapshot};
+
+    fn reply_with(snap: &StatusSnapshot) -> Value {
+        json!({
+            "ok": true,
+            "status": serde_json::to_value(snap).unwrap(),
+            "active_profile": {"summary": "\"speed-hold-4hz\": speed-hold 4 Hz", "applied_by_uid": 1000},
+        })
+    }
+
+    #[test]
+    fn status_renders_the_loops_real_snapshot() {
+        let mut snap = StatusSnapshot {
+            crank_hz: 4.0,
+            crank_speed_rad_s: std::f64::consts::TAU * 4.0,
+            speed_ref_rad_s: Some(std::f64::consts::TAU * 4.0),
+            torque_nm: 0.1234,
+            peak_acc_g: 2.5,
+            ticks: 1234,
+            profile_name: Name::new("speed-hold-4hz"),
+            ..StatusSnapshot::default()
+        };
+        snap.platform.z_m = 0.0123;
+        snap.jitter.p99_ns = 35_000;
+        let text = render_status(&reply_with(&snap));
+        for want in [
+            "state:     idle (latched fault: none)",
+            "profile:   \"speed-hold-4hz\": speed-hold 4 Hz (applied by uid 1000)",
+            "crank:     4.000 Hz, target 4.000 Hz, 25.13 rad/s",
+            "torque 0.1234 N*m",
+            "platform:  z 12.30 mm",
+            "peak over the last turn 2.500 g",
+            "faults:    none recorded",
+            "loop:      1234 ticks, 0 overruns; jitter p50 0.0 us p99 35.0 us",
+            "bus:       tx 0 rx 0",
+        ] {
+            assert!(text.contains(want), "missing {want:?} in:\n{text}");
+        }
+    }
+
+    #[test]
+    fn every_laid_out_field_exists_in_the_snapshot() {
+        // a renamed snapshot field would silently vanish from the human form
+        let v = serde_json::to_value(StatusSnapshot::default()).unwrap();
+        for k in KNOWN_STATUS_FIELDS.iter().filter(|k| **k != "clients") {
+            assert!(v.get(*k).is_some(), "status snapshot has no field {k}");
+        }
+    }
+
+    #[test]
+    fn unknown_fields_are_still_shown() {
+        let reply = json!({"ok": true, "status": {"state": "running", "new_thing": {"x_m": 1.5}}, "active_profile": null});
+        let text = render_status(&reply);
+        assert!(text.contains("profile:   none active"), "{text}");
+        assert!(
+            text.contains("other:") && text.contains("new thing:") && text.contains("x m: 1.5"),
+            "{text}"
+        );
     }
 }
