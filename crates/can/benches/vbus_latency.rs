@@ -1,0 +1,104 @@
+//! Virtual-bus delivery latency between two threads (target: p99 < 20 us).
+//!
+//! Two measurements:
+//! 1. criterion: round trip loop -> plant -> loop (one frame each way, both threads
+//!    busy-polling), reported as criterion's usual statistics;
+//! 2. one-way latency percentiles: a sender thread stamps each frame (the received
+//!    `timestamp_ns` is the send time on the bus clock when no bitrate model is set), a
+//!    receiver thread busy-polls and records `now - timestamp`. Printed as p50/p99/p99.9/max.
+//!
+//! Both threads spin; on a loaded 2-core machine the tail is dominated by preemption, so
+//! the percentiles are printed with the sample count to judge them.
+
+use criterion::{criterion_group, Criterion};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use vscreen_can::bus::Rx;
+use vscreen_can::vbus::{VbusConfig, VirtualBus};
+use vscreen_can::{CanBus, CanId, Clock, Frame, MonotonicClock};
+
+fn round_trip(c: &mut Criterion) {
+    let bus = VirtualBus::new(VbusConfig::default(), MonotonicClock);
+    let mut master = bus.endpoint("loop");
+    let mut plant = bus.endpoint("plant");
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let echo = std::thread::spawn(move || {
+        while !stop2.load(Ordering::Relaxed) {
+            if let Ok(Some(Rx::Frame(r))) = plant.try_recv() {
+                let _ = plant.try_send(&r.frame);
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+    });
+    let f = Frame::new(CanId::Standard(0x00E), &[0, 0, 0, 0x3F]).unwrap();
+    c.bench_function("vbus round trip between two threads", |b| {
+        b.iter(|| {
+            master.try_send(&f).unwrap();
+            loop {
+                if let Ok(Some(Rx::Frame(_))) = master.try_recv() {
+                    break;
+                }
+                std::hint::spin_loop();
+            }
+        })
+    });
+    stop.store(true, Ordering::Relaxed);
+    echo.join().unwrap();
+}
+
+fn one_way_percentiles() {
+    const N: usize = 200_000;
+    let clock = MonotonicClock;
+    let bus = VirtualBus::new(VbusConfig::default(), clock);
+    let mut tx = bus.endpoint("loop");
+    let mut rx = bus.endpoint("plant");
+    let receiver = std::thread::spawn(move || {
+        let mut lat = Vec::with_capacity(N);
+        while lat.len() < N {
+            match rx.try_recv() {
+                Ok(Some(Rx::Frame(r))) => lat.push(clock.now_ns() - r.timestamp_ns),
+                _ => std::hint::spin_loop(),
+            }
+        }
+        lat
+    });
+    let f = Frame::new(CanId::Standard(0x009), &[0; 8]).unwrap();
+    // One frame every 10 us, like a fast control loop; absolute schedule, spin-waiting.
+    let t0 = clock.now_ns();
+    for i in 0..N as u64 {
+        while clock.now_ns() < t0 + i * 10_000 {
+            std::hint::spin_loop();
+        }
+        tx.try_send(&f).unwrap();
+    }
+    let mut lat = receiver.join().unwrap();
+    lat.sort_unstable();
+    let p = |q: f64| lat[((lat.len() as f64 - 1.0) * q) as usize] as f64 / 1e3;
+    println!(
+        "vbus one-way latency between two threads, {N} frames: p50 {:.2} us, p99 {:.2} us, \
+         p99.9 {:.2} us, max {:.2} us (dropped: {})",
+        p(0.5),
+        p(0.99),
+        p(0.999),
+        *lat.last().unwrap() as f64 / 1e3,
+        tx.stats().tx_queue_full
+    );
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().measurement_time(Duration::from_secs(3));
+    targets = round_trip
+}
+
+fn main() {
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+    // Skip the percentile run when cargo test builds/runs benches in test mode.
+    if !std::env::args().any(|a| a == "--test" || a == "--list") {
+        one_way_percentiles();
+    }
+}
