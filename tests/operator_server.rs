@@ -12,8 +12,10 @@ use std::time::{Duration, Instant};
 use crossbeam_channel::bounded;
 use serde_json::{json, Value};
 use vscreen::control::profile::TorqueProfile;
+use vscreen::control::safety::SafetyState;
 use vscreen::daemon::config::Limits;
 use vscreen::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
+use vscreen::daemon::status::StatusSnapshot;
 use vscreen::operator::auth::AccessPolicy;
 use vscreen::operator::model_adapter::reference_model;
 use vscreen::operator::persist;
@@ -43,10 +45,16 @@ struct FakeLoopState {
     stop: AtomicBool,
 }
 
+/// The loop's real status type, as the daemon's status cell would give it.
 struct FakeStatus;
 impl StatusSource for FakeStatus {
     fn status_json(&self) -> Value {
-        json!({"state": "Running", "crank_hz": 4.01, "faults": [], "jitter_us": {"p99": 12.5}})
+        let snap = StatusSnapshot {
+            state: SafetyState::Running,
+            crank_hz: 4.01,
+            ..StatusSnapshot::default()
+        };
+        serde_json::to_value(snap).unwrap()
     }
 }
 
@@ -205,7 +213,8 @@ fn status_and_show_answer_on_one_connection() {
     let mut c = Conn::open(&f.socket());
     let r = c.ask(&json!({"cmd": "status"}));
     assert_eq!(r["ok"], true);
-    assert_eq!(r["status"]["state"], "Running");
+    assert_eq!(r["status"]["state"], "running");
+    assert_eq!(r["status"]["crank_hz"], 4.01);
     assert!(r["active_profile"].is_null());
     let r = c.ask(&json!({"cmd": "profile-show"}));
     assert_eq!(r, json!({"ok": true, "profile": null}));
@@ -584,7 +593,7 @@ fn another_user_is_refused_through_the_cli() {
     );
     let shown = String::from_utf8_lossy(&out.stdout);
     assert!(
-        shown.contains("state:     Running") && shown.contains("profile: none active"),
+        shown.contains("state:     running") && shown.contains("profile:   none active"),
         "{shown}"
     );
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-5hz.toml");
