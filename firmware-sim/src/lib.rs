@@ -1,4 +1,73 @@
-//! # vscreen-plant: the virtual prototype (being written)
+//! # vscreen-plant: the virtual prototype
+//!
+//! A stand-in for the real screen on the CAN bus: one ODrive-like motor drive axis in
+//! torque control, speaking CANSimple exactly as the controller expects of the real
+//! thing ([`vscreen_can::cansimple`]), with the screen mechanism behind it simulated by the
+//! forward model ([`vscreen_model`]). Tests and `vscreen demo` use the library in-process
+//! on the virtual bus; the `vscreen-plant` binary runs it on a SocketCAN interface.
+//!
+//! ```no_run
+//! use vscreen_can::{SimClock, VirtualBus, VbusConfig, Clock};
+//! use vscreen_plant::{Plant, PlantConfig};
+//!
+//! let clock = SimClock::new();
+//! let bus = VirtualBus::new(VbusConfig::default(), clock.clone());
+//! let mut cfg = PlantConfig::default();
+//! cfg.can.encoder_msg_rate_ms = 1; // a 1 kHz master
+//! let mut plant = Plant::new(cfg, bus.endpoint("plant")).unwrap();
+//! let _master = bus.endpoint("master");
+//! for _ in 0..1000 {
+//!     clock.advance_ns(1_000_000);
+//!     plant.advance_to(clock.now_ns()); // deterministic: same inputs, same frames
+//! }
+//! ```
+//!
+//! ## What a real ODrive does, and what is emulated
+//!
+//! An ODrive (firmware 0.6.x on S1/Pro/Micro, 0.5.x on v3 boards) powers up with its axis
+//! in `IDLE`. A master puts it in `CLOSED_LOOP_CONTROL` with Set_Axis_State, selects torque
+//! control with Set_Controller_Mode and streams Set_Input_Torque (N·m); the drive answers
+//! with a Heartbeat (errors, state, procedure result) every 100 ms and encoder estimates
+//! (turns, turns/s) every 10 ms by default, and with any `Get_*` value requested by an RTR
+//! frame. Emulated, in [`drive`]:
+//!
+//! - axis states IDLE ↔ CLOSED_LOOP_CONTROL; calibration requests run briefly and succeed
+//!   (the motor is pre-calibrated); other states refused (`INVALID_STATE`); closed loop
+//!   refused while an error is latched (`DISARMED`);
+//! - torque control, PASSTHROUGH or TORQUE_RAMP input (`torque_ramp_rate`);
+//! - Set_Limits: `vel_limit` and the current limit (torque limit = current limit × Kt);
+//! - the factory default speed limiting in torque mode (`enable_torque_mode_vel_limit`):
+//!   torque is clamped to `(±vel_limit − vel)·vel_gain`, so a master that never raises the
+//!   factory 2 turn/s `vel_limit` is held there; overspeed trip at 1.2 × `vel_limit`;
+//! - the axis watchdog (fed by every frame addressed to the node), Estop, Clear_Errors,
+//!   Reboot (off the bus for `reboot_time_s`, back IDLE with RAM settings reset);
+//! - 0.6.x error bits and heartbeat, or 0.5.x (`can.protocol = "0.5"`);
+//! - cyclic Heartbeat, Encoder, Iq, Torques, Bus voltage/current and Error messages at
+//!   configurable `*_msg_rate_ms` (0 = off), on an absolute schedule.
+//!
+//! Behind the drive, [`mechanism`] integrates the screen (RK4, 10 kHz substeps) with the
+//! rotor inertia, R1 Coulomb + viscous friction with stick-slip, and a material load that
+//! may change over time; the plant's parameters are its own ([`PlantConfig::model`]) and
+//! may differ from the controller's on purpose. [`encoder`] quantizes the crank angle to
+//! the encoder's CPR (default 16384) and estimates position and velocity with ODrive's
+//! PLL (bandwidth 1000 rad/s by default, lag ≈ 1/bandwidth), with optional seeded noise.
+//!
+//! Not emulated: velocity/position control, SDO (endpoint) access, the current loop's
+//! dynamics (torque is applied within one 100 µs substep), thermal, brake resistor and
+//! anticogging behaviour, a real ODrive's brief entry into closed loop before disarming on
+//! an error. See each module's docs for details.
+//!
+//! ## Faults
+//!
+//! [`fault`] schedules what goes wrong, from the library ([`FaultPlan`]) or the command line
+//! (`--fault KIND[=VALUE]@T`): dropped and delayed frames, a frozen encoder, a silent node,
+//! over-current and under-voltage trips, a jam, a broken strut, garbage frames and bus-off.
+//!
+//! ## Time
+//!
+//! [`Plant::advance_to`] runs every service tick (default 1 kHz) due up to a given time:
+//! with a [`vscreen_can::SimClock`] in tests (fast, deterministic), or from
+//! [`run_realtime`] / [`spawn_realtime`] on the monotonic clock with absolute deadlines.
 #![deny(missing_docs)]
 
 pub mod config;
