@@ -214,3 +214,19 @@ fn no_saved_profile_is_none_not_an_error() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn client_commands_without_a_daemon_say_what_to_check() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vscreen"))
+        .args(["status", "--socket", "/nonexistent/vscreen/control.sock"])
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cannot connect to the daemon at /nonexistent/vscreen/control.sock"),
+        "{err}"
+    );
+    assert!(err.contains("is the daemon running?"), "{err}");
+}

@@ -514,6 +514,15 @@ fn authorization_by_peer_credentials() {
         "{r}"
     );
     assert!(f.state.applied.lock().unwrap().is_empty());
+    // the refused change is in the audit trail with the uid and the profile's hash
+    let log = std::fs::read_to_string(f.dir.join(persist::CHANGE_LOG_FILE)).unwrap();
+    let rec: Value = serde_json::from_str(log.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        (rec["uid"].as_u64(), rec["ok"].as_bool()),
+        (Some(u64::from(uid)), Some(false))
+    );
+    assert_eq!(rec["change"], "profile-apply");
+    assert!(rec["hash"].is_string());
     drop(f);
     // in the status group: may read, may not change
     let f = start("auth2", |c| {
@@ -581,6 +590,22 @@ fn another_user_is_refused_through_the_cli() {
         }
         cmd.output().unwrap()
     };
+    // nobody must be able to execute the binary where this checkout lives
+    let probe = {
+        use std::os::unix::process::CommandExt;
+        std::process::Command::new(exe)
+            .arg("--version")
+            .uid(65534)
+            .gid(65534)
+            .output()
+    };
+    match probe {
+        Ok(o) if o.status.success() => {}
+        other => {
+            eprintln!("skipped: uid 65534 cannot run {exe} here ({other:?}); the policy itself is covered by authorization_by_peer_credentials");
+            return;
+        }
+    }
     let out = run_as(Some(65534), &["start"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);

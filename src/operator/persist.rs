@@ -223,9 +223,19 @@ fn remove_leftover_temps(state_dir: &Path) {
     }
 }
 
-/// Appends one JSON line to the change log under `state_dir`.
+/// Size at which the change log is rotated to `changes.log.1` (the previous
+/// `.1` is dropped): 1 MiB is some 5000 changes, years of operator activity,
+/// and bounds the state directory on a small controller's flash.
+pub const CHANGE_LOG_MAX_BYTES: u64 = 1024 * 1024;
+
+/// Appends one JSON line to the change log under `state_dir`, rotating it
+/// once it exceeds [`CHANGE_LOG_MAX_BYTES`].
 pub fn append_change(state_dir: &Path, record: &serde_json::Value) -> Result<(), PersistError> {
     let path = state_dir.join(CHANGE_LOG_FILE);
+    if fs::metadata(&path).is_ok_and(|m| m.len() >= CHANGE_LOG_MAX_BYTES) {
+        let old = state_dir.join(format!("{CHANGE_LOG_FILE}.1"));
+        fs::rename(&path, &old).map_err(io_err("rotate change log", &path))?;
+    }
     let mut f = OpenOptions::new()
         .append(true)
         .create(true)
@@ -269,6 +279,26 @@ mod tests {
             b[k] ^= 0x01;
             assert!(decode(&b).is_err(), "flip at {k} accepted");
         }
+    }
+
+    #[test]
+    fn change_log_rotates_at_its_size_bound() {
+        let dir = std::env::temp_dir().join(format!("vscreen-changelog-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let big = serde_json::json!({"detail": "x".repeat(100_000)});
+        for _ in 0..12 {
+            append_change(&dir, &big).unwrap();
+        }
+        let main = fs::metadata(dir.join(CHANGE_LOG_FILE)).unwrap().len();
+        let rotated = fs::metadata(dir.join(format!("{CHANGE_LOG_FILE}.1")))
+            .unwrap()
+            .len();
+        assert!(
+            main < CHANGE_LOG_MAX_BYTES && rotated >= CHANGE_LOG_MAX_BYTES,
+            "{main} {rotated}"
+        );
+        let _ = fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -723,6 +723,17 @@ fn handle_line(shared: &Shared, cred: &PeerCred, groups: &[u32], line: &str) -> 
             cred.uid,
             cred.pid
         );
+        if access == Access::Change {
+            // attempted changes are part of the audit trail, refused or not
+            let hash = obj
+                .get("toml")
+                .and_then(Value::as_str)
+                .map(|t| super::profile_file::content_hash(t.as_bytes()));
+            let rec = change_record(cred, cmd, false, &e.to_string(), hash);
+            if let Err(e) = persist::append_change(&shared.cfg.state_dir, &rec) {
+                log::warn!("{e}");
+            }
+        }
         return refusal(&e.to_string());
     }
     match cmd {
