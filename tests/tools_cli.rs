@@ -226,6 +226,7 @@ fn simulate_human_table_names_units() {
 fn simulate_bad_arguments_are_named_and_write_nothing() {
     let dir = scratch("bad-sim");
     let csv = dir.join("run.csv");
+    let figs = dir.join("figs");
     for (args, field) in [
         (&["--dt", "0"][..], "--dt"),
         (&["--dt", "-1e-4"][..], "--dt"),
@@ -241,7 +242,7 @@ fn simulate_bad_arguments_are_named_and_write_nothing() {
             "/nonexistent/vscreen.toml",
         ),
     ] {
-        let mut a = vec!["simulate", "--out", s(&csv), "--json"];
+        let mut a = vec!["simulate", "--out", s(&csv), "--plot", s(&figs), "--json"];
         a.extend_from_slice(args);
         let err = fails(&a);
         assert!(
@@ -249,7 +250,31 @@ fn simulate_bad_arguments_are_named_and_write_nothing() {
             "{args:?}: error does not name {field}:\n{err}"
         );
         assert!(!csv.exists(), "{args:?}: a CSV was written");
+        assert!(!figs.exists(), "{args:?}: the figure directory was created");
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Output is all or nothing: a run that fails leaves an earlier CSV as it was, and an
+/// unwritable `--out` is an error that names it.
+#[test]
+fn failed_runs_leave_existing_files_untouched() {
+    let dir = scratch("untouched");
+    let csv = dir.join("run.csv");
+    std::fs::write(&csv, "previous run\n").unwrap();
+    let cfg = dir.join("open_loop.toml");
+    std::fs::write(&cfg, "[geometry]\nl3_m = 0.01\n").unwrap();
+    fails(&["simulate", "--out", s(&csv), "--config", s(&cfg)]);
+    assert_eq!(std::fs::read_to_string(&csv).unwrap(), "previous run\n");
+    let missing = dir.join("no/such/dir/run.csv");
+    let err = fails(&["simulate", "--t-end", "0.001", "--out", s(&missing)]);
+    assert!(err.contains("--out"), "{err}");
+    // No temporary file is left behind either.
+    let names: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

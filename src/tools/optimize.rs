@@ -295,3 +295,50 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         common::print_out(&to_table(&outcome))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args() -> Args {
+        Args {
+            pop: 10,
+            iters: 20,
+            seed: 5,
+            m_min_g: 236.0,
+            plot: None,
+            json: false,
+            config: None,
+        }
+    }
+
+    #[test]
+    fn unreachable_m_min_is_refused_by_name() {
+        let mut a = args();
+        a.m_min_g = 514.0; // Table 1's upper bounds sum to 513 g
+        let e = de_config(&a).unwrap_err().to_string();
+        assert!(e.contains("--m-min") && e.contains("513"), "{e}");
+        a.m_min_g = 513.0;
+        assert!(de_config(&a).is_ok());
+    }
+
+    #[test]
+    fn change_is_in_percent() {
+        assert_eq!(change_pct(13.0, 26.0), 100.0);
+        assert!((change_pct(0.35, 0.55) - 57.142857142857).abs() < 1e-9);
+    }
+
+    #[test]
+    fn outcome_respects_bounds_and_never_beats_the_exact_optimum() {
+        let cfg = de_config(&args()).unwrap();
+        let o = optimize(&Params::reference(), &cfg).unwrap();
+        assert!(o.de.feasible);
+        for (m, (lo, hi)) in o.de.best_masses_g.iter().zip(cfg.bounds_g) {
+            assert!((lo..=hi).contains(m));
+        }
+        assert!(o.de.best_masses_g.iter().sum::<f64>() >= cfg.m_min_g - 1e-9);
+        assert!(o.gap() >= -1e-12, "DE above the exact optimum: {}", o.gap());
+        let table = to_table(&o);
+        assert!(table.contains("Table 3") && table.contains("Change (%)"));
+    }
+}

@@ -603,3 +603,104 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         common::print_out(&to_table(&run))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(t_end_s: f64, dt_s: f64) -> Args {
+        Args {
+            torque_nm: 0.05,
+            torque_nmm: None,
+            q0_rad: 1.2,
+            qd0_rad_s: 1.0,
+            t_end_s,
+            dt_s,
+            method: MethodArg::Euler,
+            out: None,
+            plot: None,
+            json: false,
+            config: None,
+        }
+    }
+
+    #[test]
+    fn csv_header_names_one_column_per_value() {
+        let names: Vec<&str> = CSV_HEADER.split(',').collect();
+        assert_eq!(names.len(), CSV_COLUMNS);
+        let mut unique = names.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), names.len(), "duplicate column names");
+        // Every column carries its unit (or is dimensionless by name: acc_g is in g).
+        for n in names {
+            assert!(
+                ["_s", "_m", "_rad", "_s2", "_g", "_j"]
+                    .iter()
+                    .any(|u| n.ends_with(u)),
+                "column {n} has no unit suffix"
+            );
+        }
+    }
+
+    #[test]
+    fn paper_case_is_1500_steps_despite_rounding() {
+        // 0.15 / 1e-4 = 1500.0000000000002 in floating point.
+        let p = Plan::from_args(&args(0.15, 1e-4)).unwrap();
+        assert_eq!(p.steps, 1500);
+    }
+
+    #[test]
+    fn torque_in_nmm_is_converted() {
+        let mut a = args(0.15, 1e-4);
+        a.torque_nmm = Some(50.0);
+        assert_eq!(Plan::from_args(&a).unwrap().torque_nm, 0.05);
+    }
+
+    #[test]
+    fn too_many_steps_refused_naming_both_arguments() {
+        let e = Plan::from_args(&args(100.0, 1e-6)).unwrap_err().to_string();
+        assert!(e.contains("--t-end") && e.contains("--dt"), "{e}");
+    }
+
+    /// The plan's step count must be the integrator's, or the CSV row count and the
+    /// reported `steps` would disagree: a span that is not a whole number of steps ends
+    /// with one short step landing exactly on t_end.
+    #[test]
+    fn plan_step_count_matches_the_integrator() {
+        let params = Params::reference();
+        for (t_end_s, dt_s) in [(0.15, 1e-4), (2.5e-4, 1e-4), (1e-3, 3e-4), (1e-4, 1e-3)] {
+            let plan = Plan::from_args(&args(t_end_s, dt_s)).unwrap();
+            let run = simulate(&params, &plan).unwrap();
+            assert_eq!(run.samples.len() as u64, plan.steps + 1, "{t_end_s}/{dt_s}");
+            let last = run.samples.last().unwrap();
+            assert_eq!(last.t_s, t_end_s);
+            assert_eq!(run.samples[0].q_rad, 1.2);
+        }
+    }
+
+    #[test]
+    fn csv_rows_read_back_to_the_samples() {
+        let plan = Plan::from_args(&args(1e-3, 1e-4)).unwrap();
+        let run = simulate(&Params::reference(), &plan).unwrap();
+        let text = to_csv(&run);
+        let rows: Vec<Vec<f64>> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|c| c.parse().unwrap()).collect())
+            .collect();
+        assert_eq!(rows.len(), run.samples.len());
+        for (row, s) in rows.iter().zip(&run.samples) {
+            assert_eq!(row.as_slice(), csv_row(s).as_slice(), "lossless text");
+        }
+    }
+
+    #[test]
+    fn unassemblable_geometry_is_refused_before_any_step() {
+        let mut p = Params::reference();
+        p.geometry.l3_m = 0.01;
+        let plan = Plan::from_args(&args(0.15, 1e-4)).unwrap();
+        let e = simulate(&p, &plan).unwrap_err();
+        assert!(matches!(e, ModelError::CannotAssemble { .. }), "{e}");
+    }
+}
