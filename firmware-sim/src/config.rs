@@ -565,3 +565,18 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod example_file {
+    use super::*;
+
+    /// The example shipped next to the crate must stay valid.
+    #[test]
+    fn plant_example_toml_parses() {
+        let text = include_str!("../plant.example.toml");
+        let c = PlantConfig::from_toml_str(text).unwrap();
+        assert_eq!(c.can.encoder_msg_rate_ms, 1);
+        assert!(c.drive.enable_watchdog);
+        assert_eq!(c.load_schedule.len(), 2);
+    }
+}

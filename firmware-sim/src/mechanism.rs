@@ -347,4 +347,40 @@ mod tests {
         assert!(!m.is_stuck());
         assert!(m.q_rad() != q);
     }
+
+    #[test]
+    fn load_schedule_switches_the_model_in_force() {
+        let mut cfg = frictionless_cfg();
+        cfg.load_schedule = vec![
+            crate::config::LoadStep {
+                at_s: 1.0,
+                mass_kg: 0.5,
+            },
+            crate::config::LoadStep {
+                at_s: 2.0,
+                mass_kg: 0.0,
+            },
+        ];
+        let mut m = Mechanism::new(&cfg).unwrap();
+        let h = |m: &Mechanism| m.model().terms(1.2).unwrap().h_kg_m2;
+        let h0 = h(&m);
+        m.set_time(1.5);
+        assert_eq!(m.model().params().load.unwrap().mass_kg, 0.5);
+        assert!(h(&m) > h0 * 1.1, "{} vs {h0}", h(&m));
+        m.set_time(2.5);
+        assert!((h(&m) - h0).abs() < 1e-12);
+        m.set_time(0.5);
+        assert_eq!(h(&m), h0);
+    }
+
+    #[test]
+    fn broken_strut_model_has_platform_and_strut_removed() {
+        let mut m = Mechanism::new(&frictionless_cfg()).unwrap();
+        let h_intact = m.model().terms(1.2).unwrap().h_kg_m2;
+        m.break_strut();
+        let p = m.model().params();
+        assert_eq!(p.masses_kg[3], NEGLIGIBLE_MASS_KG);
+        assert_eq!(p.masses_kg[4], NEGLIGIBLE_MASS_KG);
+        assert!(m.model().terms(1.2).unwrap().h_kg_m2 < h_intact);
+    }
 }
