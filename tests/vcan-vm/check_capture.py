@@ -92,6 +92,13 @@ class Report:
         self.scenario = scenario
         self.checks: list[dict] = []
         self.measured: dict = {}
+        self.warnings: list[dict] = []
+
+    def warn(self, name: str, detail: str) -> None:
+        """A finding that is reported but does not fail the run (a known gap owned
+        elsewhere, stated so it is not lost)."""
+        self.warnings.append({"warning": name, "detail": detail})
+        print(f"  [WARN] {self.scenario}: {name}: {detail}")
 
     def check(self, name: str, ok: bool, detail: str) -> bool:
         self.checks.append({"check": name, "ok": bool(ok), "detail": detail})
@@ -104,7 +111,7 @@ class Report:
         return bool(self.checks) and all(c["ok"] for c in self.checks)
 
     def as_json(self) -> dict:
-        return {"ok": self.ok, "checks": self.checks, "measured": self.measured}
+        return {"ok": self.ok, "checks": self.checks, "warnings": self.warnings, "measured": self.measured}
 
 
 def scenario_status(rep: Report, sdir: Path) -> None:
@@ -169,6 +176,66 @@ def check_smoke(sdir: Path) -> Report:
     if len(ts) > 1:
         rep.measured["frames"] = len(ts)
         rep.measured["span_s"] = round(ts[-1] - ts[0], 4)
+    return rep
+
+
+# ----------------------------------------------------------------- probe
+
+# The frames vcan-probe sends for its ordered-delivery check (probe/src/main.rs,
+# order_frames): (id, extended, rtr, data).
+PROBE_ORDER_FRAMES = [
+    (0x100, False, False, b""),
+    (0x7FF, False, False, bytes(range(1, 9))),
+    (0x1ABCDEF0, True, False, b"\xaa"),
+    (0x00000001, True, False, b""),
+    (0x029, False, True, b""),
+    (0x1FFFFFFE, True, True, b""),
+] + [(0x300 + i % 8, False, False, struct.pack("<I", i)) for i in range(64)]
+PROBE_LATENCY_SAMPLES = 200
+
+
+def check_probe(sdir: Path) -> Report:
+    rep = Report("probe")
+    scenario_status(rep, sdir)
+    try:
+        own = json.loads((sdir / "probe.json").read_text())
+    except (OSError, ValueError) as e:
+        rep.check("vcan-probe result readable", False, f"{sdir / 'probe.json'}: {e}")
+        own = None
+    if own is not None:
+        for c in own.get("checks", []):
+            rep.check(f"vcan-probe: {c['check']}", c["ok"], c["detail"])
+        rep.measured.update(own.get("measured", {}))
+    try:
+        frames = parse_log(sdir / "capture.log")
+    except CaptureError as e:
+        rep.check("capture parses", False, str(e))
+        return rep
+    # Independently of what the probe says: its frames are on the bus, in order.
+    got = [(f.can_id, f.extended, f.rtr, f.data) for f in frames]
+    n = len(PROBE_ORDER_FRAMES)
+    rep.check("capture: the probe's ordered frames, exactly", got[:n] == PROBE_ORDER_FRAMES,
+              f"first {n} captured frames " + ("match" if got[:n] == PROBE_ORDER_FRAMES else
+              f"differ: {[f.text() for f in frames[:n]][:8]}..."))
+    lat = [f for f in frames if f.can_id == 0x400 and not f.extended]
+    seq = [struct.unpack("<I", f.data)[0] for f in lat if len(f.data) == 4]
+    rep.check("capture: every latency frame once, in order", seq == list(range(PROBE_LATENCY_SAMPLES)),
+              f"{len(seq)} of {PROBE_LATENCY_SAMPLES}")
+    flood = [f for f in frames if f.can_id == 0x500 and not f.extended]
+    rep.measured["flood_in_capture"] = len(flood)
+    if own is not None and "flood_sent" in own.get("measured", {}):
+        sent = int(own["measured"]["flood_sent"])
+        # candump reads with a large socket buffer; the kernel may still drop for a
+        # slow reader, so the capture may hold fewer, never more, than were sent.
+        rep.check("capture: no flood frame invented", len(flood) <= sent,
+                  f"{len(flood)} in the capture, {sent} accepted by the kernel")
+        m = own["measured"]
+        lost = sent - int(m.get("flood_received", 0))
+        if lost > 0 and int(m.get("flood_rx_dropped", 0)) == 0:
+            rep.warn("receive-queue overflow not counted by SocketCanBus",
+                     f"{lost} of {sent} flood frames never reached the reading socket (its receive "
+                     f"buffer overflowed) yet BusStats.rx_dropped = 0 and no RxOverflow event: "
+                     f"SO_RXQ_OVFL is not enabled in crates/can/src/socketcan_bus.rs")
     return rep
 
 
@@ -672,7 +739,7 @@ def check_replay(sdir: Path, vm: Path) -> Report:
 
 VM_DIR = Path(__file__).resolve().parent / "vm"
 
-CHECKS = {"smoke": check_smoke, "main": check_main, "replay": check_replay}
+CHECKS = {"smoke": check_smoke, "probe": check_probe, "main": check_main, "replay": check_replay}
 
 
 def synthetic_main(P: Params, mutate: str = "") -> list[Frame]:
@@ -781,7 +848,7 @@ def self_test() -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", type=Path, help="the folder run.sh unpacked the guest's results into")
-    ap.add_argument("--scenarios", default="smoke,main,replay")
+    ap.add_argument("--scenarios", default="smoke,probe,main,replay")
     ap.add_argument("--summary", type=Path, help="write the verdicts as JSON here")
     ap.add_argument("--self-test", action="store_true")
     a = ap.parse_args()
@@ -796,7 +863,7 @@ def main() -> int:
             print(f"  [FAIL] unknown scenario '{name}'")
             summary["ok"] = False
             continue
-        rep = fn(a.results / name) if name == "smoke" else fn(a.results / name, VM_DIR)
+        rep = fn(a.results / name) if name in ("smoke", "probe") else fn(a.results / name, VM_DIR)
         summary["scenarios"][name] = rep.as_json()
         summary["ok"] &= rep.ok
     if a.summary:

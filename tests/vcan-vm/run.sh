@@ -8,7 +8,7 @@
 # vcan0 exactly as deployed, bring the results back and check them on the host
 # from the candump capture itself.
 #
-# Usage: tests/vcan-vm/run.sh [--scenarios smoke,main,replay] [--no-build] [--verbose]
+# Usage: tests/vcan-vm/run.sh [--scenarios smoke,probe,main,replay] [--no-build] [--verbose]
 #
 # Results (documented in tests/vcan-vm/README.md), under $TARGET/vcan-vm/:
 #   console.log          the guest console (printed on failure)
@@ -24,7 +24,7 @@ REPO=$(cd "$HERE/../.." && pwd)
 TARGET=${CARGO_TARGET_DIR:-$REPO/target}
 OUT=$TARGET/vcan-vm
 WORK=$OUT/.work
-SCENARIOS=smoke,main,replay
+SCENARIOS=smoke,probe,main,replay
 BUILD=1
 VERBOSE=0
 # Guest wall-clock budget. The whole guest run is tens of seconds; this only
@@ -53,6 +53,7 @@ say() { printf '[vcan-vm %s] %s\n' "$(date -u +%H:%M:%S)" "$*"; }
 die() { printf '[vcan-vm] FAILED: %s\n' "$*" >&2; exit 1; }
 
 needs_binaries() { [[ ",$SCENARIOS," == *,main,* || ",$SCENARIOS," == *,replay,* ]]; }
+needs_probe() { [[ ",$SCENARIOS," == *,probe,* ]]; }
 
 # ---------------------------------------------------------------- 1. tools
 need_apt=()
@@ -86,11 +87,20 @@ if needs_binaries; then
         [ -x "$TARGET/release/$b" ] || die "missing $TARGET/release/$b (build failed or --no-build without a build)"
     done
 fi
+if needs_probe; then
+    if [ $BUILD = 1 ]; then
+        # Its own workspace (tests/vcan-vm/probe/Cargo.toml), the shared target dir.
+        say "cargo build --release vcan-probe"
+        (cd "$REPO" && cargo build --release --locked --manifest-path tests/vcan-vm/probe/Cargo.toml \
+            --target-dir "$TARGET") || die "vcan-probe build failed"
+    fi
+    [ -x "$TARGET/release/vcan-probe" ] || die "missing $TARGET/release/vcan-probe"
+fi
 phase "release build"
 
 # ---------------------------------------------------------------- 3. initramfs
 rm -rf "$WORK" && mkdir -p "$WORK"
-rm -rf "${OUT:?}"/{smoke,main,replay,summary.json,console.log,timings.txt,guest-times.txt,boot-failure.txt}
+rm -rf "${OUT:?}"/{smoke,probe,main,replay,summary.json,console.log,timings.txt,guest-times.txt,boot-failure.txt}
 ROOT=$WORK/root
 mkdir -p "$ROOT"/{bin,sbin,dev,proc,sys,tmp,mods,vm,scenarios,lib,lib64,usr/lib}
 
@@ -121,6 +131,7 @@ if needs_binaries; then
     copy_elf "$TARGET/release/vscreen" bin/vscreen
     copy_elf "$TARGET/release/vscreen-plant" bin/vscreen-plant
 fi
+if needs_probe; then copy_elf "$TARGET/release/vcan-probe" bin/vcan-probe; fi
 
 # The CAN modules, in the order they must be inserted; busybox insmod cannot read
 # compressed modules, so .ko.xz / .ko.zst are unpacked here.
