@@ -8,6 +8,7 @@
 //! - [`handoff`]: what crosses between the loop and the other threads;
 //! - [`rt`]: SCHED_FIFO, CPU affinity, mlockall;
 //! - [`config`]: the daemon's configuration file;
+//! - [`sim`]: controller and virtual prototype in lock step on simulated time;
 //! - [`run`] (`vscreen run`) and [`demo`] (`vscreen demo`).
 pub mod config;
 pub mod controller;
@@ -17,4 +18,5 @@ pub mod handoff;
 pub mod rt;
 pub mod run;
 pub mod runner;
+pub mod sim;
 pub mod status;
