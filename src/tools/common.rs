@@ -82,11 +82,12 @@ pub fn load_params(config: Option<&Path>) -> anyhow::Result<Params> {
         .with_context(|| format!("--config: config file {} refused", path.display()))
 }
 
-/// What the parameters came from, for error context: `--config FILE` or the reference.
-pub fn config_name(config: Option<&Path>) -> String {
+/// Error context for a computation on the parameters: what was being done (`doing`)
+/// and what the parameters came from (`--config FILE` or the reference prototype).
+pub fn context(doing: &str, config: Option<&Path>) -> String {
     match config {
-        Some(p) => format!("--config: config file {}", p.display()),
-        None => "the reference prototype".to_owned(),
+        Some(p) => format!("{doing} with --config file {}", p.display()),
+        None => format!("{doing} with the reference prototype"),
     }
 }
 

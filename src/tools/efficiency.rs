@@ -55,7 +55,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let masses_g = args
         .masses_g
         .unwrap_or_else(|| common::kg_to_g(params.masses_kg));
-    let model = Model::new(params).with_context(|| common::config_name(args.config.as_deref()))?;
+    let model = Model::new(params)
+        .with_context(|| common::context("building the model", args.config.as_deref()))?;
     let f_p = efficiency::f_p_model(&model).context("computing f_p")?;
     if let Some(dir) = &args.plot {
         let curve = zeta_curve(&model).context("computing zeta_p over the turn")?;

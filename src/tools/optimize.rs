@@ -283,8 +283,8 @@ pub fn write_plot(o: &Outcome, dir: &std::path::Path) -> anyhow::Result<std::pat
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = de_config(&args)?;
     let params = common::load_params(args.config.as_deref())?;
-    let outcome =
-        optimize(&params, &cfg).with_context(|| common::config_name(args.config.as_deref()))?;
+    let outcome = optimize(&params, &cfg)
+        .with_context(|| common::context("optimizing", args.config.as_deref()))?;
     if let Some(dir) = &args.plot {
         let dir = common::plot_dir(dir)?;
         write_plot(&outcome, &dir)?;

@@ -586,8 +586,8 @@ pub fn write_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let plan = Plan::from_args(&args)?;
     let params = common::load_params(args.config.as_deref())?;
-    let run =
-        simulate(&params, &plan).with_context(|| common::config_name(args.config.as_deref()))?;
+    let run = simulate(&params, &plan)
+        .with_context(|| common::context("simulating", args.config.as_deref()))?;
     // Files only once the whole run has succeeded: a failed run leaves nothing behind.
     let plot_dir = args.plot.as_deref().map(common::plot_dir).transpose()?;
     if let Some(out) = &args.out {
