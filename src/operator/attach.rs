@@ -1,0 +1,93 @@
+//! Everything the daemon (`vscreen run`) starts on the operators' side, in
+//! the right order, in one call.
+//!
+//! The loop must already be running (its thread started, the bus open): the
+//! server restores the saved profile by asking the loop to apply it, and
+//! READY=1 means "the loop ticks". So [`attach`]:
+//!
+//! 1. waits until the loop's tick counter advances (else: an error, and the
+//!    daemon should exit non-zero so systemd restarts it);
+//! 2. binds the control socket and restores the saved profile (autostart if
+//!    configured);
+//! 3. sends READY=1;
+//! 4. starts feeding the watchdog from the tick counter (if WatchdogSec is set).
+//!
+//! [`OperatorSide::shutdown`] sends STOPPING=1 and stops the server and the
+//! watchdog feeder.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use crossbeam_channel::{Receiver, Sender};
+
+use super::notify::{self, Watchdog};
+use super::server::{spawn, LoopHandle, ServerConfig, ServerHandle};
+use crate::daemon::config::DaemonConfig;
+use crate::daemon::handoff::{LoopReply, LoopRequest};
+use crate::daemon::status::StatusCell;
+
+/// How long the loop may take to tick once after its thread starts (5 s: the
+/// bus is open by then; anything longer is a loop that will not run).
+pub const READY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The running operators' side.
+pub struct OperatorSide {
+    /// The control socket server.
+    pub server: ServerHandle,
+    /// The watchdog feeder (None when systemd's watchdog is off).
+    pub watchdog: Option<Watchdog>,
+}
+
+impl OperatorSide {
+    /// STOPPING=1, then stop serving and feeding the watchdog. Call when the
+    /// daemon begins its shutdown (SIGTERM), before the loop's Stopping ramp.
+    pub fn shutdown(self) {
+        if let Err(e) = notify::stopping() {
+            log::warn!("sd_notify STOPPING: {e}");
+        }
+        drop(self.watchdog);
+        self.server.shutdown();
+    }
+}
+
+/// Starts the operators' side for a running loop: see the module docs.
+pub fn attach(
+    cfg: &DaemonConfig,
+    requests: Sender<LoopRequest>,
+    replies: Receiver<LoopReply>,
+    status: Arc<StatusCell>,
+) -> anyhow::Result<OperatorSide> {
+    let ticks = {
+        let s = Arc::clone(&status);
+        move || s.ticks()
+    };
+    // ticking first: the restore below needs a loop that answers
+    let start = ticks();
+    let deadline = std::time::Instant::now() + READY_TIMEOUT;
+    while ticks() == start {
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "the control loop did not tick within {READY_TIMEOUT:?}"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let model = super::model_adapter::model_from_config(cfg)?;
+    let scfg = ServerConfig::from_daemon(cfg, model)?;
+    let server = spawn(
+        scfg,
+        LoopHandle {
+            requests,
+            replies,
+            status,
+        },
+    )
+    .context("starting the control socket")?;
+    // the loop ticks and the socket is up: READY (after one more tick)
+    notify::ready_when_ticking(&ticks, READY_TIMEOUT)?;
+    let watchdog = notify::spawn_watchdog(ticks).context("starting the watchdog feeder")?;
+    if let (Some(_), Some(every)) = (&watchdog, notify::watchdog_interval()) {
+        log::info!("feeding systemd's watchdog every {every:?} while the loop ticks");
+    }
+    Ok(OperatorSide { server, watchdog })
+}
