@@ -13,6 +13,7 @@
 //! | `drop-rx=P@T`           | each received frame is lost with probability P                     |
 //! | `drop-tx=P@T`           | each transmitted frame is lost with probability P                  |
 //! | `delay-tx=MS@T`         | every transmitted frame leaves MS milliseconds late                |
+//! | `delay-rx=MS@T`         | every received frame reaches the drive MS milliseconds late        |
 //! | `encoder-freeze@T`      | the encoder count stops changing (the PLL velocity decays to 0)    |
 //! | `encoder-resume@T`      | the encoder reads again                                            |
 //! | `silent@T`              | the node transmits nothing at all (dead CAN transceiver)           |
@@ -47,6 +48,11 @@ pub enum FaultKind {
     },
     /// Transmitted frames are held back by this delay (0 ends the delay).
     DelayTx {
+        /// Delay, s.
+        delay_s: f64,
+    },
+    /// Received frames reach the drive this much later (0 ends the delay).
+    DelayRx {
         /// Delay, s.
         delay_s: f64,
     },
@@ -105,7 +111,7 @@ pub enum FaultError {
         time: String,
     },
     /// Unknown fault name.
-    #[error("fault `{0}`: unknown kind (known: drop-rx, drop-tx, delay-tx, encoder-freeze, encoder-resume, silent, resume, over-current, under-voltage, jam, broken-strut, garbage, bus-off, bus-restart)")]
+    #[error("fault `{0}`: unknown kind (known: drop-rx, drop-tx, delay-tx, delay-rx, encoder-freeze, encoder-resume, silent, resume, over-current, under-voltage, jam, broken-strut, garbage, bus-off, bus-restart)")]
     UnknownKind(String),
     /// The kind needs `=VALUE` and has none, or has one it does not take.
     #[error("fault `{spec}`: {why}")]
@@ -232,6 +238,15 @@ impl Fault {
                     "needs `=MS`, a delay within 0..=10000 ms",
                 )? * 1e-3,
             },
+            "delay-rx" => FaultKind::DelayRx {
+                delay_s: value_in(
+                    spec,
+                    value,
+                    0.0,
+                    10_000.0,
+                    "needs `=MS`, a delay within 0..=10000 ms",
+                )? * 1e-3,
+            },
             "encoder-freeze" => no_value(FaultKind::EncoderFreeze)?,
             "encoder-resume" => no_value(FaultKind::EncoderResume)?,
             "silent" => no_value(FaultKind::Silent)?,
@@ -310,6 +325,7 @@ mod tests {
             ("drop-rx=0.01@0", FaultKind::DropRx { probability: 0.01 }),
             ("drop-tx=0.5@1", FaultKind::DropTx { probability: 0.5 }),
             ("delay-tx=5@1", FaultKind::DelayTx { delay_s: 0.005 }),
+            ("delay-rx=2@1", FaultKind::DelayRx { delay_s: 0.002 }),
             ("encoder-freeze@5.0", FaultKind::EncoderFreeze),
             ("encoder-resume@6", FaultKind::EncoderResume),
             ("silent@2", FaultKind::Silent),

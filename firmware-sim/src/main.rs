@@ -69,6 +69,34 @@ struct Cli {
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// Run the service loop under SCHED_FIFO at this priority (1..=99) and lock memory;
+    /// needs CAP_SYS_NICE / CAP_IPC_LOCK (root). Default: normal scheduling.
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
+    rt_priority: Option<i32>,
+}
+
+/// SCHED_FIFO at `prio` and mlockall, so the 1 kHz loop is not preempted by ordinary
+/// processes nor stalled by page faults.
+fn go_realtime(prio: i32) -> Result<()> {
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    // SAFETY: plain syscalls on the calling thread with a valid parameter struct.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        bail!(
+            "--rt-priority {prio}: sched_setscheduler(SCHED_FIFO) failed: {} (needs root or CAP_SYS_NICE)",
+            std::io::Error::last_os_error()
+        );
+    }
+    // SAFETY: as above.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        log::warn!(
+            "mlockall failed: {} (continuing unlocked)",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -208,6 +236,9 @@ fn run(cli: Cli) -> Result<()> {
     let node = cfg.can.node_id;
     let mut plant = Plant::with_faults(cfg, bus, faults).context("building the plant")?;
     install_signal_handlers();
+    if let Some(p) = cli.rt_priority {
+        go_realtime(p)?;
+    }
     log::info!(
         "node {node} on {} (encoder every {} ms, heartbeat every {} ms){}",
         cli.iface,

@@ -32,7 +32,7 @@ use vscreen_can::cansimple::{
 };
 use vscreen_can::{BusEvent, CanBus, CanId, Clock, Frame, Rx};
 
-/// Capacity of the delayed-transmit queue (frames). Allocated once; a delay fault that
+/// Capacity of each delay queue (transmit, receive), frames. Allocated once; a delay fault that
 /// would hold more frames drops the excess (counted), as a full driver queue would.
 pub const TX_DELAY_QUEUE_LEN: usize = 4096;
 
@@ -92,7 +92,7 @@ pub struct PlantStats {
     pub tx_suppressed: u64,
     /// Frames refused by the bus (back-pressure, bus-off, closed).
     pub tx_bus_errors: u64,
-    /// Frames lost because the delay queue was full.
+    /// Frames lost because a delay queue (tx or rx) was full.
     pub tx_delay_overflow: u64,
     /// Garbage frames sent.
     pub garbage_sent: u64,
@@ -112,6 +112,7 @@ struct FaultState {
     drop_rx_p: f64,
     drop_tx_p: f64,
     delay_tx_ns: u64,
+    delay_rx_ns: u64,
     silent: bool,
     bus_off: bool,
     garbage_period_ns: u64,
@@ -182,6 +183,7 @@ pub struct Plant<B: CanBus> {
     bus_msg: Cyclic,
     error_msg: Cyclic,
     delayed: VecDeque<(u64, Frame)>,
+    rx_delayed: VecDeque<(u64, Frame)>,
     stats: PlantStats,
     bus_event_hook: Option<BusEventHook>,
     mechanism_failed: bool,
@@ -264,6 +266,7 @@ impl<B: CanBus> Plant<B> {
             bus_msg: Cyclic::new(c.bus_voltage_msg_rate_ms),
             error_msg: Cyclic::new(c.error_msg_rate_ms),
             delayed: VecDeque::with_capacity(TX_DELAY_QUEUE_LEN),
+            rx_delayed: VecDeque::with_capacity(TX_DELAY_QUEUE_LEN),
             stats: PlantStats::default(),
             bus_event_hook: None,
             mechanism_failed: false,
@@ -384,6 +387,7 @@ impl<B: CanBus> Plant<B> {
                 FaultKind::DropRx { probability } => self.fs.drop_rx_p = probability,
                 FaultKind::DropTx { probability } => self.fs.drop_tx_p = probability,
                 FaultKind::DelayTx { delay_s } => self.fs.delay_tx_ns = (delay_s * 1e9) as u64,
+                FaultKind::DelayRx { delay_s } => self.fs.delay_rx_ns = (delay_s * 1e9) as u64,
                 FaultKind::EncoderFreeze => self.encoder.set_frozen(true),
                 FaultKind::EncoderResume => self.encoder.set_frozen(false),
                 FaultKind::Silent => self.fs.silent = true,
@@ -508,6 +512,13 @@ impl<B: CanBus> Plant<B> {
     }
 
     fn receive(&mut self, t: u64) {
+        while let Some(&(release, frame)) = self.rx_delayed.front() {
+            if release > t {
+                break;
+            }
+            self.rx_delayed.pop_front();
+            self.handle_frame(t, &frame);
+        }
         for _ in 0..MAX_RX_PER_TICK {
             let item = match self.bus.try_recv() {
                 Ok(Some(item)) => item,
@@ -533,6 +544,14 @@ impl<B: CanBus> Plant<B> {
             }
             if self.fs.drop_rx_p > 0.0 && self.rng.chance(self.fs.drop_rx_p) {
                 self.stats.rx_dropped_fault += 1;
+                continue;
+            }
+            if self.fs.delay_rx_ns > 0 {
+                if self.rx_delayed.len() >= TX_DELAY_QUEUE_LEN {
+                    self.stats.tx_delay_overflow += 1;
+                } else {
+                    self.rx_delayed.push_back((t + self.fs.delay_rx_ns, frame));
+                }
                 continue;
             }
             self.handle_frame(t, &frame);

@@ -309,3 +309,17 @@ fn same_seed_same_traffic_with_noise_and_drops() {
     assert!(a.len() > 200);
     assert_eq!(a, run());
 }
+
+#[test]
+fn delay_rx_makes_commands_act_late() {
+    let mut h = Harness::with_faults(
+        quiet(),
+        plan(&[(0.0, FaultKind::DelayRx { delay_s: 0.02 })]),
+    );
+    h.send(Message::SetAxisState(AxisState::ClosedLoopControl));
+    // Read at the tick 1 ms after sending, acted on 20 ms after that.
+    h.run_ms(20);
+    assert_eq!(h.plant.drive().state(), DriveState::Idle);
+    h.run_ms(1);
+    assert_eq!(h.plant.drive().state(), DriveState::ClosedLoopControl);
+}
