@@ -202,6 +202,10 @@ pub fn check_context(
 
 fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {
     let (limits, model, source) = check_context(config)?;
+    println!(
+        "checking against {source}: torque {} N*m, speed {} rad/s",
+        limits.torque_nm, limits.speed_rad_s
+    );
     let mut failed = 0;
     for f in files {
         let name = f.display().to_string();
@@ -221,10 +225,6 @@ fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {
             }
         }
     }
-    println!(
-        "(checked against {source}: torque {} N*m, speed {} rad/s)",
-        limits.torque_nm, limits.speed_rad_s
-    );
     if failed > 0 {
         bail!("{failed} of {} profile file(s) refused", files.len());
     }

@@ -444,6 +444,33 @@ fn field_from_toml_message(msg: &str) -> String {
     String::new()
 }
 
+/// The dotted key whose value sits at byte `offset` of `text` (for toml's
+/// type errors, which name the type but not the key): the `key =` on that
+/// line, under the nearest `[section]` header above it.
+fn field_at(text: &str, offset: usize) -> String {
+    let offset = offset.min(text.len());
+    let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let Some((key, _)) = line.split_once('=') else {
+        return String::new();
+    };
+    let key = key.trim();
+    if key.is_empty() || key.contains(['[', '#', '"']) {
+        return String::new();
+    }
+    let section = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('[') && !l.starts_with("[["))
+        .and_then(|l| l.strip_prefix('[')?.split(']').next())
+        .map(str::trim);
+    match section {
+        Some(sec) if !sec.is_empty() => format!("{sec}.{key}"),
+        _ => key.to_string(),
+    }
+}
+
 /// Parses and validates a profile file's `text` (named `file` in errors)
 /// against the daemon's `daemon_limits`, using `model` to check that a
 /// speed-hold target can be held. All problems are returned at once.
@@ -462,7 +489,12 @@ pub fn parse_profile(
         Ok(r) => r,
         Err(e) => {
             let msg = e.message().trim().to_string();
-            let field = field_from_toml_message(&msg);
+            let mut field = field_from_toml_message(&msg);
+            if field.is_empty() {
+                if let Some(span) = e.span() {
+                    field = field_at(text, span.start);
+                }
+            }
             rep.push(e.span(), &field, Problem::Syntax(msg));
             return Err(ProfileErrors(rep.errors));
         }
@@ -1124,6 +1156,20 @@ mod tests {
             let e = check(text).unwrap_err();
             assert!(!e.0.is_empty());
         }
+    }
+
+    #[test]
+    fn type_errors_name_the_field_too() {
+        let e = check("name = \"x\"\nmode = \"constant\"\nramp_s = \"fast\"\n").unwrap_err();
+        assert_eq!(
+            (e.0[0].field.as_str(), e.0[0].line),
+            ("ramp_s", Some(3)),
+            "{e}"
+        );
+        let e =
+            check(&SPEED.replace("kp_nm_s_per_rad = 0.02", "kp_nm_s_per_rad = [1]")).unwrap_err();
+        assert_eq!(e.0[0].field, "speed.kp_nm_s_per_rad", "{e}");
+        assert!(e.to_string().contains("expected f64"), "{e}");
     }
 
     #[test]
