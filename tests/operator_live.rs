@@ -1,0 +1,204 @@
+//! The operators' side against the real controller: the control socket server
+//! in front of the daemon's `Controller` and the virtual prototype in
+//! simulated time (`daemon::sim::SimRig`), stepped by a thread as fast as it
+//! goes. An operator applies the default speed-hold profile, starts, switches
+//! live to the second speed profile, has a bad profile refused, and stops,
+//! all through the socket, and reads the result in `status`; after a restart
+//! the last acknowledged profile is back, Idle.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::bounded;
+use serde_json::{json, Value};
+use vscreen::daemon::controller::Links;
+use vscreen::daemon::handoff::{LoopReply, LoopRequest};
+use vscreen::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon, SimRig};
+use vscreen::daemon::status::StatusCell;
+use vscreen::operator::attach::attach;
+use vscreen::operator::profile_file::content_hash;
+
+fn profile(name: &str) -> String {
+    std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("profiles")
+            .join(name),
+    )
+    .unwrap()
+}
+
+fn ask(sock: &Path, req: &Value) -> Value {
+    let mut s = UnixStream::connect(sock).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    s.write_all(format!("{req}\n").as_bytes()).unwrap();
+    let mut line = String::new();
+    BufReader::new(s).read_line(&mut line).unwrap();
+    serde_json::from_str(&line).unwrap()
+}
+
+/// Polls `status` until `pred` holds (a wall-clock bound for a loaded machine;
+/// the rig runs far faster than real time).
+fn wait_status(sock: &Path, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let r = ask(sock, &json!({"cmd": "status"}));
+        if pred(&r["status"]) {
+            return r;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "timed out waiting for {what}; last status {r}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The rig on its own thread, published through `status`, answering on the
+/// hand-off channels; stepped until `quit`.
+fn start_rig(
+    cfg: &vscreen::daemon::config::DaemonConfig,
+    quit: &Arc<AtomicBool>,
+) -> (std::thread::JoinHandle<()>, LoopParts) {
+    let (req_tx, req_rx) = bounded::<LoopRequest>(4);
+    let (rep_tx, rep_rx) = bounded::<LoopReply>(4);
+    let status = Arc::new(StatusCell::new());
+    let (cfg, st, quit) = (cfg.clone(), Arc::clone(&status), Arc::clone(quit));
+    let t = std::thread::spawn(move || {
+        let links = Links {
+            requests: Some(req_rx),
+            replies: Some(rep_tx),
+            status: Some(st),
+            events: None,
+        };
+        let mut rig = SimRig::new(
+            &cfg,
+            plant_config_for_daemon(),
+            vscreen_plant::FaultPlan::none(),
+            links,
+        )
+        .unwrap();
+        while !quit.load(Ordering::SeqCst) {
+            for _ in 0..100 {
+                rig.step();
+            }
+            // as fast as it goes: simulated time runs far ahead of the wall
+            // clock, so the server's 1 s loop timeout is never in question
+            std::thread::yield_now();
+        }
+    });
+    (
+        t,
+        LoopParts {
+            requests: req_tx,
+            replies: rep_rx,
+            status,
+        },
+    )
+}
+
+struct LoopParts {
+    requests: crossbeam_channel::Sender<LoopRequest>,
+    replies: crossbeam_channel::Receiver<LoopReply>,
+    status: Arc<StatusCell>,
+}
+
+#[test]
+fn operator_drives_the_real_controller_through_the_socket() {
+    let dir = std::env::temp_dir().join(format!("vscreen-live-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let sock: PathBuf = dir.join("control.sock");
+    let mut cfg = daemon_config_for_sim(1000);
+    cfg.operator.socket_path = sock.clone();
+    cfg.operator.state_dir = dir.clone();
+
+    let quit = Arc::new(AtomicBool::new(false));
+    let (rig, parts) = start_rig(&cfg, &quit);
+    // what `vscreen run` calls once its loop runs (no NOTIFY_SOCKET here: READY is a no-op)
+    let side = attach(&cfg, parts.requests, parts.replies, parts.status).unwrap();
+    assert!(side.watchdog.is_none(), "no WATCHDOG_USEC, no feeder");
+
+    // apply while idle: stored for the next start
+    let hold = profile("speed-hold.toml");
+    let r = ask(
+        &sock,
+        &json!({"cmd": "profile-apply", "toml": hold, "file": "speed-hold.toml"}),
+    );
+    assert_eq!(r["ok"], true, "{r}");
+    assert!(r["message"].as_str().unwrap().contains("next start"), "{r}");
+    let r = ask(&sock, &json!({"cmd": "start"}));
+    assert_eq!(r["ok"], true, "{r}");
+
+    // the loop reports the profile's content hash as the server computed it
+    let running = wait_status(&sock, "4 Hz held", |s| {
+        s["state"] == "running"
+            && s["crank_hz"]
+                .as_f64()
+                .is_some_and(|f| (f - 4.0).abs() < 0.04)
+    });
+    assert_eq!(running["status"]["profile_name"], "speed-hold-4hz");
+    assert_eq!(
+        running["status"]["profile_hash"],
+        content_hash(hold.as_bytes())
+    );
+    assert_eq!(running["active_profile"]["name"], "speed-hold-4hz");
+
+    // a live switch to 5 Hz, bumpless, without leaving Running
+    let fast = profile("speed-5hz.toml");
+    let r = ask(&sock, &json!({"cmd": "profile-apply", "toml": fast}));
+    assert_eq!(r["ok"], true, "{r}");
+    assert!(r["message"].as_str().unwrap().contains("bumplessly"), "{r}");
+    wait_status(&sock, "5 Hz held", |s| {
+        s["state"] == "running"
+            && s["crank_hz"]
+                .as_f64()
+                .is_some_and(|f| (f - 5.0).abs() < 0.05)
+    });
+
+    // a profile above the daemon's limits is refused; 5 Hz keeps running
+    let wide = fast.replace("torque_nm = 0.45", "torque_nm = 5.0");
+    let r = ask(&sock, &json!({"cmd": "profile-apply", "toml": wide}));
+    assert_eq!(r["ok"], false);
+    assert!(
+        r["error"]
+            .as_str()
+            .unwrap()
+            .contains("above the daemon's limit"),
+        "{r}"
+    );
+    let s = ask(&sock, &json!({"cmd": "status"}));
+    assert_eq!(s["status"]["profile_hash"], content_hash(fast.as_bytes()));
+    assert_eq!(s["status"]["state"], "running");
+    assert_eq!(s["status"]["fault"], Value::Null);
+
+    // stop: ramps to rest and idles
+    assert_eq!(ask(&sock, &json!({"cmd": "stop"}))["ok"], true);
+    wait_status(&sock, "idle at rest", |s| s["state"] == "idle");
+    assert_eq!(
+        ask(&sock, &json!({"cmd": "profile-show"}))["profile"]["toml"],
+        fast.as_str()
+    );
+
+    // restart the daemon: a fresh loop gets the last acknowledged profile back, Idle
+    side.shutdown();
+    quit.store(true, Ordering::SeqCst);
+    rig.join().unwrap();
+    let quit = Arc::new(AtomicBool::new(false));
+    let (rig, parts) = start_rig(&cfg, &quit);
+    let side = attach(&cfg, parts.requests, parts.replies, parts.status).unwrap();
+    let s = wait_status(&sock, "the restored profile", |s| {
+        s["profile_name"] == "speed-hold-5hz"
+    });
+    assert_eq!(s["status"]["state"], "idle", "no autostart configured");
+    assert_eq!(s["status"]["profile_hash"], content_hash(fast.as_bytes()));
+    assert_eq!(s["active_profile"]["applied_by_uid"], Value::Null);
+
+    side.shutdown();
+    quit.store(true, Ordering::SeqCst);
+    rig.join().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
