@@ -33,7 +33,8 @@
 //! # What it does not emulate
 //! Velocity/position control modes and their input modes (Set_Controller_Mode with them is
 //! ignored and counted in [`DriveCounters::unsupported`]), SDO endpoint access, the
-//! current loop's own dynamics (torque follows the setpoint within one 100 µs substep),
+//! current loop's own dynamics (the torque is updated at the service rate, 1 kHz by default, and
+//! held between service ticks, where a real ODrive updates it at 8 kHz),
 //! thermal limits, brake-resistor logic, anticogging.
 
 use crate::config::{DriveConfig, InputModeConfig};

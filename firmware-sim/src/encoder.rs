@@ -15,10 +15,11 @@
 //!    `0.5·dt·ki` (one count's worth of integrator step) snaps to zero.
 //!
 //! The PLL is a type-2 loop: it follows a constant velocity with zero steady-state
-//! error and lags a constant acceleration `a` by `a / ki` in position (e.g. 4e-6 turn
-//! per turn/s² at 1000 rad/s); its velocity estimate lags a change of speed with a time
-//! constant of roughly `1 / bw` (≈ 1-2 ms at the default). A controller that
-//! differentiates these estimates sees that lag, as it would on the bench.
+//! error. Under a constant acceleration `a` its position estimate lags by `a / ki =
+//! 4a / bw²` (4e-6 turn per turn/s² at 1000 rad/s) and its velocity estimate by
+//! `kp·a / ki = 2a / bw`: the reported velocity is the true one of `2 / bw` = 2 ms ago at
+//! the default bandwidth (tested). A controller that differentiates these estimates sees
+//! that lag, as it would on the bench.
 //!
 //! Position is reported in turns relative to q = 0 (an absolute encoder mounted on R1,
 //! zero at q = 0, counting positive with q), velocity in turns/s.
@@ -206,6 +207,23 @@ mod tests {
             e.update(q, dt);
         }
         assert!((e.vel_estimate_turn_s() - w / TAU).abs() < 0.01 * w / TAU);
+    }
+
+    #[test]
+    fn velocity_lags_a_constant_acceleration_by_two_over_bandwidth() {
+        let bw = 1000.0;
+        let mut e = Encoder::new(1 << 24, bw, 0.0, 1, 0.0);
+        let dt = 1e-4;
+        let a = 50.0; // rad/s^2
+        let mut t = 0.0;
+        for _ in 0..2000 {
+            t += dt;
+            e.update(0.5 * a * t * t, dt);
+        }
+        let v_true = a * t / TAU;
+        let lag_s = (v_true - e.vel_estimate_turn_s()) / (a / TAU);
+        // 2/bw = 2 ms; the discrete loop at 10 kHz and the quantization move it a little.
+        assert!((lag_s - 2.0 / bw).abs() < 0.2e-3, "lag {lag_s} s");
     }
 
     #[test]

@@ -53,7 +53,7 @@
 //! PLL (bandwidth 1000 rad/s by default, lag ≈ 1/bandwidth), with optional seeded noise.
 //!
 //! Not emulated: velocity/position control, SDO (endpoint) access, the current loop's
-//! dynamics (torque is applied within one 100 µs substep), thermal, brake resistor and
+//! dynamics (torque is updated at the 1 kHz service rate and held in between), thermal, brake resistor and
 //! anticogging behaviour, a real ODrive's brief entry into closed loop before disarming on
 //! an error. See each module's docs for details.
 //!
