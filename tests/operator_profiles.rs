@@ -230,3 +230,23 @@ fn client_commands_without_a_daemon_say_what_to_check() {
     );
     assert!(err.contains("is the daemon running?"), "{err}");
 }
+
+#[test]
+fn the_saved_active_profile_still_checks_as_a_profile_file() {
+    // the trailer is a TOML comment: an operator can `vscreen profile check` it
+    let dir = temp_dir("recheck");
+    let text = std::fs::read_to_string(profiles_dir().join("speed-hold.toml")).unwrap();
+    let path = persist::save_active(&dir, &text).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vscreen"))
+        .args(["profile", "check", "--config", "/nonexistent/vscreen.toml"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("\"speed-hold-4hz\""));
+    let _ = std::fs::remove_dir_all(&dir);
+}
