@@ -19,7 +19,7 @@
 //! | `silent@T`              | the node transmits nothing at all (dead CAN transceiver)           |
 //! | `resume@T`              | it transmits again                                                 |
 //! | `over-current@T`        | the drive trips on over-current (error latched, axis to IDLE)      |
-//! | `under-voltage@T`       | DC bus sags to a third of nominal; the drive trips DC_BUS_UNDER_VOLTAGE |
+//! | `under-voltage@T`       | DC bus sags to a third of nominal (at most 90 % of the trip level); the drive trips DC_BUS_UNDER_VOLTAGE |
 //! | `jam=NM@T`              | Coulomb friction at R1 ramps up by NM N·m over `JAM_RAMP_S` (stalls the crank) |
 //! | `broken-strut@T`        | the strut S6-S7 breaks: see [`crate::mechanism`]                   |
 //! | `garbage=HZ@T`          | random frames on random 11-bit ids at HZ frames/s                  |

@@ -381,6 +381,8 @@ mod tests {
         let p = m.model().params();
         assert_eq!(p.masses_kg[3], NEGLIGIBLE_MASS_KG);
         assert_eq!(p.masses_kg[4], NEGLIGIBLE_MASS_KG);
-        assert!(m.model().terms(1.2).unwrap().h_kg_m2 < h_intact);
+        let h_broken = m.model().terms(1.2).unwrap().h_kg_m2;
+        eprintln!("H(1.2 rad): intact {h_intact:.3e}, broken strut {h_broken:.3e} kg*m^2");
+        assert!(h_broken < h_intact);
     }
 }

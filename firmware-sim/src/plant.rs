@@ -443,9 +443,10 @@ impl<B: CanBus> Plant<B> {
                 self.fs.jam_from_nm + ramp * (self.fs.jam_target_nm - self.fs.jam_from_nm),
             );
         }
-        // Under-voltage: the supply sags to a third of nominal (a tripped PSU, a flat pack).
+        // Under-voltage: the supply sags to a third of nominal (a tripped PSU, a flat pack),
+        // and at least 10 % below the trip level so that it trips whatever the config.
         self.bus_voltage_v = if self.fs.undervoltage {
-            self.cfg.drive.bus_voltage_v / 3.0
+            (self.cfg.drive.bus_voltage_v / 3.0).min(0.9 * self.cfg.drive.undervoltage_trip_v)
         } else {
             self.cfg.drive.bus_voltage_v
         };
