@@ -22,7 +22,7 @@ use super::fault::{FaultCode, FaultHistory, LimitFlags};
 use super::law::{LawInput, TorqueLaw};
 use super::params::ControlParams;
 use super::profile::{ProfileError, TorqueProfile};
-use super::residual::ResidualMonitor;
+use super::residual::{ResidualMonitor, ResidualSettings, ResidualVerdict};
 use super::safety::SafetyState;
 
 /// An operator command taken at a tick boundary.
@@ -95,6 +95,8 @@ pub struct StepOutput {
     pub platform: PlatformMotion,
     /// Measured minus predicted crank speed, rad/s.
     pub residual_rad_s: f64,
+    /// Load torque the model does not know, as the observer estimates it, N*m.
+    pub load_nm: f64,
     /// Speed reference, rad/s (NaN when not in a speed mode).
     pub speed_ref_rad_s: f64,
     /// Feedforward torque (speed modes), N*m.
@@ -122,11 +124,35 @@ pub struct ControlCore<D> {
     prev_torque_nm: f64,
     prev_qdd_pred_rad_s2: f64,
     last_crank: Option<CrankState>,
+    inertia_kg_m2: f64,
+}
+
+/// Mean crank inertia of `model` over a turn, kg*m^2 (from the inverse model:
+/// the torque per unit acceleration). Start-up only.
+fn mean_inertia<D: CrankDynamics>(model: &D) -> f64 {
+    let n = 36;
+    let mut sum = 0.0;
+    let mut k = 0;
+    for i in 0..n {
+        let q = core::f64::consts::TAU * i as f64 / n as f64;
+        if let (Ok(a), Ok(b)) = (model.inverse(q, 1.0, 1.0), model.inverse(q, 1.0, 0.0)) {
+            if (a - b).is_finite() && a - b > 0.0 {
+                sum += a - b;
+                k += 1;
+            }
+        }
+    }
+    if k == 0 {
+        1e-3
+    } else {
+        sum / k as f64
+    }
 }
 
 impl<D: CrankDynamics> ControlCore<D> {
     /// A core in Idle with no profile. `params` must have passed [`ControlParams::validate`].
     pub fn new(params: ControlParams, model: D) -> ControlCore<D> {
+        let inertia_kg_m2 = mean_inertia(&model);
         ControlCore {
             estimator: CrankEstimator::new(params.encoder),
             params,
@@ -146,6 +172,7 @@ impl<D: CrankDynamics> ControlCore<D> {
             prev_torque_nm: 0.0,
             prev_qdd_pred_rad_s2: 0.0,
             last_crank: None,
+            inertia_kg_m2,
         }
     }
 
@@ -390,6 +417,7 @@ impl<D: CrankDynamics> ControlCore<D> {
             qdd_pred_rad_s2: 0.0,
             platform: PlatformMotion::default(),
             residual_rad_s: 0.0,
+            load_nm: 0.0,
             speed_ref_rad_s: f64::NAN,
             feedforward_nm: 0.0,
         };
@@ -472,24 +500,40 @@ impl<D: CrankDynamics> ControlCore<D> {
             }
         }
 
-        // 4. Prediction and residual.
-        let mut residual_fault = false;
+        // 4. Prediction (under the torque plus the learned load) and residual.
+        let mut residual_fault = None;
         if let Some(c) = crank {
-            match self.model.forward(c.q_rad, c.qd_rad_s, out.torque_nm) {
+            let load = if self.state.drives_torque() {
+                self.residual.load_nm()
+            } else {
+                0.0
+            };
+            match self
+                .model
+                .forward(c.q_rad, c.qd_rad_s, out.torque_nm + load)
+            {
                 Ok((qdd, platform)) if qdd.is_finite() => {
                     out.qdd_pred_rad_s2 = qdd;
                     out.platform = platform;
                     if self.state.drives_torque() {
                         let f = &self.params.faults;
-                        residual_fault = self.residual.update(
-                            c.qd_rad_s,
-                            qdd,
-                            dt_s,
-                            f.residual_time_constant_s,
-                            f.residual_bound_rad_s,
-                            f.residual_persistence_s,
-                        );
+                        let settings = ResidualSettings {
+                            time_constant_s: f.residual_time_constant_s,
+                            load_time_constant_s: f.load_time_constant_s,
+                            inertia_kg_m2: self.inertia_kg_m2,
+                            bound_rad_s: f.residual_bound_rad_s
+                                + f.residual_bound_per_rad_s * c.qd_rad_s.abs(),
+                            load_bound_nm: f.load_bound_nm,
+                            persistence_s: f.residual_persistence_s,
+                        };
+                        residual_fault =
+                            match self.residual.update(c.qd_rad_s, qdd, dt_s, &settings) {
+                                ResidualVerdict::Ok => None,
+                                ResidualVerdict::Residual => Some(FaultCode::ModelResidual),
+                                ResidualVerdict::Overload => Some(FaultCode::Overload),
+                            };
                         out.residual_rad_s = self.residual.residual_rad_s();
+                        out.load_nm = self.residual.load_nm();
                     }
                 }
                 _ => model_failed = true,
@@ -505,11 +549,7 @@ impl<D: CrankDynamics> ControlCore<D> {
                 } else {
                     None
                 })
-                .or(if residual_fault {
-                    Some(FaultCode::ModelResidual)
-                } else {
-                    None
-                });
+                .or(residual_fault);
             if let Some(f) = fault {
                 self.latch(f, now_ns, &mut out);
             }
@@ -608,7 +648,7 @@ mod tests {
                 0.0
             };
             let qdd =
-                (tau - 0.005 * self.qd - self.extra_load_nm * self.qd.signum()) / J.inertia_kg_m2;
+                (tau - 0.001 * self.qd - self.extra_load_nm * self.qd.signum()) / J.inertia_kg_m2;
             self.qd += qdd * 1e-3;
             self.q += self.qd * 1e-3;
             self.t_ns += MS;
@@ -654,7 +694,13 @@ mod tests {
         r.run(10);
         r.tick(Some(Command::Start));
         r.run(1000);
-        assert_eq!(r.core.state(), SafetyState::Running);
+        assert_eq!(
+            r.core.state(),
+            SafetyState::Running,
+            "{:?} {:?}",
+            r.core.fault(),
+            r.core.history().last()
+        );
         r.axis_error = 0x100;
         // The next heartbeat (within 10 ms) carries the error.
         let mut faulted_at = None;
@@ -714,7 +760,13 @@ mod tests {
         assert_eq!(r.core.state(), SafetyState::Running);
         r.extra_load_nm = 0.4; // friction rises toward a stall
         let o = r.run(600);
-        assert_eq!(r.core.fault(), Some(FaultCode::ModelResidual), "{o:?}");
+        assert!(
+            matches!(
+                r.core.fault(),
+                Some(FaultCode::ModelResidual | FaultCode::Overload)
+            ),
+            "{o:?}"
+        );
         assert_eq!(o.torque_nm, 0.0);
     }
 

@@ -31,8 +31,12 @@ pub enum FaultCode {
     /// The crank turned faster than the configured overspeed threshold.
     Overspeed,
     /// The model's predicted crank speed and the measured one disagreed beyond
-    /// the bound for longer than the persistence time (jam, broken link, overload).
+    /// the bound for longer than the persistence time (a broken link: the dynamics
+    /// no longer fit the model).
     ModelResidual,
+    /// The motion fits the model only with an unknown load torque beyond its bound,
+    /// for longer than the persistence time (a jam, a material overload).
+    Overload,
     /// The CAN controller went bus-off.
     BusOff,
     /// The bus reported errors (error-passive, no acknowledgement) or refused I/O.
@@ -55,6 +59,7 @@ impl FaultCode {
             FaultCode::BusOff => 8,
             FaultCode::BusError => 9,
             FaultCode::NonFinite => 10,
+            FaultCode::Overload => 11,
         }
     }
 
@@ -71,6 +76,7 @@ impl FaultCode {
             FaultCode::BusOff => "bus_off",
             FaultCode::BusError => "bus_error",
             FaultCode::NonFinite => "non_finite",
+            FaultCode::Overload => "overload",
         }
     }
 }
@@ -202,6 +208,7 @@ mod tests {
             FaultCode::BusOff,
             FaultCode::BusError,
             FaultCode::NonFinite,
+            FaultCode::Overload,
         ];
         for (i, a) in all.iter().enumerate() {
             assert_ne!(a.code(), 0);

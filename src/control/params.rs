@@ -94,13 +94,20 @@ pub struct FaultThresholds {
     pub heartbeat_timeout_s: f64,
     /// Arming must see the drive in closed loop within this time, s.
     pub arming_timeout_s: f64,
-    /// Bound on |measured - predicted crank speed|, rad/s.
+    /// Bound on the RMS of measured - predicted crank speed at standstill, rad/s.
     pub residual_bound_rad_s: f64,
+    /// The bound grows with the crank speed by this much per rad/s (model mismatch
+    /// and the encoder's lag both grow with speed), rad/s per rad/s.
+    pub residual_bound_per_rad_s: f64,
     /// The residual must stay beyond its bound this long to fault, s.
     pub residual_persistence_s: f64,
-    /// Time constant of the speed observer that produces the residual, s: the
-    /// residual is about this time times the unexplained crank acceleration.
+    /// Time constant of the speed observer that produces the residual, s.
     pub residual_time_constant_s: f64,
+    /// Time constant of the observer's load-torque estimate, s: unknown torques that
+    /// change slower than this (friction, material) are learned, not a residual.
+    pub load_time_constant_s: f64,
+    /// Bound on the estimated load torque the model does not know, N*m (overload, jam).
+    pub load_bound_nm: f64,
     /// After a fault reset, axis errors in heartbeats are ignored this long, s
     /// (heartbeats already in flight still carry the cleared error).
     pub clear_errors_grace_s: f64,
@@ -114,11 +121,18 @@ impl Default for FaultThresholds {
             // 3 heartbeats at ODrive's 100 ms default.
             heartbeat_timeout_s: 0.3,
             arming_timeout_s: 1.0,
-            // Calibrated on the virtual prototype: model mismatch and friction stay
-            // below ~1 rad/s, a jam or broken strut drives it far beyond 4.
-            residual_bound_rad_s: 4.0,
+            // Calibrated on the virtual prototype with a 10 % platform mass error and
+            // unknown friction: healthy RMS residual ~0.03 rad/s per rad/s of crank
+            // speed (0.2 at 1 Hz, 0.4 at 3 Hz, 1.0 at 5 Hz); a broken strut gives
+            // 1.5 / 2.1 / 3.6. The bound 0.5 + 0.05 * |qd| sits between, ~2x from each.
+            residual_bound_rad_s: 0.5,
+            residual_bound_per_rad_s: 0.05,
             residual_persistence_s: 0.1,
             residual_time_constant_s: 0.05,
+            load_time_constant_s: 1.0,
+            // 20 % of the default 0.5 N*m torque limit; the friction of a healthy
+            // screen is a few mN*m.
+            load_bound_nm: 0.1,
             clear_errors_grace_s: 0.05,
         }
     }
@@ -253,6 +267,12 @@ impl ControlParams {
             f.residual_bound_rad_s,
             f.residual_bound_rad_s > 0.0,
             "a positive speed, rad/s",
+        )?;
+        check(
+            "faults.residual_bound_per_rad_s",
+            f.residual_bound_per_rad_s,
+            f.residual_bound_per_rad_s >= 0.0,
+            "a factor >= 0",
         )?;
         check(
             "faults.residual_persistence_s",

@@ -1,23 +1,72 @@
 //! Model prediction residual: is the crank moving as the model says it should?
 //!
-//! A speed observer runs the model alongside the plant: each tick it predicts the
-//! crank speed from its previous estimate and the model's acceleration under the
-//! commanded torque, compares the prediction with the measured speed (the
-//! *residual*), then pulls its estimate toward the measurement with gain
-//! `dt / T` (time constant `T`). In steady state the residual is about `T` times
-//! the crank acceleration the model cannot explain, so friction and small model
-//! mismatch give a small, bounded residual, while a jam (the crank stalls
-//! although torque is applied), a broken strut (the inertia and the gravity load
-//! change) or a material overload drive it far out. A residual beyond its bound
-//! for longer than the persistence time is a fault; a single noisy sample is not.
+//! A speed observer runs the model alongside the plant. Each tick it predicts
+//! the crank speed from its previous estimate and the model's acceleration under
+//! the commanded torque plus a slowly estimated *load torque* `d` (what the model
+//! does not know: friction, material, small mass errors), compares the
+//! prediction with the measured speed (the *residual* `r`), and corrects:
+//!
+//! ```text
+//! x_pred = x + dt * qdd_model(q, qd, tau + d)
+//! r      = qd_measured - x_pred
+//! x      = x_pred + (dt / T) * r                  fast: time constant T (~50 ms)
+//! d      = d + (H / (T * T_d)) * dt * r           slow: time constant T_d (~1 s)
+//! ```
+//!
+//! Two time scales: a constant or slowly changing unknown torque ends up in `d`
+//! (so friction does not make a residual), while an abrupt change of the
+//! dynamics — a broken strut changes the inertia and the gravity load within a
+//! turn — shows up in `r` at once. Two faults follow:
+//! - the RMS of `r` over ~0.1 s beyond its bound for the persistence time
+//!   ([`ResidualVerdict::Residual`]): the motion does not fit the model;
+//! - `|d|` beyond its bound for the persistence time ([`ResidualVerdict::Overload`]):
+//!   the motion fits only with a large extra load (a jam stalling the crank,
+//!   a material overload).
+//!
+//! A single noisy sample is not a fault; neither is a transient that ends
+//! within the persistence time.
 
-/// Speed observer and persistence check.
+/// Time constant of the residual's RMS filter, s.
+pub const RMS_TIME_CONSTANT_S: f64 = 0.1;
+
+/// The monitor's settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ResidualSettings {
+    /// Fast observer time constant `T`, s.
+    pub time_constant_s: f64,
+    /// Slow load-torque time constant `T_d`, s.
+    pub load_time_constant_s: f64,
+    /// Nominal crank inertia `H` (with the rotor), kg*m^2.
+    pub inertia_kg_m2: f64,
+    /// Bound on the residual's RMS, rad/s.
+    pub bound_rad_s: f64,
+    /// Bound on the estimated load torque, N*m.
+    pub load_bound_nm: f64,
+    /// How long a bound must be exceeded to fault, s.
+    pub persistence_s: f64,
+}
+
+/// What the monitor concluded this tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResidualVerdict {
+    /// Within bounds (or not yet persistent).
+    Ok,
+    /// The residual stayed beyond its bound.
+    Residual,
+    /// The load torque stayed beyond its bound.
+    Overload,
+}
+
+/// Speed observer with load-torque estimate and persistence checks.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct ResidualMonitor {
     speed_hat_rad_s: Option<f64>,
     qdd_pred_rad_s2: f64,
-    beyond_s: f64,
+    load_nm: f64,
+    rms_sq: f64,
     residual_rad_s: f64,
+    residual_beyond_s: f64,
+    load_beyond_s: f64,
 }
 
 impl ResidualMonitor {
@@ -26,7 +75,7 @@ impl ResidualMonitor {
         ResidualMonitor::default()
     }
 
-    /// Forget the history (e.g. when the drive is idled: the observer restarts from the measurement).
+    /// Forget the history (the axis was idled: restart from the measurement).
     pub fn reset(&mut self) {
         *self = ResidualMonitor::default();
     }
@@ -36,34 +85,60 @@ impl ResidualMonitor {
         self.residual_rad_s
     }
 
+    /// RMS of the residual over the last ~0.1 s, rad/s.
+    pub fn residual_rms_rad_s(&self) -> f64 {
+        self.rms_sq.sqrt()
+    }
+
+    /// The estimated load torque the model does not know (resisting: negative), N*m.
+    /// Add it to the commanded torque when predicting.
+    pub fn load_nm(&self) -> f64 {
+        self.load_nm
+    }
+
     /// Hot path. `qd_meas_rad_s`: the measured speed now; `dt_s`: time since the last
-    /// update; `qdd_pred_rad_s2`: the model's acceleration for the coming interval
-    /// (at the current state under the torque about to be commanded). Returns true
-    /// when the residual has stayed beyond `bound_rad_s` for `persistence_s`.
+    /// update; `qdd_pred_rad_s2`: the model's acceleration for the coming interval,
+    /// at the current state under the torque about to be commanded plus
+    /// [`ResidualMonitor::load_nm`].
     pub fn update(
         &mut self,
         qd_meas_rad_s: f64,
         qdd_pred_rad_s2: f64,
         dt_s: f64,
-        time_constant_s: f64,
-        bound_rad_s: f64,
-        persistence_s: f64,
-    ) -> bool {
+        s: &ResidualSettings,
+    ) -> ResidualVerdict {
         let predicted = match self.speed_hat_rad_s {
             Some(x) => x + self.qdd_pred_rad_s2 * dt_s,
             None => qd_meas_rad_s,
         };
         let r = qd_meas_rad_s - predicted;
         self.residual_rad_s = r;
-        let gain = (dt_s / time_constant_s).clamp(0.0, 1.0);
+        let gain = (dt_s / s.time_constant_s).clamp(0.0, 1.0);
         self.speed_hat_rad_s = Some(predicted + gain * r);
+        self.load_nm += s.inertia_kg_m2 / (s.time_constant_s * s.load_time_constant_s) * dt_s * r;
         self.qdd_pred_rad_s2 = qdd_pred_rad_s2;
-        if r.abs() > bound_rad_s || !r.is_finite() {
-            self.beyond_s += dt_s;
+        let a = (dt_s / RMS_TIME_CONSTANT_S).clamp(0.0, 1.0);
+        self.rms_sq += a * (r * r - self.rms_sq);
+
+        let bad_r = !self.rms_sq.is_finite() || self.rms_sq.sqrt() > s.bound_rad_s;
+        self.residual_beyond_s = if bad_r {
+            self.residual_beyond_s + dt_s
         } else {
-            self.beyond_s = 0.0;
+            0.0
+        };
+        let bad_d = !self.load_nm.is_finite() || self.load_nm.abs() > s.load_bound_nm;
+        self.load_beyond_s = if bad_d {
+            self.load_beyond_s + dt_s
+        } else {
+            0.0
+        };
+        if self.residual_beyond_s > s.persistence_s {
+            ResidualVerdict::Residual
+        } else if self.load_beyond_s > s.persistence_s {
+            ResidualVerdict::Overload
+        } else {
+            ResidualVerdict::Ok
         }
-        self.beyond_s > persistence_s
     }
 }
 
@@ -71,40 +146,90 @@ impl ResidualMonitor {
 mod tests {
     use super::*;
 
-    /// Integrate a crank with true acceleration `a_true` while the model predicts `a_model`.
-    fn run(a_true: f64, a_model: f64, seconds: f64) -> (f64, bool) {
+    const S: ResidualSettings = ResidualSettings {
+        time_constant_s: 0.05,
+        load_time_constant_s: 1.0,
+        inertia_kg_m2: 1e-3,
+        bound_rad_s: 1.0,
+        load_bound_nm: 0.1,
+        persistence_s: 0.1,
+    };
+
+    /// A crank of inertia 1e-3 kg*m^2 under an unknown constant load torque
+    /// `load_nm`, optionally with a periodic extra acceleration the model lacks.
+    fn run(load_nm: f64, periodic_rad_s2: f64, seconds: f64) -> (ResidualMonitor, ResidualVerdict) {
+        run_ramped(load_nm, 0.0, periodic_rad_s2, seconds)
+    }
+
+    /// As `run`, the load reaching `load_nm` linearly over `ramp_s`.
+    fn run_ramped(
+        load_nm: f64,
+        ramp_s: f64,
+        periodic_rad_s2: f64,
+        seconds: f64,
+    ) -> (ResidualMonitor, ResidualVerdict) {
         let dt = 1e-3;
         let mut m = ResidualMonitor::new();
         let mut qd = 10.0;
-        let mut faulted = false;
-        for _ in 0..(seconds / dt) as usize {
-            faulted |= m.update(qd, a_model, dt, 0.05, 4.0, 0.1);
-            qd += a_true * dt;
+        let mut verdict = ResidualVerdict::Ok;
+        for k in 0..(seconds / dt) as usize {
+            let t = k as f64 * dt;
+            // The model: no acceleration under the commanded torque, plus the estimated load.
+            let a_model = m.load_nm() / S.inertia_kg_m2;
+            let v = m.update(qd, a_model, dt, &S);
+            if v != ResidualVerdict::Ok && verdict == ResidualVerdict::Ok {
+                verdict = v;
+            }
+            let load = if ramp_s > 0.0 {
+                load_nm * (t / ramp_s).min(1.0)
+            } else {
+                load_nm
+            };
+            qd += (load / S.inertia_kg_m2 + periodic_rad_s2 * (20.0 * t).sin()) * dt;
         }
-        (m.residual_rad_s(), faulted)
+        (m, verdict)
     }
 
     #[test]
     fn matching_model_gives_zero_residual() {
-        let (r, f) = run(30.0, 30.0, 2.0);
-        assert!(r.abs() < 1e-9, "{r}");
-        assert!(!f);
+        let (m, v) = run(0.0, 0.0, 2.0);
+        assert!(m.residual_rad_s().abs() < 1e-9);
+        assert_eq!(v, ResidualVerdict::Ok);
     }
 
     #[test]
-    fn small_mismatch_settles_to_t_times_acceleration_error() {
-        // 10 rad/s^2 unexplained: residual -> 0.05 * 10 = 0.5 rad/s, below the bound.
-        let (r, f) = run(0.0, 10.0, 2.0);
-        assert!((r + 0.5).abs() < 0.02, "{r}");
-        assert!(!f);
+    fn small_constant_load_is_learned_not_a_fault() {
+        // 0.02 N*m of friction the model lacks: learned into the load estimate.
+        let (m, v) = run(-0.02, 0.0, 8.0);
+        assert!((m.load_nm() + 0.02).abs() < 0.002, "load {}", m.load_nm());
+        assert!(
+            m.residual_rms_rad_s() < 0.05,
+            "rms {}",
+            m.residual_rms_rad_s()
+        );
+        assert_eq!(v, ResidualVerdict::Ok);
     }
 
     #[test]
-    fn stall_under_torque_faults() {
-        // The model expects 500 rad/s^2, the crank does not move: residual -> 25 rad/s.
-        let (r, f) = run(0.0, 500.0, 1.0);
-        assert!(r < -20.0, "{r}");
-        assert!(f);
+    fn slowly_growing_large_load_is_an_overload() {
+        // Material piling up: 0.3 N*m over 30 s. Slow enough to be learned as load
+        // (the residual needed to track it is 0.01 N*m/s / K = 0.5 rad/s, inside the
+        // bound), so it is the load bound that trips.
+        let (m, v) = run_ramped(-0.3, 30.0, 0.0, 30.0);
+        assert_eq!(v, ResidualVerdict::Overload, "load {}", m.load_nm());
+    }
+
+    #[test]
+    fn sudden_large_load_is_a_residual_fault() {
+        let (_, v) = run(-0.3, 0.0, 1.0);
+        assert_eq!(v, ResidualVerdict::Residual);
+    }
+
+    #[test]
+    fn dynamics_change_within_a_turn_is_a_residual_fault() {
+        // 400 rad/s^2 at 20 rad/s the model cannot explain: the RMS residual ~ 400*0.05/sqrt(2)... well beyond 1.
+        let (_, v) = run(0.0, 400.0, 1.0);
+        assert_eq!(v, ResidualVerdict::Residual);
     }
 
     #[test]
@@ -112,9 +237,13 @@ mod tests {
         let mut m = ResidualMonitor::new();
         let dt = 1e-3;
         for k in 0..1000 {
-            // 30 ms of a big disturbance, then nothing unexplained.
-            let a_model = if (100..130).contains(&k) { 400.0 } else { 0.0 };
-            assert!(!m.update(10.0, a_model, dt, 0.05, 4.0, 0.1), "tick {k}");
+            // 10 ms of a big unexplained acceleration (a knock), then nothing.
+            let a_model = if (100..110).contains(&k) { 200.0 } else { 0.0 };
+            assert_eq!(
+                m.update(10.0, a_model + m.load_nm() / S.inertia_kg_m2, dt, &S),
+                ResidualVerdict::Ok,
+                "tick {k}"
+            );
         }
     }
 }

@@ -27,7 +27,9 @@
 //! [faults]
 //! encoder_silent_periods = 5
 //! heartbeat_timeout_s = 0.3
-//! residual_bound_rad_s = 4.0
+//! residual_bound_rad_s = 0.5
+//! residual_bound_per_rad_s = 0.05
+//! load_bound_nm = 0.1
 //! residual_persistence_s = 0.1
 //! [rt]
 //! sched_fifo_priority = 80  # 0: leave the scheduler alone
