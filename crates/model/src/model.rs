@@ -196,6 +196,15 @@ pub struct BodyCoeffs {
     pub c: [f64; 3],
     /// dc_i/dq, rad/rad^2: the angular acceleration is `c qdd + c' qd^2`.
     pub dc_dq: [f64; 3],
+    /// Kinetic energy per unit mass per `qd^2 / 2`: `|dr/dq|^2 + c . (J/m) c`, m^2.
+    /// The body's share of H is `m k_m2` (inertia scales with mass).
+    pub k_m2: f64,
+    /// The body's velocity-product term per unit mass without the gyroscopic part:
+    /// `dr/dq . d2r/dq2 + c . (J/m) c'`, m^2.
+    pub p_m2: f64,
+    /// The gyroscopic projection per unit mass `c . (c x (J/m) c)`, m^2: zero for the
+    /// rods by construction (J c is parallel to c), computed for the platform.
+    pub gyro_m2: f64,
 }
 
 /// Coefficients of the 1-DOF dynamic response equation (paper Eq. 6) at a crank angle:
@@ -313,20 +322,34 @@ impl Energy {
     }
 }
 
-/// Everything the closed-form kinematics produces at one crank angle, as jets.
+/// A point or direction in the four-bar plane x = 0, as jets of its (y, z) coordinates.
+type Planar = [Jet; 2];
+
+#[inline]
+fn planar3(p: &Planar) -> Jet3 {
+    Jet3([Jet::cst(0.0), p[0], p[1]])
+}
+
+/// Everything the closed-form kinematics produces at one crank angle, as jets. The
+/// four-bar lives in the plane x = 0 and is kept two-dimensional (no work on zeros).
 #[derive(Debug, Clone, Copy)]
 struct Kin {
-    r2: Jet3,
-    r3: Jet3,
-    m: Jet3,
-    s6: Jet3,
-    /// Platform axes u, e2, e3.
+    r2: Planar,
+    r3: Planar,
+    mid: Planar,
+    /// Unit hinge direction u = (R3 - R2) / l2.
+    u: Planar,
+    /// Rocker unit axis (R3 - R4) / l3.
+    e_rocker: Planar,
+    /// Platform axes u, e2, e3 (3D).
     axes: [Jet3; 3],
     beta: Jet,
-    /// COMs of links 1..5.
-    com: [Jet3; 5],
-    /// Unit axes of the rods: crank, coupler, rocker, -, strut (index 3 unused).
-    rod_axis: [Jet3; 5],
+    s6: Jet3,
+    plate_com: Jet3,
+    strut_com: Jet3,
+    /// Strut unit axis (S7 - S6) / l5.
+    e_strut: Jet3,
+    /// The load's position (the platform COM when there is no load).
     load: Jet3,
 }
 
@@ -342,6 +365,11 @@ pub struct Model {
     load_mass_kg: f64,
     load_offset_m: [f64; 3],
     s7: [f64; 3],
+    /// 1 / l1, 1 / l2, 1 / l3, -, 1 / l5 (precomputed: divisions are the slowest
+    /// arithmetic on the per-tick path).
+    inv_len: [f64; 5],
+    /// 1 / (2 l4).
+    half_inv_l4: f64,
 }
 
 impl Model {
@@ -373,6 +401,8 @@ impl Model {
             load_mass_kg,
             load_offset_m,
             s7: [g.l8_m, g.l7_m / 2.0, g.h_m],
+            inv_len: [1.0 / g.l1_m, 1.0 / g.l2_m, 1.0 / g.l3_m, 0.0, 1.0 / g.l5_m],
+            half_inv_l4: 0.5 / g.l4_m,
         };
         let n = ASSEMBLY_CHECK_SAMPLES;
         let dq = core::f64::consts::TAU / n as f64;
@@ -408,23 +438,23 @@ impl Model {
     }
 
     /// Closed-form kinematics on jets (see the crate docs for frames and branches).
-    #[inline]
+    #[inline(always)]
     fn kin(&self, q_rad: f64) -> Result<Kin, ModelError> {
         let g = &self.params.geometry;
         let q = Jet::var(q_rad);
         let (s, c) = q.sin_cos();
-        let zero = Jet::cst(0.0);
-        let r2 = Jet3([zero, c.scale(g.l1_m), s.scale(g.l1_m)]);
+        let r2: Planar = [c.scale(g.l1_m), s.scale(g.l1_m)];
 
         // Four-bar: R3 = R2 + k d + m perp(d), d = R4 - R2, perp = +90 deg about +x,
         // k = a/D, m = h/D with a the foot of R3 along d and h its height above it.
-        let dy = Jet::cst(g.l7_m) - r2.0[1];
-        let dz = -r2.0[2];
+        let dy = Jet::cst(g.l7_m) - r2[0];
+        let dz = -r2[1];
         let d2 = dy * dy + dz * dz;
         let l2sq = g.l2_m * g.l2_m;
         let l3sq = g.l3_m * g.l3_m;
-        let k = (Jet::cst(l2sq - l3sq) + d2) / d2.scale(2.0);
-        let msq = Jet::cst(l2sq) / d2 - k * k; // (h/D)^2
+        let inv_d2 = d2.recip();
+        let k = (Jet::cst(l2sq - l3sq) + d2) * inv_d2.scale(0.5);
+        let msq = inv_d2.scale(l2sq) - k * k; // (h/D)^2
         if !(msq.v > 0.0) {
             return Err(if msq.v.is_nan() {
                 ModelError::NonFinite {
@@ -446,24 +476,28 @@ impl Model {
             });
         }
         let m = msq.sqrt();
-        let r3 = Jet3([zero, r2.0[1] + k * dy - m * dz, r2.0[2] + k * dz + m * dy]);
+        let r3: Planar = [r2[0] + k * dy - m * dz, r2[1] + k * dz + m * dy];
 
-        // Hinge line: u along R2 -> R3, n = x cross u; M its midpoint.
-        let inv_l2 = 1.0 / g.l2_m;
-        let u = (r3 - r2).scale(inv_l2);
-        let n = Jet3([zero, -u.0[2], u.0[1]]);
-        let mid = (r2 + r3).scale(0.5);
+        // Hinge line: u along R2 -> R3, n = x cross u = (0, -u_z, u_y); M its midpoint.
+        let inv_l2 = self.inv_len[1];
+        let u: Planar = [(r3[0] - r2[0]).scale(inv_l2), (r3[1] - r2[1]).scale(inv_l2)];
+        let mid: Planar = [(r2[0] + r3[0]).scale(0.5), (r2[1] + r3[1]).scale(0.5)];
 
         // Strut: |M + l4 e2(beta) - S7| = l5 gives A cos(beta) + B sin(beta) = C with
         // w = M - S7, A = w.x, B = w.n, C = (l5^2 - |w|^2 - l4^2) / (2 l4).
-        let w = mid - Jet3::cst(self.s7);
-        let a = w.0[0];
-        let b = w.dot(&n);
-        let cc = (Jet::cst(g.l5_m * g.l5_m - g.l4_m * g.l4_m) - w.dot(&w)).scale(0.5 / g.l4_m);
-        let rho2 = a * a + b * b;
-        let rho = rho2.sqrt();
-        let cos_gamma = cc / rho;
-        let disc = 1.0 - cos_gamma.v * cos_gamma.v;
+        // w = (-l8, M_y - S7_y, M_z - S7_z): A = -l8 is constant.
+        let wy = mid[0] - Jet::cst(self.s7[1]);
+        let wz = mid[1] - Jet::cst(self.s7[2]);
+        let a = Jet::cst(-self.s7[0]);
+        let b = wz * u[0] - wy * u[1];
+        let ww = wy * wy + wz * wz + Jet::cst(self.s7[0] * self.s7[0]);
+        let cc = (Jet::cst(g.l5_m * g.l5_m - g.l4_m * g.l4_m) - ww).scale(self.half_inv_l4);
+        // Solve on plain values first: with A = rho cos(phi), B = rho sin(phi) the roots
+        // are beta = phi +- gamma, cos(gamma) = C / rho. Their sines and cosines follow
+        // from the angle-addition formulas, so no acos/atan2 is needed to pick the branch.
+        let rho = (a.v * a.v + b.v * b.v).sqrt();
+        let (c_phi, s_phi, c_gamma) = (a.v / rho, b.v / rho, cc.v / rho);
+        let disc = 1.0 - c_gamma * c_gamma;
         if !(disc > 0.0) {
             return Err(if disc.is_nan() {
                 ModelError::NonFinite {
@@ -483,122 +517,205 @@ impl Model {
                 reason: Singularity::StrutTangent,
             });
         }
-        let phi = b.atan2(a);
-        let gamma = cos_gamma.acos();
-        // The two roots phi +- gamma, each wrapped to (-pi, pi]; the spec's branch is the
-        // one with the smaller |beta|. Wrapping shifts only the value.
-        let wrap = |mut x: Jet| {
-            let tau = core::f64::consts::TAU;
-            x.v -= tau * (x.v / tau).round();
-            x
-        };
-        let b_plus = wrap(phi + gamma);
-        let b_minus = wrap(phi - gamma);
-        let beta = if b_plus.v.abs() <= b_minus.v.abs() {
-            b_plus
+        let s_gamma = disc.sqrt();
+        // cos(phi -+ gamma), sin(phi -+ gamma): the spec's branch has the smaller |beta|,
+        // i.e. the larger cos(beta) (both roots taken in (-pi, pi]).
+        let (c_plus, s_plus) = (
+            c_phi * c_gamma - s_phi * s_gamma,
+            s_phi * c_gamma + c_phi * s_gamma,
+        );
+        let (c_minus, s_minus) = (
+            c_phi * c_gamma + s_phi * s_gamma,
+            s_phi * c_gamma - c_phi * s_gamma,
+        );
+        let (c, s) = if c_plus >= c_minus {
+            (c_plus, s_plus)
         } else {
-            b_minus
+            (c_minus, s_minus)
         };
-        let (sb, cb) = beta.sin_cos();
-        let e2 = Jet3([cb, -(sb * u.0[2]), sb * u.0[1]]);
-        let e3 = u.cross(&e2);
-        let s6 = mid + e2.scale(g.l4_m);
-
-        let plate_com = mid + e2.scale(0.5 * g.l4_m);
-        let r4 = Jet3::cst([0.0, g.l7_m, 0.0]);
+        // Derivatives by implicit differentiation of F = A cos(beta) + B sin(beta) - C = 0
+        // (exact; the jets supply A', A'', B', B'', C', C''). dF/dbeta = B c - A s has
+        // magnitude rho sin(gamma) > 0, guaranteed by the discriminant check above.
+        let dfdb = b.v * c - a.v * s;
+        let beta1 = (cc.d1 - a.d1 * c - b.d1 * s) / dfdb;
+        // Second derivative; A c + B s = C on the root.
+        let beta2 = (cc.d2 - a.d2 * c - b.d2 * s - 2.0 * beta1 * (b.d1 * c - a.d1 * s)
+            + beta1 * beta1 * cc.v)
+            / dfdb;
+        let beta = Jet {
+            v: s.atan2(c),
+            d1: beta1,
+            d2: beta2,
+        };
+        let sb = Jet {
+            v: s,
+            d1: c * beta1,
+            d2: c * beta2 - s * beta1 * beta1,
+        };
+        let cb = Jet {
+            v: c,
+            d1: -s * beta1,
+            d2: -s * beta2 - c * beta1 * beta1,
+        };
+        let u3 = planar3(&u);
+        let e2 = Jet3([cb, -(sb * u[1]), sb * u[0]]);
+        let e3 = u3.cross(&e2);
+        let mid3 = planar3(&mid);
+        let s6 = mid3 + e2.scale(g.l4_m);
+        let plate_com = mid3 + e2.scale(0.5 * g.l4_m);
         let s7 = Jet3::cst(self.s7);
-        let com = [
-            r2.scale(0.5),
-            mid,
-            (r3 + r4).scale(0.5),
-            plate_com,
-            (s6 + s7).scale(0.5),
+        let inv_l3 = self.inv_len[2];
+        let e_rocker: Planar = [
+            r3[0].scale(inv_l3) - Jet::cst(g.l7_m * inv_l3),
+            r3[1].scale(inv_l3),
         ];
-        let e1 = r2.scale(1.0 / g.l1_m);
-        let e3rod = (r3 - r4).scale(1.0 / g.l3_m);
-        let e5 = (s7 - s6).scale(1.0 / g.l5_m);
-        let o = self.load_offset_m;
-        let load = plate_com + u.scale(o[0]) + e2.scale(o[1]) + e3.scale(o[2]);
+        let load = if self.load_mass_kg > 0.0 {
+            let o = self.load_offset_m;
+            plate_com + u3.scale(o[0]) + e2.scale(o[1]) + e3.scale(o[2])
+        } else {
+            plate_com
+        };
         Ok(Kin {
             r2,
             r3,
-            m: mid,
-            s6,
-            axes: [u, e2, e3],
+            mid,
+            u,
+            e_rocker,
+            axes: [u3, e2, e3],
             beta,
-            com,
-            rod_axis: [e1, u, e3rod, Jet3::default(), e5],
+            s6,
+            plate_com,
+            strut_com: (s6 + s7).scale(0.5),
+            e_strut: (s7 - s6).scale(self.inv_len[4]),
             load,
         })
     }
 
     /// H, P, G and the per-body coefficients from the jets (paper Eqs. 7-12).
-    #[inline]
-    #[allow(clippy::needless_range_loop)] // i indexes five parallel arrays
+    #[inline(always)]
     fn terms_from_kin(&self, q_rad: f64, k: &Kin) -> Terms {
         let p = &self.params;
+        let g = &p.geometry;
+        let mass = &p.masses_kg;
         let mut bodies = [BodyCoeffs::default(); 5];
-        let mut h = 0.0;
-        let mut pp = 0.0;
-        let mut gyro = 0.0;
-        let mut gz = 0.0;
-        for i in 0..5 {
-            let com = &k.com[i];
-            let v = com.d1();
-            let a = com.d2();
-            let (c, cd, jc, jcd) = if i == body::PLATFORM {
-                // c = vee(R' R^T) = 1/2 sum_k e_k x e_k'; c' = 1/2 sum_k e_k x e_k''
-                // (the e_k' x e_k' terms vanish). J_world = sum_k J_k e_k e_k^T.
-                let mut c = [0.0; 3];
-                let mut cd = [0.0; 3];
-                for ax in &k.axes {
-                    c = add(c, cross(ax.v(), ax.d1()));
-                    cd = add(cd, cross(ax.v(), ax.d2()));
-                }
-                c = scale(c, 0.5);
-                cd = scale(cd, 0.5);
-                let mut jc = [0.0; 3];
-                let mut jcd = [0.0; 3];
-                for (ax, &jk) in k.axes.iter().zip(&self.plate_j_per_kg) {
-                    let e = ax.v();
-                    jc = add(jc, scale(e, jk * dot(e, c)));
-                    jcd = add(jcd, scale(e, jk * dot(e, cd)));
-                }
-                (c, cd, jc, jcd)
-            } else {
-                // Slender rod with unit axis e: omega = e x e' (no spin, which carries no
-                // inertia); omega' = e x e''. J_world = (L^2/12)(I - e e^T) acts on
-                // vectors normal to e, which c and its derivative's useful part are.
-                let e = &k.rod_axis[i];
-                let c = cross(e.v(), e.d1());
-                let cd = cross(e.v(), e.d2());
-                let j = self.rod_j_per_kg[i];
-                let ev = e.v();
-                let jc = scale(add(c, scale(ev, -dot(ev, c))), j);
-                let jcd = scale(add(cd, scale(ev, -dot(ev, cd))), j);
-                (c, cd, jc, jcd)
-            };
-            let m = p.masses_kg[i];
-            h += m * (dot(v, v) + dot(c, jc));
-            // Virtual-work projection of the inertia forces at qdd = 0 (Eq. 11): the COM
-            // velocity-product acceleration, J eps(qd) and the gyroscopic omega x J omega.
-            let g_i = dot(c, cross(c, jc));
-            pp += m * (dot(v, a) + dot(c, jcd) + g_i);
-            gyro += m * g_i;
-            gz += m * v[2];
+
+        // Planar rods (crank, coupler, rocker): COM velocity in the plane, rotation about
+        // x at theta' = e_y e_z' - e_z e_y' (e the unit axis), theta'' = e_y e_z'' - e_z e_y''
+        // (the e' x e' part vanishes). J = m L^2 / 12 about x.
+        let r4y = Jet::cst(g.l7_m);
+        let coms: [Planar; 3] = [
+            [k.r2[0].scale(0.5), k.r2[1].scale(0.5)],
+            k.mid,
+            [(k.r3[0] + r4y).scale(0.5), k.r3[1].scale(0.5)],
+        ];
+        let inv_l1 = self.inv_len[0];
+        let axes: [Planar; 3] = [
+            [k.r2[0].scale(inv_l1), k.r2[1].scale(inv_l1)],
+            k.u,
+            k.e_rocker,
+        ];
+        for i in 0..3 {
+            let (pc, e) = (&coms[i], &axes[i]);
+            let w = e[0].v * e[1].d1 - e[1].v * e[0].d1;
+            let wd = e[0].v * e[1].d2 - e[1].v * e[0].d2;
+            let v = [0.0, pc[0].d1, pc[1].d1];
+            let a = [0.0, pc[0].d2, pc[1].d2];
+            let j = self.rod_j_per_kg[i];
             bodies[i] = BodyCoeffs {
-                com_m: com.v(),
+                com_m: [0.0, pc[0].v, pc[1].v],
+                dr_m_per_rad: v,
+                d2r_m_per_rad2: a,
+                c: [w, 0.0, 0.0],
+                dc_dq: [wd, 0.0, 0.0],
+                k_m2: v[1] * v[1] + v[2] * v[2] + j * w * w,
+                p_m2: v[1] * a[1] + v[2] * a[2] + j * w * wd,
+                gyro_m2: 0.0,
+            };
+        }
+
+        // The strut, a slender rod in space with unit axis e: omega = e x e' (its spin
+        // about e is idle and carries no inertia), omega' = e x e''. Both are normal to e,
+        // where J = m L^2 / 12, so J c is parallel to c and the gyroscopic projection is
+        // exactly zero.
+        {
+            let e = &k.e_strut;
+            let (c, cd) = (cross(e.v(), e.d1()), cross(e.v(), e.d2()));
+            let v = k.strut_com.d1();
+            let a = k.strut_com.d2();
+            let j = self.rod_j_per_kg[body::STRUT];
+            bodies[body::STRUT] = BodyCoeffs {
+                com_m: k.strut_com.v(),
                 dr_m_per_rad: v,
                 d2r_m_per_rad2: a,
                 c,
                 dc_dq: cd,
+                k_m2: dot(v, v) + j * dot(c, c),
+                p_m2: dot(v, a) + j * dot(c, cd),
+                gyro_m2: 0.0,
             };
+        }
+
+        // The platform: c = vee(R' R^T) = 1/2 sum_k e_k x e_k', c' = 1/2 sum_k e_k x e_k''
+        // (the e_k' x e_k' terms vanish); J_world = sum_k J_k e_k e_k^T. Here J c is not
+        // parallel to c, and the gyroscopic term c . (c x J c) is computed as such.
+        {
+            let mut c = [0.0; 3];
+            let mut cd = [0.0; 3];
+            for ax in &k.axes {
+                c = add(c, cross(ax.v(), ax.d1()));
+                cd = add(cd, cross(ax.v(), ax.d2()));
+            }
+            c = scale(c, 0.5);
+            cd = scale(cd, 0.5);
+            let mut jc = [0.0; 3];
+            let mut jcd = [0.0; 3];
+            for (ax, &jk) in k.axes.iter().zip(&self.plate_j_per_kg) {
+                let e = ax.v();
+                jc = add(jc, scale(e, jk * dot(e, c)));
+                jcd = add(jcd, scale(e, jk * dot(e, cd)));
+            }
+            let v = k.plate_com.d1();
+            let a = k.plate_com.d2();
+            bodies[body::PLATFORM] = BodyCoeffs {
+                com_m: k.plate_com.v(),
+                dr_m_per_rad: v,
+                d2r_m_per_rad2: a,
+                c,
+                dc_dq: cd,
+                k_m2: dot(v, v) + dot(c, jc),
+                p_m2: dot(v, a) + dot(c, jcd),
+                gyro_m2: dot(c, cross(c, jc)),
+            };
+        }
+
+        // Sum with the masses: H (Eq. 7/10), P (Eq. 8/11: the COM velocity-product
+        // acceleration, J eps(qd) and the gyroscopic omega x J omega projected on the
+        // virtual motion), G (Eq. 12 with gravity).
+        let mut h = 0.0;
+        let mut pp = 0.0;
+        let mut gyro = 0.0;
+        let mut gz = 0.0;
+        for (b, &m) in bodies.iter().zip(mass) {
+            h += m * b.k_m2;
+            pp += m * (b.p_m2 + b.gyro_m2);
+            gyro += m * b.gyro_m2;
+            gz += m * b.dr_m_per_rad[2];
         }
         let lv = k.load.d1();
         let la = k.load.d2();
         let ml = self.load_mass_kg;
-        h += ml * dot(lv, lv);
-        pp += ml * dot(lv, la);
+        let load = BodyCoeffs {
+            com_m: k.load.v(),
+            dr_m_per_rad: lv,
+            d2r_m_per_rad2: la,
+            c: [0.0; 3],
+            dc_dq: [0.0; 3],
+            k_m2: dot(lv, lv),
+            p_m2: dot(lv, la),
+            gyro_m2: 0.0,
+        };
+        h += ml * load.k_m2;
+        pp += ml * load.p_m2;
         gz += ml * lv[2];
         Terms {
             q_rad,
@@ -607,17 +724,11 @@ impl Model {
             p_gyro_kg_m2: gyro,
             g_nm: p.gravity_m_s2 * gz,
             bodies,
-            load: BodyCoeffs {
-                com_m: k.load.v(),
-                dr_m_per_rad: lv,
-                d2r_m_per_rad2: la,
-                c: [0.0; 3],
-                dc_dq: [0.0; 3],
-            },
+            load,
         }
     }
 
-    #[inline]
+    #[inline(always)]
     fn checked_terms(&self, q_rad: f64) -> Result<(Kin, Terms), ModelError> {
         finite("q_rad", q_rad)?;
         let k = self.kin(q_rad)?;
@@ -639,23 +750,22 @@ impl Model {
         finite("q_rad", q_rad)?;
         let k = self.kin(q_rad)?;
         let v3 = |j: &Jet3| Vector3::from(j.v());
+        let pl = |p: &Planar| Vector3::new(0.0, p[0].v, p[1].v);
         let [u, e2, e3] = k.axes.map(|a| Vector3::from(a.v()));
-        let r4 = [0.0, self.params.geometry.l7_m, 0.0];
-        let r3 = k.r3.v();
         Ok(Pose {
             q_rad,
             r1_m: Vector3::zeros(),
-            r2_m: v3(&k.r2),
-            r3_m: v3(&k.r3),
-            r4_m: Vector3::from(r4),
-            m_m: v3(&k.m),
+            r2_m: pl(&k.r2),
+            r3_m: pl(&k.r3),
+            r4_m: Vector3::new(0.0, self.params.geometry.l7_m, 0.0),
+            m_m: pl(&k.mid),
             s6_m: v3(&k.s6),
             s7_m: Vector3::from(self.s7),
-            platform_com_m: v3(&k.com[body::PLATFORM]),
+            platform_com_m: v3(&k.plate_com),
             load_m: v3(&k.load),
             platform_rotation: Matrix3::from_columns(&[u, e2, e3]),
-            coupler_angle_rad: u[2].atan2(u[1]),
-            rocker_angle_rad: (r3[2] - r4[2]).atan2(r3[1] - r4[1]),
+            coupler_angle_rad: k.u[1].v.atan2(k.u[0].v),
+            rocker_angle_rad: k.e_rocker[1].v.atan2(k.e_rocker[0].v),
             beta_rad: k.beta.v,
         })
     }
@@ -667,7 +777,7 @@ impl Model {
 
     /// Friction torque at R1 opposing the motion, N*m, and the crank acceleration, from
     /// the terms. See [`Model::forward`] for the zero-speed rule.
-    #[inline]
+    #[inline(always)]
     fn qdd_from_terms(&self, t: &Terms, qd_rad_s: f64, tau_nm: f64) -> f64 {
         let f = &self.params.friction;
         let drive = tau_nm - t.p_kg_m2 * qd_rad_s * qd_rad_s - t.g_nm;
@@ -720,7 +830,7 @@ impl Model {
         finite("tau_nm", tau)
     }
 
-    #[inline]
+    #[inline(always)]
     fn platform_from(
         &self,
         k: &Kin,
@@ -734,8 +844,14 @@ impl Model {
         let acc = add(scale(b.dr_m_per_rad, qdd), scale(b.d2r_m_per_rad2, qd2));
         let omega = scale(b.c, qd);
         let omega_dot = add(scale(b.c, qdd), scale(b.dc_dq, qd2));
-        let u = &k.axes[0];
-        let alpha = u.0[2].atan2(u.0[1]);
+        // alpha is the coupler angle: value by atan2, rates from the coupler's rotation
+        // coefficient (the same derivative, already computed).
+        let cpl = &t.bodies[body::COUPLER];
+        let alpha = Jet {
+            v: k.u[1].v.atan2(k.u[0].v),
+            d1: cpl.c[0],
+            d2: cpl.dc_dq[0],
+        };
         let beta = k.beta;
         let s = PlatformState {
             com_m: b.com_m,
@@ -823,24 +939,7 @@ impl Model {
     /// `q_rad`: `k_i = |dr_i/dq|^2 + c_i . (J_i/m_i) c_i`, m^2. The kinetic energy is
     /// `qd^2/2 * (sum_i m_i k_i + m_load k_load)`; used by [`crate::efficiency`].
     pub fn unit_kinetic(&self, q_rad: f64) -> Result<([f64; 5], f64), ModelError> {
-        let (k, t) = self.checked_terms(q_rad)?;
-        let mut out = [0.0; 5];
-        for (i, o) in out.iter_mut().enumerate() {
-            let b = &t.bodies[i];
-            let jc = if i == body::PLATFORM {
-                let mut jc = [0.0; 3];
-                for (ax, &jk) in k.axes.iter().zip(&self.plate_j_per_kg) {
-                    let e = ax.v();
-                    jc = add(jc, scale(e, jk * dot(e, b.c)));
-                }
-                jc
-            } else {
-                let e = k.rod_axis[i].v();
-                scale(add(b.c, scale(e, -dot(e, b.c))), self.rod_j_per_kg[i])
-            };
-            *o = dot(b.dr_m_per_rad, b.dr_m_per_rad) + dot(b.c, jc);
-        }
-        let lv = t.load.dr_m_per_rad;
-        Ok((out, dot(lv, lv)))
+        let t = self.terms(q_rad)?;
+        Ok((t.bodies.map(|b| b.k_m2), t.load.k_m2))
     }
 }

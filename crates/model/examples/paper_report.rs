@@ -1,0 +1,55 @@
+//! Prints the paper's numbers as this model reproduces them: the drive case of section 4
+//! (Euler, dt 1e-4 s, t = 0.15 s; and RK4 for comparison), f_p before optimization, the
+//! DE result of section 5 (Table 3) and the exact optimum.
+//!
+//! `cargo run --release -p vscreen-model --example paper_report`
+
+use vscreen_model::efficiency;
+use vscreen_model::integrate::{self, Method, State};
+use vscreen_model::optimize::{self, DeConfig, TABLE1_BOUNDS_G};
+use vscreen_model::params::REFERENCE_MASSES_G;
+use vscreen_model::{Model, ModelError, Params};
+
+fn main() -> Result<(), ModelError> {
+    let params = Params::reference();
+    let model = Model::new(params)?;
+    let s0 = State {
+        t_s: 0.0,
+        q_rad: 1.2,
+        qd_rad_s: 1.0,
+    };
+    for method in [Method::Euler, Method::Rk4] {
+        let mut last = None;
+        integrate::simulate(&model, s0, 0.05, 1e-4, 0.15, method, |s| last = Some(*s))?;
+        let s = last.expect("simulate reports the final sample");
+        println!(
+            "{method:>5}: t = {:.4} s  q = {:.6} rad ({:.2} deg)  qd = {:.6} rad/s  qdd = {:.4} rad/s^2  \
+             platform z = {:.6} m  |a| = {:.4} g",
+            s.state.t_s,
+            s.state.q_rad,
+            s.state.q_rad.to_degrees(),
+            s.state.qd_rad_s,
+            s.qdd_rad_s2,
+            s.platform.z_m,
+            s.platform.acc_g
+        );
+    }
+    let before = efficiency::f_p(&params)?;
+    println!("f_p before (Table 3 masses {REFERENCE_MASSES_G:?} g) = {before:.6}");
+    let paper_after = efficiency::f_p(&params.with_masses_g([8.0, 46.0, 35.0, 122.0, 25.0]))?;
+    println!("f_p of the paper's 'after' masses [8, 46, 35, 122, 25] g = {paper_after:.6}");
+    let de = optimize::differential_evolution(&params, &DeConfig::default())?;
+    println!(
+        "DE (30 x 200, seed 1): masses = {:?} g  f_p = {:.9}  (+{:.1} %)  evaluations = {}",
+        de.best_masses_g.map(|m| (m * 1e4).round() / 1e4),
+        de.best_f_p,
+        100.0 * (de.best_f_p / before - 1.0),
+        de.evaluations
+    );
+    let (x, f) = optimize::exact_optimum(&params, &TABLE1_BOUNDS_G, optimize::DEFAULT_M_MIN_G)?;
+    println!(
+        "exact optimum: masses = {x:?} g  f_p = {f:.9}  (DE - exact = {:.2e})",
+        de.best_f_p - f
+    );
+    Ok(())
+}
