@@ -422,6 +422,10 @@ fn optimize_improves_f_p_within_bounds_and_writes_fig9() {
         "DE beat the exact optimum: {ex}"
     );
     assert_eq!(masses(ex).len(), 5);
+    let zeta = std::fs::read_to_string(dir.join("zeta_p_before_after.svg")).unwrap();
+    assert!(
+        zeta.contains("<polyline") && zeta.contains("before (f_p") && zeta.contains("after (f_p")
+    );
     let svg = std::fs::read_to_string(dir.join("fig9_convergence.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("<polyline") && svg.contains("best f_p"));
     let _ = std::fs::remove_dir_all(&dir);

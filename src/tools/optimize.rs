@@ -44,7 +44,8 @@ pub struct Args {
     #[arg(long = "m-min", allow_hyphen_values = true, value_name = "G", default_value_t = 236.0,
           value_parser = non_negative_f64)]
     pub m_min_g: f64,
-    /// Write Fig. 9 (best f_p per generation) into this directory.
+    /// Write Fig. 9 (best f_p per generation) and zeta_p(q) before/after into this
+    /// directory.
     #[arg(long = "plot", value_name = "DIR")]
     pub plot: Option<PathBuf>,
     /// Print a machine-readable JSON summary.
@@ -279,6 +280,44 @@ pub fn write_plot(o: &Outcome, dir: &std::path::Path) -> anyhow::Result<std::pat
     Ok(path)
 }
 
+/// zeta_p(q) over one crank turn before and after optimization, with both f_p: where in
+/// the turn the new masses gain.
+pub fn write_zeta_plot(
+    o: &Outcome,
+    params: &Params,
+    dir: &std::path::Path,
+) -> anyhow::Result<std::path::PathBuf> {
+    let curve = |masses_g: [f64; 5]| -> anyhow::Result<Vec<(f64, f64)>> {
+        let model = Model::new(params.with_masses_g(masses_g))?;
+        Ok(super::efficiency::zeta_curve(&model)?)
+    };
+    let before = curve(o.before_masses_g).context("zeta_p before optimization")?;
+    let after = curve(o.de.best_masses_g).context("zeta_p after optimization")?;
+    let path = dir.join("zeta_p_before_after.svg");
+    let before_name = format!("before (f_p = {:.4})", o.before_f_p);
+    let after_name = format!("after (f_p = {:.4})", o.de.best_f_p);
+    plot::line_chart(
+        &path,
+        &Chart {
+            title: "Energy transfer efficiency over one crank turn, before and after optimization",
+            x_label: "q (deg)",
+            y_label: "zeta_p = E_p / T (dimensionless)",
+            series: &[
+                Series {
+                    name: &before_name,
+                    points: &before,
+                },
+                Series {
+                    name: &after_name,
+                    points: &after,
+                },
+            ],
+        },
+    )
+    .with_context(|| format!("--plot: {}", path.display()))?;
+    Ok(path)
+}
+
 /// Run the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = de_config(&args)?;
@@ -288,6 +327,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(dir) = &args.plot {
         let dir = common::plot_dir(dir)?;
         write_plot(&outcome, &dir)?;
+        write_zeta_plot(&outcome, &params, &dir)?;
     }
     if args.json {
         common::print_json(&to_json(&outcome, &params, args.config.as_deref()))

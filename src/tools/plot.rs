@@ -240,6 +240,8 @@ fn draw_panel<DB: DrawingBackend>(
     chart: &Chart<'_>,
     range: &Range,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let (corner, range) = legend_layout(chart, range);
+    let range = &range;
     let mut ctx = ChartBuilder::on(area)
         .caption(chart.title, ("sans-serif", 20))
         .margin(14)
@@ -268,7 +270,7 @@ fn draw_panel<DB: DrawingBackend>(
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(2)));
     }
     ctx.configure_series_labels()
-        .position(legend_corner(chart, range))
+        .position(corner)
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(160, 160, 160))
         .label_font(("sans-serif", 15))
@@ -276,40 +278,45 @@ fn draw_panel<DB: DrawingBackend>(
     Ok(())
 }
 
-/// The corner of the panel whose box (a quarter of the width, a third of the height,
-/// about the legend's size) holds the fewest data points, so the legend hides as
-/// little of the curves as possible. Ties go to the upper right, then upper left.
-fn legend_corner(chart: &Chart<'_>, range: &Range) -> SeriesLabelPosition {
+/// Where the legend goes: the corner of the panel whose box (a quarter of the width, a
+/// third of the height, about the legend's size) holds no data point, preferring the
+/// upper right, then the upper left, lower right, lower left. When every corner has
+/// data, the y range is extended upward to leave an empty band for the legend at the
+/// upper right, so it never hides a curve.
+fn legend_layout(chart: &Chart<'_>, range: &Range) -> (SeriesLabelPosition, Range) {
     let (x_span, y_span) = (range.x.1 - range.x.0, range.y.1 - range.y.0);
     // (right?, upper?) in order of preference.
-    let corners = [(true, true), (false, true), (true, false), (false, false)];
-    let mut counts = [0usize; 4];
+    const CORNERS: [(bool, bool); 4] = [(true, true), (false, true), (true, false), (false, false)];
+    let mut crowded = [false; 4];
     for s in chart.series {
         for &(x, y) in s.points {
             let (u, v) = ((x - range.x.0) / x_span, (y - range.y.0) / y_span);
-            for (c, &(right, upper)) in counts.iter_mut().zip(&corners) {
+            for (c, &(right, upper)) in crowded.iter_mut().zip(&CORNERS) {
                 let in_x = if right { u >= 0.75 } else { u <= 0.25 };
                 let in_y = if upper {
                     v >= 2.0 / 3.0
                 } else {
                     v <= 1.0 / 3.0
                 };
-                *c += usize::from(in_x && in_y);
+                *c |= in_x && in_y;
             }
         }
     }
-    let mut best = 0;
-    for i in 1..4 {
-        if counts[i] < counts[best] {
-            best = i;
-        }
-    }
-    match corners[best] {
+    let position = |(right, upper): (bool, bool)| match (right, upper) {
         (true, true) => SeriesLabelPosition::UpperRight,
         (false, true) => SeriesLabelPosition::UpperLeft,
         (true, false) => SeriesLabelPosition::LowerRight,
         (false, false) => SeriesLabelPosition::LowerLeft,
+    };
+    if let Some(i) = crowded.iter().position(|c| !c) {
+        return (position(CORNERS[i]), *range);
     }
+    // A legend entry is ~20 px of a ~230 px plot: reserve that much per series, plus a
+    // margin, as the top fraction `frac` of the new range.
+    let frac = (0.09 * chart.series.len() as f64 + 0.05).min(0.5);
+    let mut r = *range;
+    r.y.1 += y_span * frac / (1.0 - frac);
+    (SeriesLabelPosition::UpperRight, r)
 }
 
 /// Write `bytes` to `path` through a temporary sibling file and a rename, so readers
@@ -413,6 +420,33 @@ mod tests {
         assert_eq!(widen((0.0, 0.0), 0.05), (-1.0, 1.0));
         let (lo, hi) = widen((2.0, 2.0), 0.05);
         assert!(lo < 2.0 && hi > 2.0);
+    }
+
+    #[test]
+    fn legend_goes_to_an_empty_corner_or_gets_headroom() {
+        let layout = |pts: &[(f64, f64)]| {
+            let series = [Series {
+                name: "s",
+                points: pts,
+            }];
+            let c = Chart {
+                title: "t",
+                x_label: "x",
+                y_label: "y",
+                series: &series,
+            };
+            let r = data_range(&c).unwrap();
+            let (pos, r2) = legend_layout(&c, &r);
+            (pos, r, r2)
+        };
+        // Rising line: the upper right is crowded, the upper left is empty.
+        let (pos, r, r2) = layout(&[(0.0, 0.0), (0.5, 0.5), (1.0, 1.0)]);
+        assert!(matches!(pos, SeriesLabelPosition::UpperLeft));
+        assert_eq!(r2.y, r.y, "no headroom needed");
+        // A point in every corner: the range grows upward and the legend sits there.
+        let (pos, r, r2) = layout(&[(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)]);
+        assert!(matches!(pos, SeriesLabelPosition::UpperRight));
+        assert!(r2.y.1 > r.y.1 && r2.y.0 == r.y.0);
     }
 
     #[test]
