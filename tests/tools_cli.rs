@@ -278,6 +278,46 @@ fn failed_runs_leave_existing_files_untouched() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A valid `--config` really changes the mechanism and is reported in the JSON.
+#[test]
+fn config_file_is_applied_and_reported() {
+    let dir = scratch("good-config");
+    let friction = dir.join("friction.toml");
+    std::fs::write(&friction, "[friction]\nviscous_nm_s_per_rad = 1e-3\n").unwrap();
+    let free = ok_json(&["simulate", "--json"]);
+    let damped = ok_json(&["simulate", "--json", "--config", s(&friction)]);
+    assert!(
+        num(&damped, "qd_rad_s") < num(&free, "qd_rad_s"),
+        "friction slows the crank"
+    );
+    assert_eq!(damped["config"]["file"], s(&friction));
+    assert_eq!(
+        num(
+            &damped["config"]["params"]["friction"],
+            "viscous_nm_s_per_rad"
+        ),
+        1e-3
+    );
+    // Masses from the file are the efficiency's and the optimizer's "before" column.
+    let heavy = dir.join("heavy_platform.toml");
+    std::fs::write(&heavy, "masses_kg = [0.013, 0.083, 0.065, 0.122, 0.044]\n").unwrap();
+    let e = ok_json(&["efficiency", "--json", "--config", s(&heavy)]);
+    assert_eq!(masses(&e), vec![13.0, 83.0, 65.0, 122.0, 44.0]);
+    let o = ok_json(&[
+        "optimize",
+        "--json",
+        "--pop",
+        "8",
+        "--iters",
+        "2",
+        "--config",
+        s(&heavy),
+    ]);
+    assert_eq!(masses(&o["before"]), vec![13.0, 83.0, 65.0, 122.0, 44.0]);
+    assert!((num(&o["before"], "f_p") - num(&e, "f_p")).abs() < 1e-12);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn config_files_that_cannot_be_used_are_refused_by_name() {
     let dir = scratch("bad-config");
