@@ -779,3 +779,33 @@ fn server_config_from_the_daemon_config_resolves_groups() {
         "{e}"
     );
 }
+
+/// Regression guard for the client threads' small stacks: the deepest JSON
+/// and TOML nesting a 64 KiB line can carry is refused by the parsers' depth
+/// limits, on the client thread's stack, without overflowing it.
+#[test]
+fn deeply_nested_input_is_refused_not_a_crash() {
+    let f = start("deep", |_| {});
+    let mut c = Conn::open(&f.socket());
+    let n = 30_000;
+    let json_bomb = format!("{}{}\n", "[".repeat(n), "]".repeat(n));
+    c.send_raw(&json_bomb);
+    assert!(c.read().unwrap()["error"]
+        .as_str()
+        .unwrap()
+        .contains("malformed JSON"));
+    for toml in [
+        format!(
+            "name = \"x\"\nmode = \"constant\"\nramp_s = 1\nx = {}{}\n",
+            "[".repeat(n / 2),
+            "]".repeat(n / 2)
+        ),
+        format!("a = {}1{}\n", "{ b = ".repeat(5000), " }".repeat(5000)),
+    ] {
+        let r = c.ask(&json!({"cmd": "profile-apply", "toml": toml, "file": "deep\ntoml"}));
+        let err = r["error"].as_str().unwrap();
+        assert!(err.contains("recurs"), "{err}");
+        assert!(err.starts_with("profile refused:\ndeep?toml:"), "{err}");
+    }
+    assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
+}

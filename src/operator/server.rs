@@ -49,6 +49,14 @@ use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
 /// table profile is about 4 KiB).
 pub const MAX_LINE_BYTES: usize = 64 * 1024;
 
+/// Stack of a client thread. Under `mlockall` every thread's stack is locked
+/// in RAM, so the default 2 MiB each would cost 32 MiB at the client limit.
+/// The deepest input the parsers accept (serde_json and toml both stop
+/// recursing at a fixed depth) needs between 512 and 640 KiB in a debug build
+/// (measured with the `deeply_nested_input_is_refused_not_a_crash` test: it
+/// overflows at 512 KiB, passes at 640 KiB); 1 MiB leaves a margin of 1.6.
+pub const CLIENT_STACK_BYTES: usize = 1024 * 1024;
+
 /// Where the loop's status comes from (the daemon's status cell; a fake in
 /// tests). Called on server threads only, so it may allocate.
 pub trait StatusSource: Send + Sync {
@@ -521,6 +529,7 @@ fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
         let s = Arc::clone(&shared);
         let spawned = std::thread::Builder::new()
             .name("vscreen-ctl-client".into())
+            .stack_size(CLIENT_STACK_BYTES)
             .spawn(move || {
                 serve_client(stream, &s);
                 s.clients.fetch_sub(1, Ordering::SeqCst);
@@ -751,11 +760,17 @@ fn handle_line(shared: &Shared, cred: &PeerCred, groups: &[u32], line: &str) -> 
                     "profile-apply needs a string field \"toml\" with the profile file's text",
                 );
             };
-            let file = obj
+            // the client's file name only labels messages: no control
+            // characters (they would forge log lines), bounded length
+            let file: String = obj
                 .get("file")
                 .and_then(Value::as_str)
-                .unwrap_or("<request>");
-            apply(shared, cred, file, toml)
+                .unwrap_or("<request>")
+                .chars()
+                .map(|c| if c.is_control() { '?' } else { c })
+                .take(256)
+                .collect();
+            apply(shared, cred, &file, toml)
         }
     }
 }
