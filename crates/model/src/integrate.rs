@@ -45,17 +45,19 @@ pub enum Method {
     Rk4,
 }
 
+/// An integration method name that is neither `euler` nor `rk4`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown integration method {0:?}: expected \"euler\" or \"rk4\"")]
+pub struct ParseMethodError(pub String);
+
 impl FromStr for Method {
-    type Err = ModelError;
-    fn from_str(s: &str) -> Result<Method, ModelError> {
+    type Err = ParseMethodError;
+    /// Case-insensitive `euler` or `rk4`.
+    fn from_str(s: &str) -> Result<Method, ParseMethodError> {
         match s.trim().to_ascii_lowercase().as_str() {
             "euler" => Ok(Method::Euler),
             "rk4" => Ok(Method::Rk4),
-            _ => Err(ModelError::InvalidArgument {
-                what: "method",
-                value: f64::NAN,
-                expected: "\"euler\" or \"rk4\"",
-            }),
+            _ => Err(ParseMethodError(s.to_string())),
         }
     }
 }

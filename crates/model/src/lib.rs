@@ -64,6 +64,25 @@
 //! computed anyway and reported as [`Terms::p_gyro_kg_m2`], and a test shows it vanishes.
 //! Lagrange's equation gives the same `P` as `dH/dq / 2`; a test checks the two agree.
 //!
+//! ## Example: the paper's drive case
+//!
+//! ```
+//! use vscreen_model::integrate::{self, Method, State};
+//! use vscreen_model::{efficiency, Model, Params};
+//!
+//! let model = Model::new(Params::reference())?;
+//! let start = State { t_s: 0.0, q_rad: 1.2, qd_rad_s: 1.0 };
+//! // 0.05 N*m for 0.15 s, the paper's Euler scheme with dt = 1e-4 s.
+//! let mut peak_acc_g = 0.0f64;
+//! let end = integrate::simulate(&model, start, 0.05, 1e-4, 0.15, Method::Euler, |s| {
+//!     peak_acc_g = peak_acc_g.max(s.platform.acc_g);
+//! })?;
+//! assert!((2.3..2.7).contains(&end.q_rad)); // about 140 deg
+//! let f_p = efficiency::f_p(model.params())?; // Eq. (19), about 0.36
+//! assert!((0.30..0.40).contains(&f_p));
+//! # Ok::<(), vscreen_model::ModelError>(())
+//! ```
+//!
 //! ## Modules
 //!
 //! - [`params`]: [`Params`] (TOML-overridable), validation, [`ConfigError`].

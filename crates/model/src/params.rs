@@ -1,7 +1,7 @@
 //! Parameters of the mechanism: geometry, masses, gravity, friction and material load.
 //!
 //! [`Params::reference()`] is the reference prototype of `shared/reference-prototype.md`
-//! (lengths reconstructed from the paper's Ref. [18], masses from the paper's Table 3
+//! (lengths reconstructed from the paper's Ref. \[18\], masses from the paper's Table 3
 //! "before optimization"). A TOML file may override any field; a missing field keeps the
 //! reference value (`#[serde(default)]`), an unknown field is refused
 //! (`deny_unknown_fields`) so that a typo never silently falls back to a default.
@@ -360,6 +360,20 @@ mod tests {
             assert_eq!(err.field(), Some(field), "{text}: {err}");
             assert!(err.to_string().contains(field), "{err}");
         }
+    }
+
+    #[test]
+    fn toml_round_trip_is_lossless() {
+        let mut p = Params::reference();
+        p.load = Some(MaterialLoad {
+            mass_kg: 0.25,
+            offset_m: [0.01, -0.02, 0.03],
+        });
+        p.friction.coulomb_nm = 1e-3;
+        let text = toml::to_string(&p).unwrap();
+        assert_eq!(Params::from_toml_str(&text).unwrap(), p);
+        let text = toml::to_string(&Params::reference()).unwrap();
+        assert_eq!(Params::from_toml_str(&text).unwrap(), Params::reference());
     }
 
     #[test]

@@ -173,6 +173,10 @@ fn stepper_is_generic_over_dynamics() {
 fn method_parses_from_str() {
     assert_eq!("euler".parse::<Method>().unwrap(), Method::Euler);
     assert_eq!("RK4".parse::<Method>().unwrap(), Method::Rk4);
-    assert!("heun".parse::<Method>().is_err());
+    let e = "heun".parse::<Method>().unwrap_err();
+    assert!(
+        e.to_string().contains("heun") && e.to_string().contains("rk4"),
+        "{e}"
+    );
     assert_eq!(Method::Rk4.to_string(), "rk4");
 }
