@@ -117,6 +117,8 @@ pub fn spawn_watchdog_every(
     let p = Arc::clone(&pings);
     let thread = std::thread::Builder::new()
         .name("vscreen-watchdog".into())
+        // a counter read and a datagram: a small stack (locked in RAM under mlockall)
+        .stack_size(256 * 1024)
         .spawn(move || {
             let mut last = ticks();
             let mut stalled = false;

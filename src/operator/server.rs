@@ -331,6 +331,8 @@ pub fn spawn(cfg: ServerConfig, lp: LoopHandle) -> Result<ServerHandle, ServerEr
     let s = Arc::clone(&shared);
     let accept = std::thread::Builder::new()
         .name("vscreen-ctl".into())
+        // accepting does no parsing: a small stack (locked in RAM under mlockall)
+        .stack_size(256 * 1024)
         .spawn(move || accept_loop(listener, s))
         .map_err(|source| ServerError::Io {
             op: "spawn accept thread",
