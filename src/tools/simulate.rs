@@ -160,6 +160,9 @@ pub struct Sample {
     pub qdd_rad_s2: f64,
     /// Kinetic + potential energy of the mechanism, J.
     pub energy_j: f64,
+    /// Work done by the drive torque since t = 0, J (`sum tau dq`; with friction off
+    /// it equals the change of `energy_j`).
+    pub drive_work_j: f64,
     /// The platform's motion (COM, velocity, acceleration, angular rates, z/alpha/beta).
     pub platform: PlatformState,
 }
@@ -178,8 +181,10 @@ pub struct Run {
 /// the first step.
 pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
     let model = Model::new(*params)?;
-    let mut samples = Vec::with_capacity(usize::try_from(plan.steps + 1).unwrap_or(0));
+    let mut samples: Vec<Sample> = Vec::with_capacity(usize::try_from(plan.steps + 1).unwrap_or(0));
     let mut energy_err = None;
+    let mut drive_work_j = 0.0;
+    let mut prev_tau_nm = 0.0;
     integrate::simulate(
         &model,
         State {
@@ -192,6 +197,12 @@ pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
         plan.t_end_s,
         plan.method.into(),
         |s| {
+            // The torque is held over each step, so its work is tau times the crank's
+            // travel during the step.
+            if let Some(prev) = samples.last() {
+                drive_work_j += prev_tau_nm * (s.state.q_rad - prev.q_rad);
+            }
+            prev_tau_nm = s.tau_nm;
             let energy_j = match model.energy(s.state.q_rad, s.state.qd_rad_s) {
                 Ok(e) => e.total_j(),
                 Err(e) => {
@@ -205,6 +216,7 @@ pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
                 qd_rad_s: s.state.qd_rad_s,
                 qdd_rad_s2: s.qdd_rad_s2,
                 energy_j,
+                drive_work_j,
                 platform: s.platform,
             });
         },
@@ -224,10 +236,10 @@ pub const CSV_HEADER: &str = "t_s,q_rad,qd_rad_s,qdd_rad_s2,\
 com_x_m,com_y_m,com_z_m,z_m,alpha_rad,beta_rad,\
 v_x_m_s,v_y_m_s,v_z_m_s,a_x_m_s2,a_y_m_s2,a_z_m_s2,\
 omega_x_rad_s,omega_y_rad_s,omega_z_rad_s,eps_x_rad_s2,eps_y_rad_s2,eps_z_rad_s2,\
-z_m_s,alpha_rad_s,beta_rad_s,z_m_s2,alpha_rad_s2,beta_rad_s2,acc_g,energy_j";
+z_m_s,alpha_rad_s,beta_rad_s,z_m_s2,alpha_rad_s2,beta_rad_s2,acc_g,energy_j,drive_work_j";
 
 /// Number of columns of [`CSV_HEADER`].
-pub const CSV_COLUMNS: usize = 30;
+pub const CSV_COLUMNS: usize = 31;
 
 /// One CSV row's values, in [`CSV_HEADER`]'s order.
 fn csv_row(s: &Sample) -> [f64; CSV_COLUMNS] {
@@ -263,6 +275,7 @@ fn csv_row(s: &Sample) -> [f64; CSV_COLUMNS] {
         p.beta_rad_s2,
         p.acc_g,
         s.energy_j,
+        s.drive_work_j,
     ]
 }
 
@@ -296,6 +309,7 @@ pub fn to_json(run: &Run, params: &Params, config: Option<&Path>) -> serde_json:
         "qd_rad_s": f.qd_rad_s,
         "qdd_rad_s2": f.qdd_rad_s2,
         "energy_j": f.energy_j,
+        "drive_work_j": f.drive_work_j,
         "platform": f.platform,
         "steps": p.steps,
         "run": {
@@ -329,7 +343,7 @@ pub fn to_table(run: &Run) -> String {
     let _ = writeln!(s, "final state:");
     let v3 = |v: [f64; 3]| format!("({:+.6e}, {:+.6e}, {:+.6e})", v[0], v[1], v[2]);
     let deg = |r: f64| format!("{r:.6} ({:.3} deg)", r.to_degrees());
-    let rows: [(&str, String, &str); 14] = [
+    let rows: [(&str, String, &str); 15] = [
         ("t", format!("{:.6}", f.t_s), "s"),
         ("q", deg(f.q_rad), "rad"),
         ("qd", format!("{:.6}", f.qd_rad_s), "rad/s"),
@@ -346,6 +360,11 @@ pub fn to_table(run: &Run) -> String {
         (
             "energy, kinetic + potential",
             format!("{:.6e}", f.energy_j),
+            "J",
+        ),
+        (
+            "drive work since t = 0",
+            format!("{:.6e}", f.drive_work_j),
             "J",
         ),
     ];
@@ -693,6 +712,26 @@ mod tests {
         for (row, s) in rows.iter().zip(&run.samples) {
             assert_eq!(row.as_slice(), csv_row(s).as_slice(), "lossless text");
         }
+    }
+
+    /// The energy and work columns are consistent: without friction, the change of
+    /// kinetic + potential energy over the paper's case equals the drive work (RK4;
+    /// the model's own tests hold this to 1e-9, the tool must not lose it).
+    #[test]
+    fn energy_change_equals_drive_work_without_friction() {
+        let mut a = args(0.15, 1e-4);
+        a.method = MethodArg::Rk4;
+        let run = simulate(&Params::reference(), &Plan::from_args(&a).unwrap()).unwrap();
+        let (first, last) = (run.samples[0], *run.samples.last().unwrap());
+        assert_eq!(first.drive_work_j, 0.0);
+        let expected_work_j = 0.05 * (last.q_rad - first.q_rad);
+        assert!((last.drive_work_j - expected_work_j).abs() <= 1e-15);
+        let de_j = last.energy_j - first.energy_j;
+        assert!(
+            (de_j - last.drive_work_j).abs() <= 1e-9 * last.drive_work_j,
+            "dE {de_j} J vs W {} J",
+            last.drive_work_j
+        );
     }
 
     #[test]
