@@ -146,6 +146,29 @@ fn operator_drives_the_real_controller_through_the_socket() {
         content_hash(hold.as_bytes())
     );
     assert_eq!(running["active_profile"]["name"], "speed-hold-4hz");
+    // what an operator sees: `vscreen status`, human form
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vscreen"))
+        .args(["status", "--socket"])
+        .arg(&sock)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let shown = String::from_utf8_lossy(&out.stdout);
+    eprintln!("vscreen status:\n{shown}");
+    for want in [
+        "state:     running (latched fault: none)",
+        "profile:   \"speed-hold-4hz\"",
+        "crank:     4.0",
+        "target 4.000 Hz",
+        "platform:  z ",
+        "loop:      ",
+    ] {
+        assert!(shown.contains(want), "missing {want:?} in:\n{shown}");
+    }
 
     // a live switch to 5 Hz, bumpless, without leaving Running
     let fast = profile("speed-5hz.toml");
