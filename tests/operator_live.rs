@@ -57,6 +57,19 @@ fn wait_status(sock: &Path, what: &str, pred: impl Fn(&Value) -> bool) -> Value 
     }
 }
 
+/// Running, the ramp done (the speed reference at the target), and the crank
+/// within `tol_hz` of it.
+fn held(s: &Value, target_hz: f64, tol_hz: f64) -> bool {
+    let reference_hz = s["speed_ref_rad_s"]
+        .as_f64()
+        .map(|w| w / std::f64::consts::TAU);
+    s["state"] == "running"
+        && reference_hz.is_some_and(|r| (r - target_hz).abs() < 1e-6)
+        && s["crank_hz"]
+            .as_f64()
+            .is_some_and(|f| (f - target_hz).abs() < tol_hz)
+}
+
 /// The rig on its own thread, published through `status`, answering on the
 /// hand-off channels; stepped until `quit`.
 fn start_rig(
@@ -134,12 +147,7 @@ fn operator_drives_the_real_controller_through_the_socket() {
     assert_eq!(r["ok"], true, "{r}");
 
     // the loop reports the profile's content hash as the server computed it
-    let running = wait_status(&sock, "4 Hz held", |s| {
-        s["state"] == "running"
-            && s["crank_hz"]
-                .as_f64()
-                .is_some_and(|f| (f - 4.0).abs() < 0.04)
-    });
+    let running = wait_status(&sock, "4 Hz held", |s| held(s, 4.0, 0.04));
     assert_eq!(running["status"]["profile_name"], "speed-hold-4hz");
     assert_eq!(
         running["status"]["profile_hash"],
@@ -175,12 +183,7 @@ fn operator_drives_the_real_controller_through_the_socket() {
     let r = ask(&sock, &json!({"cmd": "profile-apply", "toml": fast}));
     assert_eq!(r["ok"], true, "{r}");
     assert!(r["message"].as_str().unwrap().contains("bumplessly"), "{r}");
-    wait_status(&sock, "5 Hz held", |s| {
-        s["state"] == "running"
-            && s["crank_hz"]
-                .as_f64()
-                .is_some_and(|f| (f - 5.0).abs() < 0.05)
-    });
+    wait_status(&sock, "5 Hz held", |s| held(s, 5.0, 0.05));
 
     // a profile above the daemon's limits is refused; 5 Hz keeps running
     let wide = fast.replace("torque_nm = 0.45", "torque_nm = 5.0");

@@ -809,3 +809,17 @@ fn deeply_nested_input_is_refused_not_a_crash() {
     }
     assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
 }
+
+#[test]
+fn shutdown_does_not_depend_on_the_socket_file() {
+    let mut f = start("gone", |_| {});
+    // someone removed the socket file; shutdown must still return promptly
+    std::fs::remove_file(f.socket()).unwrap();
+    let t0 = Instant::now();
+    f.server.take().unwrap().shutdown();
+    assert!(
+        t0.elapsed() < Duration::from_secs(5),
+        "shutdown hung for {:?}",
+        t0.elapsed()
+    );
+}

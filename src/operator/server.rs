@@ -28,6 +28,7 @@
 //! reports. A refused profile leaves the running one untouched.
 
 use std::io::{self, BufRead, BufReader, Write};
+use std::os::fd::AsRawFd;
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
@@ -292,8 +293,7 @@ impl ServerHandle {
         if self.shared.shutdown.swap(true, Ordering::SeqCst) {
             return;
         }
-        // wake the blocking accept
-        let _ = UnixStream::connect(&self.shared.cfg.socket_path);
+        // the accept thread sees the flag within one poll interval
         if let Some(t) = self.accept.take() {
             let _ = t.join();
         }
@@ -494,13 +494,39 @@ fn ask_loop_locked(
     }
 }
 
+/// How often the accept thread looks at the shutdown flag: the bound on how
+/// long [`ServerHandle::shutdown`] takes (it never depends on waking a
+/// blocking accept through a socket file that someone may have removed).
+const ACCEPT_POLL_MS: i32 = 100;
+
+/// Waits until `listener` has a connection pending or the poll interval ends.
+fn wait_readable(listener: &UnixListener) {
+    let mut pfd = libc::pollfd {
+        fd: listener.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: one valid pollfd, for the duration of the call.
+    unsafe { libc::poll(&mut pfd, 1, ACCEPT_POLL_MS) };
+}
+
 fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
-    for conn in listener.incoming() {
-        if shared.shutdown.load(Ordering::SeqCst) {
-            break;
-        }
-        let stream = match conn {
-            Ok(s) => s,
+    if let Err(e) = listener.set_nonblocking(true) {
+        log::error!("control socket: cannot poll the listener ({e}); not serving");
+        return;
+    }
+    while !shared.shutdown.load(Ordering::SeqCst) {
+        wait_readable(&listener);
+        let stream = match listener.accept() {
+            Ok((s, _)) => match s.set_nonblocking(false) {
+                Ok(()) => s,
+                Err(e) => {
+                    log::warn!("control socket: {e}; dropping a connection");
+                    continue;
+                }
+            },
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => continue,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
             Err(e) => {
                 // EMFILE and friends: back off instead of spinning
                 log::warn!("control socket accept: {e}");
