@@ -34,6 +34,15 @@ fn main() -> Result<(), ModelError> {
             s.platform.acc_g
         );
     }
+    // Energy bookkeeping (friction off): paper case with RK4, and a 2 s coast.
+    let e = |s: &State| model.energy(s.q_rad, s.qd_rad_s).map(|e| e.total_j());
+    let end = integrate::simulate(&model, s0, 0.05, 1e-4, 0.15, Method::Rk4, |_| {})?;
+    let work = 0.05 * (end.q_rad - s0.q_rad);
+    println!(
+        "energy balance, RK4 dt 1e-4, 0.15 s: dE = {:.12} J, drive work = {work:.12} J, rel. error {:.2e}",
+        e(&end)? - e(&s0)?,
+        ((e(&end)? - e(&s0)?) - work).abs() / work
+    );
     let before = efficiency::f_p(&params)?;
     println!("f_p before (Table 3 masses {REFERENCE_MASSES_G:?} g) = {before:.6}");
     let paper_after = efficiency::f_p(&params.with_masses_g([8.0, 46.0, 35.0, 122.0, 25.0]))?;

@@ -310,3 +310,58 @@ proptest! {
         prop_assert!(qdd.is_finite() && s.acc_g.is_finite());
     }
 }
+
+/// The plant simulator models a broken strut by giving the platform and strut a
+/// negligible mass (1e-9 kg; masses must be positive): the model must still build and
+/// give the crank's dynamics of links 1-3 alone.
+#[test]
+fn negligible_platform_and_strut_masses_leave_links_1_to_3() {
+    let mut p = Params::reference();
+    p.masses_kg[3] = 1e-9;
+    p.masses_kg[4] = 1e-9;
+    let m = Model::new(p).unwrap();
+    for i in 0..36 {
+        let q = TAU * i as f64 / 36.0;
+        let t = m.terms(q).unwrap();
+        let only_123: f64 = (0..3).map(|b| p.masses_kg[b] * t.bodies[b].k_m2).sum();
+        assert!((t.h_kg_m2 - only_123).abs() <= 1e-6 * only_123);
+        assert!(m.forward(q, 3.0, 0.01).unwrap().is_finite());
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    /// Arbitrary (also absurd) parameters never panic: Model::new either refuses them with
+    /// a typed error or gives a model whose closure holds and whose dynamics are finite.
+    #[test]
+    fn arbitrary_parameters_are_refused_or_sound(
+        scale in prop::array::uniform8(0.5f64..1.5),
+        mass in prop::array::uniform5(-0.01f64..0.2),
+        bad in prop::option::of(0usize..3),
+        q in -7.0f64..7.0,
+    ) {
+        let mut p = Params::reference();
+        let g = &mut p.geometry;
+        for (x, s) in [&mut g.l1_m, &mut g.l2_m, &mut g.l3_m, &mut g.l7_m, &mut g.l4_m,
+                       &mut g.l5_m, &mut g.l8_m, &mut g.h_m].into_iter().zip(scale) {
+            *x *= s;
+        }
+        p.masses_kg = mass;
+        match bad {
+            Some(0) => p.geometry.l5_m = f64::NAN,
+            Some(1) => p.gravity_m_s2 = f64::INFINITY,
+            _ => {}
+        }
+        match Model::new(p) {
+            Err(e) => prop_assert!(!e.to_string().is_empty()),
+            Ok(m) => {
+                prop_assert!(mass.iter().all(|&x| x > 0.0));
+                let pose = m.pose(q).unwrap();
+                prop_assert!(((pose.r3_m - pose.r4_m).norm() - p.geometry.l3_m).abs() < 1e-12);
+                prop_assert!(((pose.s6_m - pose.s7_m).norm() - p.geometry.l5_m).abs() < 1e-12);
+                let (qdd, s) = m.forward_full(q, 5.0, 0.05).unwrap();
+                prop_assert!(qdd.is_finite() && s.acc_g.is_finite());
+            }
+        }
+    }
+}
