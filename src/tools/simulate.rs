@@ -181,7 +181,8 @@ pub struct Run {
 /// the first step.
 pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
     let model = Model::new(*params)?;
-    let mut samples: Vec<Sample> = Vec::with_capacity(usize::try_from(plan.steps + 1).unwrap_or(0));
+    let capacity = usize::try_from(plan.steps + 1).unwrap_or(0);
+    let mut samples: Vec<Sample> = Vec::with_capacity(capacity);
     let mut energy_err = None;
     let mut drive_work_j = 0.0;
     let mut prev_tau_nm = 0.0;
