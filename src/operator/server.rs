@@ -559,13 +559,23 @@ fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
             .name("vscreen-ctl-client".into())
             .stack_size(CLIENT_STACK_BYTES)
             .spawn(move || {
-                serve_client(stream, &s);
-                s.clients.fetch_sub(1, Ordering::SeqCst);
+                // the slot is released even if serving panics
+                let slot = ClientSlot(s);
+                serve_client(stream, &slot.0);
             });
         if let Err(e) = spawned {
             shared.clients.fetch_sub(1, Ordering::SeqCst);
             log::error!("control socket: cannot start a client thread: {e}");
         }
+    }
+}
+
+/// One counted connection; releases its slot when dropped.
+struct ClientSlot(Arc<Shared>);
+
+impl Drop for ClientSlot {
+    fn drop(&mut self) {
+        self.0.clients.fetch_sub(1, Ordering::SeqCst);
     }
 }
 
