@@ -440,6 +440,10 @@ def check_main_frames(rep: Report, frames: list[Frame], P: Params, dbc: Path | N
     rep.measured["params"] = dataclasses.asdict(P)
     rep.check("all frames on vcan0", {f.iface for f in frames} == {"vcan0"}, "")
     b = split_bus(frames, P.node_id)
+    nonfinite = [f for f, p, v in b.encoder if not (math.isfinite(p) and math.isfinite(v))]
+    rep.check("encoder estimates finite", not nonfinite,
+              f"{len(nonfinite)} non-finite, first at line {nonfinite[0].line_no} ({nonfinite[0].text()})"
+              if nonfinite else f"{len(b.encoder)} estimates")
     rep.check("CANSimple payloads well-formed", not b.malformed, "; ".join(b.malformed[:3]) or
               f"{len(b.torque)} torque, {len(b.heartbeat)} heartbeat, {len(b.encoder)} encoder frames")
 
@@ -659,6 +663,103 @@ def find_dbc() -> Path | None:
     return p if p.is_file() else None
 
 
+# ----------------------------------------------------------------- plant only
+
+
+def check_plantonly(sdir: Path, vm: Path) -> Report:
+    """The plant against a scripted master made of cansend (guest/plantonly.sh)."""
+    rep = Report("plantonly")
+    scenario_status(rep, sdir)
+    try:
+        P = load_plant_params(vm)
+        frames = parse_log(sdir / "capture.log")
+    except (CaptureError, KeyError, ValueError) as e:
+        rep.check("capture and configs readable", False, str(e))
+        return rep
+    b = split_bus(frames, P["node_id"])
+    nonfinite = [f for f, p, v in b.encoder if not (math.isfinite(p) and math.isfinite(v))]
+    rep.check("encoder estimates finite", not nonfinite,
+              f"{len(nonfinite)} non-finite, first at line {nonfinite[0].line_no} ({nonfinite[0].text()})"
+              if nonfinite else f"{len(b.encoder)} estimates")
+    tags = [t for _f, t in b.markers]
+    if not rep.check("scenario markers in order", tags == ["PLANT", "ARM", "STOP", "END"], f"found {tags}"):
+        return rep
+    T = {t: f.t_s for f, t in b.markers}
+    runs = state_runs(b.heartbeat)
+    seq = [s for s, _a, _z in runs]
+    rep.measured["axis_states"] = [[state_name(s), round(a - T["PLANT"], 3)] for s, a, _z in runs]
+    rep.check("axis states IDLE -> CLOSED_LOOP_CONTROL -> IDLE", seq == [IDLE, CLOSED_LOOP, IDLE],
+              " -> ".join(f"{state_name(s)}@{a - T['PLANT']:.2f}s" for s, a, _z in runs))
+    hb = [f.t_s for f, _e, _s in b.heartbeat]
+    enc = [f.t_s for f, _p, _v in b.encoder]
+    for name, ts, period in (("heartbeat", hb, P["heartbeat_s"]), ("encoder estimates", enc, P["encoder_s"])):
+        if len(ts) < 3:
+            rep.check(f"{name} at the configured rate", False, f"{len(ts)} frames")
+            continue
+        rate = (len(ts) - 1) / (ts[-1] - ts[0])
+        dts = [q - p for p, q in zip(ts, ts[1:])]
+        rep.measured[f"{name}_rate_hz"] = round(rate, 2)
+        rep.measured[f"{name}_dt_max_ms"] = round(1000 * max(dts), 1)
+        rep.check(f"{name} at the configured rate", abs(rate * period - 1) <= 0.1,
+                  f"{rate:.1f} Hz (configured {1 / period:g} Hz, +-10%), longest gap {1000 * max(dts):.0f} ms")
+    cmds = [f.t_s for f, _v in b.torque]
+    if cmds:
+        t_last = cmds[-1]
+        p_arm = [p for f, p, _v in b.encoder if f.t_s <= T["ARM"]]
+        p_run = [p for f, p, _v in b.encoder if T["ARM"] < f.t_s <= t_last]
+        if p_arm and p_run:
+            # 0.05 N*m for 1 s turns the crank over several times; gravity alone only
+            # swings it back and forth (less than a turn).
+            rep.check("crank turns over under the commanded torque", p_run[-1] - p_arm[-1] > 1.0,
+                      f"position {p_arm[-1]:.3f} turn at arming, {p_run[-1]:.3f} turn at the last command")
+        else:
+            rep.check("crank turns over under the commanded torque", False, "no encoder estimates around the commands")
+        idle = next(((f, e) for f, e, st in b.heartbeat if f.t_s > t_last and st == IDLE), None)
+        bound = P["watchdog_s"] + P["heartbeat_s"] + 0.1
+        rep.check("watchdog idles the axis when the master falls silent",
+                  idle is not None and idle[0].t_s - t_last <= bound and bool(idle[1] & WATCHDOG_TIMER_EXPIRED[P["protocol"]]),
+                  "no IDLE heartbeat after the last command" if idle is None else
+                  f"IDLE {1000 * (idle[0].t_s - t_last):.0f} ms after the last command (bound {1000 * bound:.0f} ms), "
+                  f"axis_error 0x{idle[1]:08X}")
+    return rep
+
+
+def load_plant_params(vm: Path) -> dict:
+    import tomllib
+
+    plant = tomllib.loads((vm / "plant.toml").read_text())
+    can, drive = plant.get("can", {}), plant.get("drive", {})
+    return {
+        "node_id": int(can.get("node_id", 0)),
+        "heartbeat_s": float(can.get("heartbeat_msg_rate_ms", 100)) / 1000,
+        "encoder_s": float(can.get("encoder_msg_rate_ms", 10)) / 1000,
+        "watchdog_s": float(drive.get("watchdog_timeout_s", 0.1)),
+        "protocol": str(can.get("protocol", "0.6")),
+    }
+
+
+def check_plantcost(sdir: Path, vm: Path) -> Report:
+    """Diagnostic: the plant alone for 3 s; what it costs the guest's CPU."""
+    rep = Report("plantcost")
+    scenario_status(rep, sdir)
+    log = (sdir / "scenario.log").read_text() if (sdir / "scenario.log").is_file() else ""
+    cpu = {k: float(m) * 60 + float(s_) for k, m, s_ in re.findall(r"^(real|user|sys)\s+(\d+)m\s*([\d.]+)s", log, re.M)}
+    try:
+        summ = json.loads((sdir / "plant-summary.json").read_text())
+    except (OSError, ValueError) as e:
+        rep.check("plant summary readable", False, str(e))
+        return rep
+    sim_s = float(summ["seconds"])
+    rt = summ["realtime"]
+    if "user" in cpu and sim_s > 0:
+        rep.measured["cpu_s_per_sim_s"] = round((cpu["user"] + cpu.get("sys", 0)) / sim_s, 3)
+    rep.measured["realtime"] = rt
+    rep.check("plant keeps real time in the guest", rt["periods"] > 0 and rt["overruns"] <= 0.1 * rt["periods"],
+              f"{rt['overruns']} of {rt['periods']} wake-ups more than a period late, worst {rt['max_late_us'] / 1000:.1f} ms; "
+              f"CPU {rep.measured.get('cpu_s_per_sim_s', 'n/a')} s per simulated s")
+    return rep
+
+
 # ----------------------------------------------------------------- replay
 
 
@@ -739,7 +840,7 @@ def check_replay(sdir: Path, vm: Path) -> Report:
 
 VM_DIR = Path(__file__).resolve().parent / "vm"
 
-CHECKS = {"smoke": check_smoke, "probe": check_probe, "main": check_main, "replay": check_replay}
+CHECKS = {"smoke": check_smoke, "probe": check_probe, "plantonly": check_plantonly, "plantcost": check_plantcost, "main": check_main, "replay": check_replay}
 
 
 def synthetic_main(P: Params, mutate: str = "") -> list[Frame]:

@@ -30,6 +30,8 @@ VERBOSE=0
 # Guest wall-clock budget. The whole guest run is tens of seconds; this only
 # bounds a hang (a guest that never powers off).
 QEMU_TIMEOUT_S=${VCAN_VM_TIMEOUT_S:-240}
+# The emulated CPU (qemu -cpu).
+QEMU_CPU=${VCAN_VM_CPU:-Nehalem}
 
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -52,8 +54,10 @@ phase() { # phase NAME: close the previous phase's timer
 say() { printf '[vcan-vm %s] %s\n' "$(date -u +%H:%M:%S)" "$*"; }
 die() { printf '[vcan-vm] FAILED: %s\n' "$*" >&2; exit 1; }
 
-needs_binaries() { [[ ",$SCENARIOS," == *,main,* || ",$SCENARIOS," == *,replay,* ]]; }
-needs_probe() { [[ ",$SCENARIOS," == *,probe,* ]]; }
+has() { [[ ",$SCENARIOS," == *,$1,* ]]; }
+needs_daemon() { has main || has replay; }
+needs_binaries() { needs_daemon || has plantonly || has plantcost; }
+needs_probe() { has probe; }
 
 # ---------------------------------------------------------------- 1. tools
 need_apt=()
@@ -79,11 +83,13 @@ VMLINUZ=/boot/vmlinuz-$K
 # ---------------------------------------------------------------- 2. build
 if needs_binaries; then
     if [ $BUILD = 1 ]; then
-        say "cargo build --release -p vscreen -p vscreen-plant"
-        (cd "$REPO" && cargo build --release --locked -p vscreen -p vscreen-plant) \
-            || die "release build failed"
+        pkgs=(-p vscreen-plant); bins=(vscreen-plant)
+        if needs_daemon; then pkgs+=(-p vscreen); bins+=(vscreen); fi
+        say "cargo build --release ${pkgs[*]}"
+        (cd "$REPO" && cargo build --release --locked "${pkgs[@]}") || die "release build failed"
     fi
-    for b in vscreen vscreen-plant; do
+    bins=(vscreen-plant); needs_daemon && bins+=(vscreen)
+    for b in "${bins[@]}"; do
         [ -x "$TARGET/release/$b" ] || die "missing $TARGET/release/$b (build failed or --no-build without a build)"
     done
 fi
@@ -91,7 +97,7 @@ if needs_probe; then
     if [ $BUILD = 1 ]; then
         # Its own workspace (tests/vcan-vm/probe/Cargo.toml), the shared target dir.
         say "cargo build --release vcan-probe"
-        (cd "$REPO" && cargo build --release --locked --manifest-path tests/vcan-vm/probe/Cargo.toml \
+        (cd "$REPO" && cargo build --release --manifest-path tests/vcan-vm/probe/Cargo.toml \
             --target-dir "$TARGET") || die "vcan-probe build failed"
     fi
     [ -x "$TARGET/release/vcan-probe" ] || die "missing $TARGET/release/vcan-probe"
@@ -100,7 +106,7 @@ phase "release build"
 
 # ---------------------------------------------------------------- 3. initramfs
 rm -rf "$WORK" && mkdir -p "$WORK"
-rm -rf "${OUT:?}"/{smoke,probe,main,replay,summary.json,console.log,timings.txt,guest-times.txt,boot-failure.txt}
+rm -rf "${OUT:?}"/{smoke,probe,plantonly,main,replay,summary.json,console.log,timings.txt,guest-times.txt,boot-failure.txt}
 ROOT=$WORK/root
 mkdir -p "$ROOT"/{bin,sbin,dev,proc,sys,tmp,mods,vm,scenarios,lib,lib64,usr/lib}
 
@@ -124,12 +130,12 @@ copy_elf() {
         fi
     done
 }
-for tool in candump cansend canplayer; do
+for tool in candump cansend canplayer cangen; do
     copy_elf "$(command -v $tool)" "bin/$tool"
 done
 if needs_binaries; then
-    copy_elf "$TARGET/release/vscreen" bin/vscreen
     copy_elf "$TARGET/release/vscreen-plant" bin/vscreen-plant
+    if needs_daemon; then copy_elf "$TARGET/release/vscreen" bin/vscreen; fi
 fi
 if needs_probe; then copy_elf "$TARGET/release/vcan-probe" bin/vcan-probe; fi
 
@@ -157,13 +163,13 @@ RESULTS_B64=$WORK/ttyS1.txt
 say "booting the guest (TCG), scenarios: $SCENARIOS"
 set +e
 if [ $VERBOSE = 1 ]; then
-    timeout "$QEMU_TIMEOUT_S" qemu-system-x86_64 -accel tcg -cpu max -m 512 -smp 1 \
+    timeout "$QEMU_TIMEOUT_S" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
         -nographic -no-reboot -nic none -serial mon:stdio -serial "file:$RESULTS_B64" \
         -kernel "$VMLINUZ" -initrd "$WORK/initrd.gz" \
         -append "console=ttyS0 quiet panic=-1 vmscen=$SCENARIOS" </dev/null 2>&1 | tee "$OUT/console.log"
     qemu_rc=${PIPESTATUS[0]}
 else
-    timeout "$QEMU_TIMEOUT_S" qemu-system-x86_64 -accel tcg -cpu max -m 512 -smp 1 \
+    timeout "$QEMU_TIMEOUT_S" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
         -nographic -no-reboot -nic none -serial mon:stdio -serial "file:$RESULTS_B64" \
         -kernel "$VMLINUZ" -initrd "$WORK/initrd.gz" \
         -append "console=ttyS0 quiet panic=-1 vmscen=$SCENARIOS" </dev/null >"$OUT/console.log" 2>&1
