@@ -1,10 +1,673 @@
-//! `vscreen demo` (being written).
+//! `vscreen demo`: the daemon and the virtual prototype together on the
+//! in-process bus, in real time. Needs no CAN hardware and no vcan.
+//!
+//! Threads: the plant (a simulated ODrive on the simulated screen, serviced every
+//! 1 ms on absolute deadlines), the control loop (the same [`Controller`] and
+//! [`run_loop`] as `vscreen run`, on the monotonic clock), the logger, a progress
+//! line on stderr, and with `--capture` a thread writing every frame on the bus in
+//! `candump -L` format. The default profile is a speed-hold at 3 Hz: ramp up over
+//! 3 s, hold, then a stop ramps down to rest and idles the axis.
+
+use crate::can::candump::CaptureWriter;
+use crate::can::vbus::{VbusConfig, VirtualBus};
+use crate::can::{CanBus, Clock, MonotonicClock, Rx};
+use crate::control::core::Command;
+use crate::control::fault::FaultRecord;
+use crate::control::histogram::Percentiles;
+use crate::control::profile::{ProfileLimits, TorqueProfile};
+use crate::control::safety::SafetyState;
+use crate::daemon::controller::{Controller, Links};
+use crate::daemon::events::Logger;
+use crate::daemon::rt;
+use crate::daemon::runner::{install_signal_handlers, run_loop, StopControl};
+use crate::daemon::sim::{daemon_config_for_sim, drive_link, model_for, plant_config_for_daemon};
+use crate::daemon::status::StatusCell;
+use anyhow::Context;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use vscreen_plant::Plant;
 
 /// Command-line arguments.
-#[derive(clap::Args, Debug)]
-pub struct Args {}
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Length of the run, s (ramp up, hold, ramp down).
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Write SVG plots of the run into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Record every frame on the bus in candump -L format.
+    #[arg(long, value_name = "FILE")]
+    pub capture: Option<PathBuf>,
+    /// Control loop rate, Hz (100 ..= 4000).
+    #[arg(long, default_value_t = 1000)]
+    pub rate_hz: u32,
+    /// Screen (crank) frequency to hold, Hz.
+    #[arg(long, default_value_t = 3.0)]
+    pub target_hz: f64,
+    /// No live progress line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Do not ask for SCHED_FIFO. By default the loop (priority 50) and the plant
+    /// (49) threads ask for it, and the summary says whether it was granted.
+    #[arg(long)]
+    pub no_rt: bool,
+}
+
+impl Default for Args {
+    fn default() -> Self {
+        Args {
+            seconds: 20.0,
+            json: false,
+            plot: None,
+            capture: None,
+            rate_hz: 1000,
+            target_hz: 3.0,
+            quiet: true,
+            no_rt: false,
+        }
+    }
+}
+
+/// The demo's summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoSummary {
+    /// Wall time the loop ran, s.
+    pub duration_s: f64,
+    /// Loop rate, Hz.
+    pub rate_hz: u32,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks the schedule called for over the run.
+    pub expected_ticks: u64,
+    /// Deadlines missed.
+    pub overruns: u64,
+    /// Target crank frequency, Hz.
+    pub target_hz: f64,
+    /// RMS of (plant crank speed - target) over the hold phase, % of target.
+    pub tracking_rms_percent: f64,
+    /// Same, rad/s.
+    pub tracking_rms_rad_s: f64,
+    /// Largest |plant speed - target| during the hold, rad/s.
+    pub tracking_max_rad_s: f64,
+    /// Torque commanded, smallest and largest, N*m.
+    pub torque_min_nm: f64,
+    /// Largest torque commanded, N*m.
+    pub torque_max_nm: f64,
+    /// Peak predicted platform acceleration, g.
+    pub peak_acc_g: f64,
+    /// Period jitter (wake-up lateness), ns.
+    pub jitter: Percentiles,
+    /// Execution time of a tick, ns.
+    pub exec: Percentiles,
+    /// Faults latched during the run.
+    pub faults: Vec<FaultRecord>,
+    /// State at the end.
+    pub final_state: SafetyState,
+    /// Frames the controller sent.
+    pub frames_tx: u64,
+    /// Frames the controller received.
+    pub frames_rx: u64,
+    /// Unknown / malformed / wrong-node frames received.
+    pub frames_rejected: u64,
+    /// Bus load over the run, % of 1 Mbit/s (worst-case bit stuffing).
+    pub bus_load_percent: f64,
+    /// Frames written to the capture file.
+    pub captured_frames: u64,
+    /// Resident memory of the process at the end (VmRSS), KiB.
+    pub rss_kib: u64,
+    /// Real-time setup report (empty when not asked for).
+    pub rt: Vec<String>,
+    /// The plant's counters.
+    pub plant_ticks: u64,
+}
+
+#[derive(Clone, Copy, Default)]
+struct Sample {
+    t_s: f64,
+    speed_ref: f64,
+    speed_est: f64,
+    speed_plant: f64,
+    torque: f64,
+    z_mm: f64,
+    alpha_deg: f64,
+    beta_deg: f64,
+    qdd_pred: f64,
+    residual: f64,
+    acc_g: f64,
+}
+
+fn f64_cell(v: f64) -> AtomicU64 {
+    AtomicU64::new(v.to_bits())
+}
+
+/// Run the demo; returns the summary (the CLI prints it).
+pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
+    anyhow::ensure!(
+        args.seconds.is_finite() && args.seconds >= 3.0,
+        "--seconds {}: expected at least 3 s",
+        args.seconds
+    );
+    anyhow::ensure!(
+        (100..=4000).contains(&args.rate_hz),
+        "--rate-hz {}: expected 100 ..= 4000",
+        args.rate_hz
+    );
+    anyhow::ensure!(
+        args.target_hz.is_finite() && args.target_hz > 0.0 && args.target_hz <= 6.0,
+        "--target-hz {}: expected 0 < f <= 6 Hz (the drive's torque limit holds ~6 Hz)",
+        args.target_hz
+    );
+    let mut cfg = daemon_config_for_sim(args.rate_hz);
+    // The demo runs on whatever machine it is given, usually without real-time
+    // priority and next to other work: a plant thread preempted for 10-20 ms is
+    // common there. Tolerate 25 ms of encoder silence instead of the daemon's
+    // 5 periods (a real controller with SCHED_FIFO keeps the default).
+    cfg.faults.encoder_silent_periods = (25 * args.rate_hz).div_ceil(1000).max(5);
+    let clock = MonotonicClock;
+    let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
+    vcfg.rx_queue_len = 8192;
+    let vbus = VirtualBus::new(vcfg, clock);
+    let mut ctl_bus = vbus.endpoint("vscreen");
+    let mut plant = Plant::new(plant_config_for_daemon(), vbus.endpoint("plant"))
+        .context("virtual prototype")?;
+    plant.attach_vbus(vbus.clone());
+
+    let (logger, sink) = Logger::spawn().context("logger thread")?;
+    let status = Arc::new(StatusCell::new());
+    let links = Links {
+        requests: None,
+        replies: None,
+        status: Some(status.clone()),
+        events: Some(sink),
+    };
+    let mut ctl = Controller::new(
+        cfg.control_params(),
+        model_for(&cfg)?,
+        drive_link(&cfg),
+        cfg.loop_.telemetry_hz,
+        cfg.loop_.status_hz,
+        links,
+    );
+    let limits = ProfileLimits {
+        torque_nm: cfg.limits.torque_nm,
+        speed_rad_s: cfg.limits.speed_rad_s,
+    };
+    let ramp_s = 3.0f64.min(args.seconds / 4.0);
+    let profile = TorqueProfile::speed_hold("demo speed-hold", args.target_hz, ramp_s, limits);
+    ctl.core_mut()
+        .apply_profile(profile, 0)
+        .map_err(|e| anyhow::anyhow!("demo profile: {e}"))?;
+
+    let stop_all = Arc::new(AtomicBool::new(false));
+    let plant_q = Arc::new(f64_cell(0.0));
+    let plant_qd = Arc::new(f64_cell(0.0));
+
+    // The plant: serviced on absolute 1 ms deadlines; publishes its true crank state.
+    let plant_thread = {
+        let stop = stop_all.clone();
+        let (pq, pqd) = (plant_q.clone(), plant_qd.clone());
+        let want_rt = !args.no_rt;
+        std::thread::Builder::new()
+            .name("vscreen-plant".into())
+            .spawn(move || {
+                let rt_report = want_rt.then(|| {
+                    rt::apply(&crate::daemon::config::RtConfig {
+                        sched_fifo_priority: 49,
+                        cpu_affinity: vec![],
+                        mlockall: false,
+                    })
+                });
+                let period = plant.tick_ns();
+                let start = clock.now_ns();
+                plant.set_epoch_ns(start);
+                let mut k = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    clock.sleep_until_ns(start + k * period);
+                    let now = clock.now_ns();
+                    plant.advance_to(now);
+                    pq.store(plant.mechanism().q_rad().to_bits(), Ordering::Relaxed);
+                    pqd.store(plant.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
+                    k = (now - start) / period + 1;
+                }
+                (plant.stats(), rt_report)
+            })?
+    };
+
+    // Capture: drain a tap into a candump -L file (wall-clock timestamps, as candump).
+    let capture_thread = match &args.capture {
+        Some(path) => {
+            let mut w = CaptureWriter::create(path)
+                .with_context(|| format!("--capture {}", path.display()))?;
+            let mut tap = vbus.tap("capture");
+            let stop = stop_all.clone();
+            let wall0 = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap_or_default()
+                .as_nanos() as u64;
+            let mono0 = clock.now_ns();
+            Some(
+                std::thread::Builder::new()
+                    .name("vscreen-capture".into())
+                    .spawn(move || -> std::io::Result<u64> {
+                        let mut drain =
+                            |w: &mut CaptureWriter<std::fs::File>| -> std::io::Result<()> {
+                                while let Ok(Some(item)) = tap.try_recv() {
+                                    if let Rx::Frame(r) = item {
+                                        w.write(
+                                            wall0 + r.timestamp_ns.saturating_sub(mono0),
+                                            "vcan0",
+                                            &r.frame,
+                                        )?;
+                                    }
+                                }
+                                Ok(())
+                            };
+                        while !stop.load(Ordering::Relaxed) {
+                            drain(&mut w)?;
+                            std::thread::sleep(Duration::from_millis(2));
+                        }
+                        drain(&mut w)?;
+                        w.flush()?;
+                        Ok(w.frames())
+                    })?,
+            )
+        }
+        None => None,
+    };
+
+    // Progress line.
+    let progress_thread = if args.quiet {
+        None
+    } else {
+        let stop = stop_all.clone();
+        let st = status.clone();
+        let t0 = clock.now_ns();
+        Some(std::thread::Builder::new().name("vscreen-progress".into()).spawn(move || {
+            use std::io::Write;
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(200));
+                let s = st.read();
+                let mut e = std::io::stderr().lock();
+                let _ = write!(
+                    e,
+                    "\r t {:6.1} s | crank {:5.2} Hz | screen {:5.2} g | jitter p99 {:6.1} us | {:<8}",
+                    (clock.now_ns() - t0) as f64 * 1e-9,
+                    s.crank_hz,
+                    s.peak_acc_g,
+                    s.jitter.p99_ns as f64 * 1e-3,
+                    s.state.name()
+                );
+                let _ = e.flush();
+            }
+            let _ = writeln!(std::io::stderr());
+        })?)
+    };
+
+    // The loop, on this thread.
+    let mut rt_lines = Vec::new();
+    if !args.no_rt {
+        let r = rt::apply(&crate::daemon::config::RtConfig {
+            sched_fifo_priority: 50,
+            cpu_affinity: vec![],
+            mlockall: false,
+        });
+        match &r.sched_fifo {
+            Some(Ok(p)) => rt_lines.push(format!("loop: SCHED_FIFO priority {p}")),
+            Some(Err(e)) => {
+                rt_lines.push(format!("loop: SCHED_FIFO refused ({e}); default scheduler"))
+            }
+            None => {}
+        }
+    }
+    install_signal_handlers();
+    let t0 = clock.now_ns();
+    let stop_ramp_s = args.target_hz * core::f64::consts::TAU / cfg.stop.decel_rad_s2;
+    let stop_at_s = (args.seconds - stop_ramp_s - 0.7).max(ramp_s + 0.5);
+    let stop = StopControl {
+        stop: Arc::new(AtomicBool::new(false)),
+        watch_signals: true,
+        stop_at_ns: Some(t0 + (stop_at_s * 1e9) as u64),
+        hard_deadline_ns: Some(t0 + ((args.seconds + 5.0) * 1e9) as u64),
+    };
+    let decim = (args.rate_hz / 100).max(1) as u64; // record at 100 Hz
+    let mut samples: Vec<Sample> = Vec::with_capacity(((args.seconds + 6.0) * 100.0) as usize + 16);
+    let (mut tmin, mut tmax, mut peak_acc) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+    let mut n = 0u64;
+    let target = args.target_hz * core::f64::consts::TAU;
+    let hold_from_s = ramp_s + 1.0;
+    let (mut sq, mut cnt, mut emax) = (0.0f64, 0u64, 0.0f64);
+    // Start at the first tick: Arming waits for the drive's heartbeat to confirm.
+    ctl.inject_command(Command::Start);
+    let exit = {
+        run_loop(&clock, &mut ctl_bus, &mut ctl, &stop, |rep, t_ns| {
+            n += 1;
+            let s = &rep.step;
+            if s.state == SafetyState::Running || s.state == SafetyState::Stopping {
+                tmin = tmin.min(s.torque_nm);
+                tmax = tmax.max(s.torque_nm);
+            }
+            peak_acc = peak_acc.max(s.platform.acc_g);
+            let t_s = (t_ns - t0) as f64 * 1e-9;
+            let qd_plant = f64::from_bits(plant_qd.load(Ordering::Relaxed));
+            if s.state == SafetyState::Running && t_s >= hold_from_s && t_s < stop_at_s {
+                let e = qd_plant - target;
+                sq += e * e;
+                cnt += 1;
+                emax = emax.max(e.abs());
+            }
+            if n % decim == 0 && samples.len() < samples.capacity() {
+                samples.push(Sample {
+                    t_s,
+                    speed_ref: s.speed_ref_rad_s,
+                    speed_est: s.crank.qd_rad_s,
+                    speed_plant: qd_plant,
+                    torque: s.torque_nm,
+                    z_mm: s.platform.z_m * 1e3,
+                    alpha_deg: s.platform.alpha_rad.to_degrees(),
+                    beta_deg: s.platform.beta_rad.to_degrees(),
+                    qdd_pred: s.qdd_pred_rad_s2,
+                    residual: s.residual_rad_s,
+                    acc_g: s.platform.acc_g,
+                });
+            }
+        })
+    };
+    let t_end = clock.now_ns();
+    stop_all.store(true, Ordering::Relaxed);
+    let (plant_stats, plant_rt) = plant_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("plant thread panicked"))?;
+    match plant_rt.and_then(|r| r.sched_fifo) {
+        Some(Ok(p)) => rt_lines.push(format!("plant: SCHED_FIFO priority {p}")),
+        Some(Err(e)) => rt_lines.push(format!(
+            "plant: SCHED_FIFO refused ({e}); default scheduler"
+        )),
+        None => {}
+    }
+    let captured = match capture_thread {
+        Some(h) => h
+            .join()
+            .map_err(|_| anyhow::anyhow!("capture thread panicked"))?
+            .context("writing the capture")?,
+        None => 0,
+    };
+    if let Some(h) = progress_thread {
+        let _ = h.join();
+    }
+
+    let duration_s = (t_end - t0) as f64 * 1e-9;
+    let frames = ctl.frames();
+    let load = vbus.load();
+    let summary = DemoSummary {
+        duration_s,
+        rate_hz: args.rate_hz,
+        ticks: exit.ticks,
+        expected_ticks: ((t_end - t0) / ctl.period_ns()),
+        overruns: exit.overruns,
+        target_hz: args.target_hz,
+        tracking_rms_percent: if cnt > 0 {
+            (sq / cnt as f64).sqrt() / target * 100.0
+        } else {
+            f64::NAN
+        },
+        tracking_rms_rad_s: if cnt > 0 {
+            (sq / cnt as f64).sqrt()
+        } else {
+            f64::NAN
+        },
+        tracking_max_rad_s: emax,
+        torque_min_nm: if tmin.is_finite() { tmin } else { 0.0 },
+        torque_max_nm: if tmax.is_finite() { tmax } else { 0.0 },
+        peak_acc_g: peak_acc,
+        jitter: ctl.jitter().percentiles(),
+        exec: ctl.exec().percentiles(),
+        faults: ctl.core().history().iter().collect(),
+        final_state: exit.state,
+        frames_tx: frames.tx,
+        frames_rx: frames.rx,
+        frames_rejected: frames.rx_unknown + frames.rx_malformed + frames.rx_wrong_node,
+        bus_load_percent: load.total_percent,
+        captured_frames: captured,
+        rss_kib: rt::vm_rss_kib().unwrap_or(0),
+        rt: rt_lines,
+        plant_ticks: plant_stats.ticks,
+    };
+    drop(ctl);
+    logger.join();
+    if let Some(dir) = &args.plot {
+        write_plots(dir, &samples, target).with_context(|| format!("--plot {}", dir.display()))?;
+    }
+    Ok(summary)
+}
+
+fn write_plots(dir: &std::path::Path, s: &[Sample], target: f64) -> anyhow::Result<()> {
+    use crate::tools::plot::{figure, Chart, Series};
+    std::fs::create_dir_all(dir)?;
+    let pts = |f: &dyn Fn(&Sample) -> f64| -> Vec<(f64, f64)> {
+        s.iter()
+            .filter(|x| f(x).is_finite())
+            .map(|x| (x.t_s, f(x)))
+            .collect()
+    };
+    let (reference, est, truth) = (
+        pts(&|x| x.speed_ref),
+        pts(&|x| x.speed_est),
+        pts(&|x| x.speed_plant),
+    );
+    let tgt: Vec<(f64, f64)> = s.iter().map(|x| (x.t_s, target)).collect();
+    figure(
+        &dir.join("speed.svg"),
+        "Crank speed against target",
+        &[Chart {
+            title: "crank speed",
+            x_label: "t (s)",
+            y_label: "rad/s",
+            series: &[
+                Series {
+                    name: "target",
+                    points: &tgt,
+                },
+                Series {
+                    name: "reference (ramp)",
+                    points: &reference,
+                },
+                Series {
+                    name: "estimated (controller)",
+                    points: &est,
+                },
+                Series {
+                    name: "plant (true)",
+                    points: &truth,
+                },
+            ],
+        }],
+    )?;
+    let torque = pts(&|x| x.torque);
+    figure(
+        &dir.join("torque.svg"),
+        "Torque at R1",
+        &[Chart {
+            title: "commanded torque",
+            x_label: "t (s)",
+            y_label: "N*m",
+            series: &[Series {
+                name: "torque",
+                points: &torque,
+            }],
+        }],
+    )?;
+    let (z, a, b, g) = (
+        pts(&|x| x.z_mm),
+        pts(&|x| x.alpha_deg),
+        pts(&|x| x.beta_deg),
+        pts(&|x| x.acc_g),
+    );
+    figure(
+        &dir.join("platform.svg"),
+        "Predicted platform motion",
+        &[
+            Chart {
+                title: "heave z",
+                x_label: "t (s)",
+                y_label: "mm",
+                series: &[Series {
+                    name: "z",
+                    points: &z,
+                }],
+            },
+            Chart {
+                title: "rotation alpha (about x)",
+                x_label: "t (s)",
+                y_label: "deg",
+                series: &[Series {
+                    name: "alpha",
+                    points: &a,
+                }],
+            },
+            Chart {
+                title: "rotation beta (about R5)",
+                x_label: "t (s)",
+                y_label: "deg",
+                series: &[Series {
+                    name: "beta",
+                    points: &b,
+                }],
+            },
+            Chart {
+                title: "acceleration",
+                x_label: "t (s)",
+                y_label: "g",
+                series: &[Series {
+                    name: "|a|",
+                    points: &g,
+                }],
+            },
+        ],
+    )?;
+    let (qdd, res) = (pts(&|x| x.qdd_pred), pts(&|x| x.residual));
+    figure(
+        &dir.join("model.svg"),
+        "Model prediction against the plant",
+        &[
+            Chart {
+                title: "crank speed: controller estimate vs plant",
+                x_label: "t (s)",
+                y_label: "rad/s",
+                series: &[
+                    Series {
+                        name: "estimated",
+                        points: &est,
+                    },
+                    Series {
+                        name: "plant (true)",
+                        points: &truth,
+                    },
+                ],
+            },
+            Chart {
+                title: "predicted crank acceleration",
+                x_label: "t (s)",
+                y_label: "rad/s^2",
+                series: &[Series {
+                    name: "qdd predicted",
+                    points: &qdd,
+                }],
+            },
+            Chart {
+                title: "residual (measured - predicted speed)",
+                x_label: "t (s)",
+                y_label: "rad/s",
+                series: &[Series {
+                    name: "residual",
+                    points: &res,
+                }],
+            },
+        ],
+    )?;
+    Ok(())
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 * 1e-3
+}
 
 /// Run the command.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("vscreen demo is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if crate::operator::journal::init(log::LevelFilter::Warn).is_err() {
+        // A logger is already installed (tests): fine.
+    }
+    let s = run_demo(&args)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+        return Ok(());
+    }
+    println!(
+        "vscreen demo: {:.1} s at {} Hz, speed-hold {} Hz on the virtual prototype",
+        s.duration_s, s.rate_hz, s.target_hz
+    );
+    println!(
+        "  tracking      RMS {:.3} % of target ({:.3} rad/s), max {:.3} rad/s during the hold",
+        s.tracking_rms_percent, s.tracking_rms_rad_s, s.tracking_max_rad_s
+    );
+    println!(
+        "  torque        {:.4} .. {:.4} N*m; peak platform acceleration {:.2} g",
+        s.torque_min_nm, s.torque_max_nm, s.peak_acc_g
+    );
+    println!(
+        "  jitter        p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+        us(s.jitter.p50_ns),
+        us(s.jitter.p99_ns),
+        us(s.jitter.p999_ns),
+        us(s.jitter.max_ns)
+    );
+    println!(
+        "  tick exec     p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+        us(s.exec.p50_ns),
+        us(s.exec.p99_ns),
+        us(s.exec.max_ns)
+    );
+    println!(
+        "  ticks         {} (expected {}), overruns {}",
+        s.ticks, s.expected_ticks, s.overruns
+    );
+    if s.faults.is_empty() {
+        println!("  faults        none; final state {}", s.final_state.name());
+    } else {
+        let names: Vec<&str> = s.faults.iter().map(|f| f.fault.name()).collect();
+        println!(
+            "  faults        {}; final state {}",
+            names.join(", "),
+            s.final_state.name()
+        );
+    }
+    println!(
+        "  frames        tx {}, rx {}, rejected {}",
+        s.frames_tx, s.frames_rx, s.frames_rejected
+    );
+    println!("  bus load      {:.1} % of 1 Mbit/s", s.bus_load_percent);
+    println!("  memory        VmRSS {:.1} MiB", s.rss_kib as f64 / 1024.0);
+    if let Some(p) = &args.capture {
+        println!(
+            "  capture       {} frames in {}",
+            s.captured_frames,
+            p.display()
+        );
+    }
+    if let Some(d) = &args.plot {
+        println!(
+            "  plots         {}/{{speed,torque,platform,model}}.svg",
+            d.display()
+        );
+    }
+    for l in &s.rt {
+        println!("  real-time     {l}");
+    }
+    Ok(())
 }
