@@ -870,16 +870,16 @@ impl Model {
             beta_rad_s2: beta.d1 * qdd + beta.d2 * qd2,
             acc_g: norm(acc) / G_UNIT_M_S2,
         };
-        let all_finite = s
-            .vel_m_s
-            .iter()
-            .chain(&s.acc_m_s2)
-            .chain(&s.omega_rad_s)
-            .chain(&s.omega_dot_rad_s2)
-            .all(|x| x.is_finite())
-            && s.alpha_rad_s2.is_finite()
-            && s.beta_rad_s2.is_finite()
-            && s.acc_g.is_finite();
+        // One branch for all: x * 0 is 0 for finite x and NaN for NaN or +-inf, so the
+        // sum is 0 exactly when every component is finite (each is multiplied before adding, so
+        // nothing can overflow).
+        let mut probe = 0.0;
+        for v in [s.vel_m_s, s.acc_m_s2, s.omega_rad_s, s.omega_dot_rad_s2] {
+            probe += v[0] * 0.0 + v[1] * 0.0 + v[2] * 0.0;
+        }
+        probe +=
+            s.alpha_rad_s2 * 0.0 + s.beta_rad_s2 * 0.0 + s.alpha_rad_s * 0.0 + s.beta_rad_s * 0.0;
+        let all_finite = probe == 0.0 && s.acc_g.is_finite();
         if !all_finite {
             return Err(ModelError::NonFinite {
                 what: "platform state",

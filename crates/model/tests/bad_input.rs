@@ -136,6 +136,34 @@ fn non_finite_dynamics_inputs_are_refused() {
         "{e}"
     );
     assert!(m.pose(f64::NEG_INFINITY).is_err());
+    // Finite but absurd inputs that overflow inside are caught at the output, never NaN.
+    let e = m.platform(1.0, 1e200, 0.0).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ModelError::NonFinite {
+                what: "platform state",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let e = m.forward(1.0, 1e200, 0.0).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ModelError::NonFinite {
+                what: "qdd_rad_s2",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let e = m.inverse(1.0, 1e200, 0.0).unwrap_err();
+    assert!(
+        matches!(e, ModelError::NonFinite { what: "tau_nm", .. }),
+        "{e}"
+    );
     assert!(m.energy(1.0, f64::NAN).is_err());
 }
 
