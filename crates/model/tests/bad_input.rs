@@ -68,6 +68,28 @@ fn geometry_that_cannot_assemble_over_a_turn_is_refused() {
     assert!(e.to_string().contains("q = "), "{e}");
 }
 
+/// A change-point four-bar (l1 + l7 = l2 + l3): at q = pi the coupler and rocker are
+/// aligned (toggle), where the velocity coefficients are unbounded. Refused.
+#[test]
+fn toggle_four_bar_is_refused() {
+    let mut p = Params::reference();
+    p.geometry.l2_m = p.geometry.l1_m + p.geometry.l7_m - p.geometry.l3_m;
+    let e = Model::new(p).unwrap_err();
+    match e {
+        ModelError::Singular {
+            q_rad,
+            reason: Singularity::FourBarToggle,
+        }
+        | ModelError::CannotAssemble {
+            q_rad,
+            reason: AssemblyFailure::FourBarLoopOpen,
+        } => {
+            assert!((q_rad - core::f64::consts::PI).abs() < 0.05, "{e}");
+        }
+        e => panic!("unexpected {e}"),
+    }
+}
+
 /// A strut that is just long enough for the turn touches its tangent configuration:
 /// singular (or unreachable) somewhere, never silently accepted with infinite beta'.
 #[test]
