@@ -43,6 +43,31 @@ fn main() -> Result<(), ModelError> {
         e(&end)? - e(&s0)?,
         ((e(&end)? - e(&s0)?) - work).abs() / work
     );
+    let q_top = (0..3600)
+        .map(|i| core::f64::consts::TAU * i as f64 / 3600.0)
+        .max_by(|a, b| {
+            let pa = model.energy(*a, 0.0).map_or(f64::NAN, |e| e.potential_j);
+            let pb = model.energy(*b, 0.0).map_or(f64::NAN, |e| e.potential_j);
+            pa.total_cmp(&pb)
+        })
+        .unwrap_or(0.0);
+    let c0 = State {
+        t_s: 0.0,
+        q_rad: q_top,
+        qd_rad_s: 15.0,
+    };
+    let e0 = e(&c0)?;
+    let mut worst = 0.0f64;
+    let end = integrate::simulate(&model, c0, 0.0, 1e-4, 2.0, Method::Rk4, |s| {
+        if let Ok(x) = e(&s.state) {
+            worst = worst.max((x - e0).abs());
+        }
+    })?;
+    println!(
+        "2 s RK4 coast from q = {q_top:.4} rad, qd0 = 15 rad/s: {:.2} turns, max |E - E0| / |E0| = {:.2e}",
+        (end.q_rad - q_top) / core::f64::consts::TAU,
+        worst / e0.abs()
+    );
     let before = efficiency::f_p(&params)?;
     println!("f_p before (Table 3 masses {REFERENCE_MASSES_G:?} g) = {before:.6}");
     let paper_after = efficiency::f_p(&params.with_masses_g([8.0, 46.0, 35.0, 122.0, 25.0]))?;
