@@ -1,10 +1,203 @@
-//! `vscreen run` (being written).
+//! `vscreen run`: the daemon.
+//!
+//! Opens the CAN interface from the config (`bus.iface`, or `--iface`), starts
+//! the real-time loop on its own thread (with the config's SCHED_FIFO, affinity
+//! and mlockall, each reported when refused), then the control socket server
+//! (`crate::operator::server`, which restores the last acknowledged profile and
+//! honours `autostart`), tells systemd READY once the loop ticks and feeds the
+//! watchdog only while it keeps ticking. SIGTERM: Stopping (ramp to rest, axis
+//! idle), then exit; the last frame on the bus is zero torque.
+//!
+//! With `bus.iface = "virtual"` the daemon runs on the in-process bus against the
+//! virtual prototype (for tests of the whole daemon without CAN).
+//!
+//! # Drive settings the daemon needs on a real ODrive
+//! Set once with `odrivetool` (and `save_configuration()`), as for the virtual
+//! prototype (`vscreen::daemon::sim::plant_config_for_daemon`):
+//! - `axis0.config.can.node_id` = the config's `drive.node_id`; CAN bitrate 1 Mbit/s;
+//! - `axis0.config.can.encoder_msg_rate_ms = 1` (one estimate per 1 kHz tick;
+//!   the factory 10 ms would trip the encoder-silent fault), and
+//!   `heartbeat_msg_rate_ms = 10` (fast enough for a 0.3 s heartbeat timeout with margin);
+//! - `axis0.config.enable_watchdog = True`, `watchdog_timeout = 0.05` s: the daemon
+//!   sends a torque command every tick, so the drive stops on its own within 50 ms
+//!   if the daemon or the bus dies;
+//! - torque control: the daemon sends Set_Controller_Mode(TORQUE_CONTROL,
+//!   PASSTHROUGH) when arming, and Set_Limits with a velocity limit
+//!   `drive.vel_limit_margin` times its overspeed threshold (ODrive's default
+//!   `vel_limit` of 2 turn/s would otherwise throttle torque mode via
+//!   `enable_torque_mode_vel_limit`) and a current limit matching `limits.torque_nm`
+//!   through `drive.torque_constant_nm_per_a`;
+//! - the motor and encoder calibrated (`pre_calibrated = True`) so that
+//!   CLOSED_LOOP_CONTROL is entered at once when the daemon arms.
+
+use crate::can::socketcan_bus::SocketCanBus;
+use crate::can::vbus::{VbusConfig, VirtualBus};
+use crate::can::{CanBus, MonotonicClock};
+use crate::daemon::config::DaemonConfig;
+use crate::daemon::controller::{Controller, Links};
+use crate::daemon::events::Logger;
+use crate::daemon::handoff::{LoopReply, LoopRequest};
+use crate::daemon::rt;
+use crate::daemon::runner::{install_signal_handlers, run_loop, LoopExit, StopControl};
+use crate::daemon::sim::{drive_link, model_for, plant_config_for_daemon};
+use crate::daemon::status::StatusCell;
+use anyhow::Context;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
 
 /// Command-line arguments.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// The daemon's configuration file.
+    #[arg(long, value_name = "FILE", default_value = "/etc/vscreen/vscreen.toml")]
+    pub config: PathBuf,
+    /// CAN interface, overriding `bus.iface` ("virtual": in-process bus with the virtual prototype).
+    #[arg(long)]
+    pub iface: Option<String>,
+}
+
+/// Capacity of the request and reply channels (a handful of operators).
+pub const REQUEST_QUEUE_LEN: usize = 16;
+
+fn run_on<B: CanBus + 'static>(
+    cfg: DaemonConfig,
+    bus: B,
+    plant_stop: Option<Arc<AtomicBool>>,
+) -> anyhow::Result<LoopExit> {
+    let model = model_for(&cfg)?;
+    let (req_tx, req_rx) = crossbeam_channel::bounded::<LoopRequest>(REQUEST_QUEUE_LEN);
+    let (rep_tx, rep_rx) = crossbeam_channel::bounded::<LoopReply>(REQUEST_QUEUE_LEN);
+    let status = Arc::new(StatusCell::new());
+    let (logger, sink) = Logger::spawn().context("logger thread")?;
+    let links = Links {
+        requests: Some(req_rx),
+        replies: Some(rep_tx),
+        status: Some(status.clone()),
+        events: Some(sink),
+    };
+    let server_model = model.model.clone();
+    let mut ctl = Controller::new(
+        cfg.control_params(),
+        model,
+        drive_link(&cfg),
+        cfg.loop_.telemetry_hz,
+        cfg.loop_.status_hz,
+        links,
+    );
+    install_signal_handlers();
+    let rt_cfg = cfg.rt.clone();
+    let mut bus = bus;
+    let loop_thread = std::thread::Builder::new()
+        .name("vscreen-loop".into())
+        .spawn(move || {
+            rt::apply(&rt_cfg).log();
+            let stop = StopControl {
+                watch_signals: true,
+                ..StopControl::default()
+            };
+            let exit = run_loop(&MonotonicClock, &mut bus, &mut ctl, &stop, |_, _| {});
+            drop(ctl); // closes the event sink: the logger drains and ends
+            exit
+        })?;
+
+    // READY once the loop ticks; the watchdog is fed only while it keeps ticking.
+    let ticks = {
+        let s = status.clone();
+        move || s.ticks()
+    };
+    if let Err(e) = crate::operator::notify::ready_when_ticking(&ticks, Duration::from_secs(2)) {
+        log::error!("loop did not start ticking: {e}");
+    }
+    let watchdog = crate::operator::notify::spawn_watchdog(ticks).context("watchdog thread")?;
+
+    let scfg = crate::operator::server::ServerConfig::from_daemon(&cfg, Arc::new(server_model))
+        .context("control socket configuration")?;
+    let server = crate::operator::server::spawn(
+        scfg,
+        crate::operator::server::LoopHandle {
+            requests: req_tx,
+            replies: rep_rx,
+            status: status.clone(),
+        },
+    );
+    let server = match server {
+        Ok(s) => Some(s),
+        Err(e) => {
+            // The loop keeps the screen safe without the socket; say so loudly.
+            log::error!(
+                "control socket unavailable: {e}; the daemon runs without operator control"
+            );
+            None
+        }
+    };
+
+    let exit = loop_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("loop thread panicked"))?;
+    let _ = crate::operator::notify::stopping();
+    if let Some(s) = server {
+        s.shutdown();
+    }
+    drop(watchdog);
+    if let Some(p) = plant_stop {
+        p.store(true, Ordering::Relaxed);
+    }
+    logger.join();
+    let snap = status.read();
+    log::info!(
+        "loop ended in state {} after {} ticks, {} overruns; jitter p99 {:.1} us, max {:.1} us",
+        exit.state.name(),
+        exit.ticks,
+        exit.overruns,
+        snap.jitter.p99_ns as f64 * 1e-3,
+        snap.jitter.max_ns as f64 * 1e-3
+    );
+    Ok(exit)
+}
 
 /// Run the command.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("vscreen run is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let _ = crate::operator::journal::init(log::LevelFilter::Info);
+    let mut cfg = DaemonConfig::load(&args.config)?;
+    if let Some(iface) = args.iface {
+        cfg.bus.iface = iface;
+        cfg.validate(&args.config.display().to_string())?;
+    }
+    log::info!(
+        "vscreen {} on {} (node {}), {} Hz",
+        env!("CARGO_PKG_VERSION"),
+        cfg.bus.iface,
+        cfg.drive.node_id,
+        cfg.loop_.rate_hz
+    );
+    let exit = if cfg.bus.iface == "virtual" {
+        let clock = MonotonicClock;
+        let vbus = VirtualBus::new(VbusConfig::with_bitrate(cfg.bus.bitrate_bps), clock);
+        let bus = vbus.endpoint("vscreen");
+        let mut plant =
+            vscreen_plant::Plant::new(plant_config_for_daemon(), vbus.endpoint("plant"))
+                .context("virtual prototype")?;
+        plant.attach_vbus(vbus.clone());
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let plant_thread = std::thread::Builder::new()
+            .name("vscreen-plant".into())
+            .spawn(move || {
+                vscreen_plant::run_realtime(&mut plant, &clock, &s, None);
+            })?;
+        let exit = run_on(cfg, bus, Some(stop.clone()));
+        stop.store(true, Ordering::Relaxed);
+        let _ = plant_thread.join();
+        exit?
+    } else {
+        let bus = SocketCanBus::open(&cfg.bus.iface)
+            .with_context(|| format!("opening CAN interface {}", cfg.bus.iface))?;
+        run_on(cfg, bus, None)?
+    };
+    if exit.forced {
+        log::warn!("exit forced before the screen was at rest (zero torque sent)");
+    }
+    Ok(())
 }
