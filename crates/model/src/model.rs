@@ -4,6 +4,24 @@
 //!
 //! Everything here is a pure function of the crank angle `q` (and `qd`, `qdd`, `tau`),
 //! allocation-free, and refuses non-finite input with a typed [`ModelError`].
+//!
+//! # How one evaluation goes
+//!
+//! 1. `kin` runs the closed-form position analysis of the crate docs on [`Jet`]s: the
+//!    crank point R2, the four-bar's R3 (circle intersection, open branch), the hinge
+//!    direction u, beta (from `A cos(beta) + B sin(beta) = C`, smaller-|beta| root, its
+//!    derivatives by implicit differentiation), the platform axes and the strut. Each
+//!    quantity comes out with its exact first and second q-derivatives.
+//! 2. `terms_from_kin` turns those into the paper's coefficients: per body
+//!    `dr/dq` and `d2r/dq2` of the COM (rows of B and of the velocity-product
+//!    accelerations, Eqs. 2-3, 13-14), the angular-velocity coefficient `c` and `c'`
+//!    (rows of C), then `H`, `P`, `G` of Eq. (6) with the masses and inertias.
+//! 3. [`Model::forward`] solves Eq. (6) for qdd with the friction rule; the platform's
+//!    motion at `(q, qd, qdd)` is the chain rule on the coefficients.
+//!
+//! [`Model::forward_full`] is the hot path (the controller's and the plant's per-tick
+//! call): a few hundred nanoseconds, no allocation (both measured, see the benches and
+//! `tests/no_alloc.rs`). [`Model::new`] is not: it checks a full crank turn densely.
 
 // `!(x > 0.0)` is used on purpose throughout: it is also true for NaN, which must be
 // refused as well.
@@ -903,8 +921,10 @@ impl Model {
         self.platform_from(&k, &t, qd_rad_s, qdd_rad_s2)
     }
 
-    /// Forward dynamics and the platform's acceleration-level state in one pass (the
-    /// controller's per-tick call; no allocation).
+    /// Forward dynamics and the platform's acceleration-level state in one pass.
+    ///
+    /// Hot path: the controller's per-tick call. No allocation, bounded work (no loops
+    /// that depend on the input), median ~0.35-0.4 us on the project's 2-core machine.
     #[inline]
     pub fn forward_full(
         &self,
