@@ -376,7 +376,10 @@ pub struct AdaptiveStats {
 
 /// Integrate `sys` from `state` to `t_end_s` with the adaptive Dormand-Prince 5(4)
 /// method (local extrapolation: the 5th-order solution is propagated), calling
-/// `on_step` after each accepted step. No allocation.
+/// `on_step` after each accepted step. No allocation. Meant for smooth dynamics: it has
+/// no stick rule for Coulomb friction (near `qd = 0` the step shrinks to follow the
+/// friction's sign flips, and the run may end with an `InvalidArgument` on `dt_s`); use
+/// [`Stepper`] there.
 pub fn dopri45<D: Dynamics, F: FnMut(&State)>(
     sys: &D,
     state: &mut State,

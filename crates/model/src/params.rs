@@ -292,6 +292,9 @@ impl Params {
 mod tests {
     use super::*;
 
+    /// Every value of `shared/reference-prototype.md`, compared exactly. The masses are
+    /// converted as `g / 1000`, not `g * 1e-3`: the latter gave
+    /// `13.0 * 1e-3 = 0.013000000000000001`, not the decimal the spec writes.
     #[test]
     fn reference_matches_the_spec() {
         let p = Params::reference();

@@ -79,6 +79,19 @@ fn per_tick_paths_do_not_allocate() {
                     .unwrap();
             }
         }
+        let mut d = s;
+        let stats = integrate::dopri45(
+            &Driven {
+                model: &m,
+                tau_nm: 0.05,
+            },
+            &mut d,
+            s.t_s + 0.01,
+            &integrate::AdaptiveConfig::default(),
+            |x| acc += x.q_rad,
+        )
+        .unwrap();
+        acc += stats.accepted as f64;
         let end = integrate::simulate(&m, s, 0.05, 1e-4, s.t_s + 0.05, Method::Rk4, |x| {
             acc += x.platform.acc_g
         })
