@@ -253,7 +253,7 @@ fn axis_error_from_the_drive_faults_at_next_heartbeat_and_reset_clears_it() {
     assert_latched(&mut r, 0.5, &mut plain_step);
     // Reset clears the drive's errors too: no new fault afterwards.
     reset_to_idle(&mut r);
-    assert_eq!(r.plant.drive().errors().is_empty(), true);
+    assert!(r.plant.drive().errors().is_empty());
     assert_eq!(r.ctl.core().history().total(), 1);
 }
 
