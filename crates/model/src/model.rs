@@ -963,3 +963,67 @@ impl Model {
         Ok((t.bodies.map(|b| b.k_m2), t.load.k_m2))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const fn assert_send_sync<T: Send + Sync>() {}
+    // The controller shares one model between threads.
+    const _: () = assert_send_sync::<Model>();
+
+    #[test]
+    fn everything_is_periodic_in_the_crank_angle() {
+        let m = Model::new(Params::reference()).unwrap();
+        for i in 0..24 {
+            let q = -3.0 + 0.37 * i as f64;
+            let (a, b) = (
+                m.terms(q).unwrap(),
+                m.terms(q + core::f64::consts::TAU).unwrap(),
+            );
+            assert!((a.h_kg_m2 - b.h_kg_m2).abs() < 1e-15);
+            assert!((a.p_kg_m2 - b.p_kg_m2).abs() < 1e-15);
+            assert!((a.g_nm - b.g_nm).abs() < 1e-14);
+            let (pa, pb) = (
+                m.pose(q).unwrap(),
+                m.pose(q + core::f64::consts::TAU).unwrap(),
+            );
+            assert!((pa.s6_m - pb.s6_m).norm() < 1e-13);
+            assert!((pa.beta_rad - pb.beta_rad).abs() < 1e-13);
+        }
+    }
+
+    #[test]
+    fn crank_is_link_1_rotating_about_x_at_the_crank_speed() {
+        let m = Model::new(Params::reference()).unwrap();
+        let t = m.terms(0.7).unwrap();
+        let crank = t.bodies[body::CRANK];
+        let g = m.params().geometry;
+        // COM at l1/2 on the crank; its speed coefficient is l1/2 normal to the crank.
+        let expect = [
+            0.0,
+            -0.5 * g.l1_m * 0.7f64.sin(),
+            0.5 * g.l1_m * 0.7f64.cos(),
+        ];
+        for k in 0..3 {
+            assert!((crank.dr_m_per_rad[k] - expect[k]).abs() < 1e-15);
+        }
+        assert_eq!(crank.c, [1.0, 0.0, 0.0]);
+        assert!((crank.k_m2 - (0.25 + 1.0 / 12.0) * g.l1_m * g.l1_m).abs() < 1e-16);
+    }
+
+    #[test]
+    fn errors_say_where_and_why() {
+        let e = ModelError::CannotAssemble {
+            q_rad: 3.1,
+            reason: AssemblyFailure::StrutCannotReach,
+        };
+        let s = e.to_string();
+        assert!(s.contains("q = 3.1 rad") && s.contains("strut"), "{s}");
+        let e = ModelError::Singular {
+            q_rad: 0.5,
+            reason: Singularity::FourBarToggle,
+        };
+        assert!(e.to_string().contains("toggle"));
+    }
+}
