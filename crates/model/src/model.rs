@@ -1005,8 +1005,8 @@ mod tests {
             -0.5 * g.l1_m * 0.7f64.sin(),
             0.5 * g.l1_m * 0.7f64.cos(),
         ];
-        for k in 0..3 {
-            assert!((crank.dr_m_per_rad[k] - expect[k]).abs() < 1e-15);
+        for (got, want) in crank.dr_m_per_rad.iter().zip(expect) {
+            assert!((got - want).abs() < 1e-15);
         }
         assert_eq!(crank.c, [1.0, 0.0, 0.0]);
         assert!((crank.k_m2 - (0.25 + 1.0 / 12.0) * g.l1_m * g.l1_m).abs() < 1e-16);
