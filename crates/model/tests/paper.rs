@@ -58,19 +58,24 @@ fn de_raises_f_p_and_finds_the_exact_optimum() {
         de.history.windows(2).all(|w| w[1] >= w[0]),
         "elitist history is monotone"
     );
-    assert!(
-        (de.best_f_p - f).abs() <= 1e-6 * f,
-        "DE {} vs exact {f}",
-        de.best_f_p
-    );
-    assert!(de.best_f_p <= f + 1e-12, "no point beats the exact optimum");
-    for k in 0..5 {
+    // The same vertex from three seeds, to within what 200 generations resolve (measured
+    // over seeds 1-12: f_p within 1.2e-6 relative, masses within 3e-3 g).
+    for seed in 1..=3 {
+        let r = optimize::differential_evolution(&params, &DeConfig { seed, ..cfg }).unwrap();
         assert!(
-            (de.best_masses_g[k] - x[k]).abs() < 0.01,
-            "m{} {:?} vs {x:?}",
-            k + 1,
-            de.best_masses_g
+            (r.best_f_p - f).abs() <= 5e-6 * f,
+            "seed {seed}: DE {} vs exact {f}",
+            r.best_f_p
         );
+        assert!(r.best_f_p <= f + 1e-12, "no point beats the exact optimum");
+        for k in 0..5 {
+            assert!(
+                (r.best_masses_g[k] - x[k]).abs() < 0.01,
+                "seed {seed}: m{} {:?} vs {x:?}",
+                k + 1,
+                r.best_masses_g
+            );
+        }
     }
     assert!(de.best_masses_g.iter().sum::<f64>() >= 236.0);
     // Deterministic under the seed.
