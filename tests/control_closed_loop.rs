@@ -123,10 +123,10 @@ fn table_profile_follows_its_torque_curve() {
     let cfg = daemon_config_for_sim(1000);
     let mut params = vscreen_model::Params::reference();
     params.friction = plant.model.friction;
-    let model = vscreen::control::dynamics::ModelDynamics {
-        model: vscreen_model::Model::new(params).unwrap(),
-        extra_inertia_kg_m2: cfg.model.rotor_inertia_kg_m2,
-    };
+    let model = vscreen::control::dynamics::ModelDynamics::with_extra_inertia(
+        vscreen_model::Model::new(params).unwrap(),
+        cfg.model.rotor_inertia_kg_m2,
+    );
     let mut r =
         SimRig::with_model(&cfg, model, plant, FaultPlan::none(), Links::default()).unwrap();
     // Torque over crank angle: a base that keeps the crank turning plus a

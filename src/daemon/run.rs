@@ -77,7 +77,7 @@ fn run_on<B: CanBus + 'static>(
         status: Some(status.clone()),
         events: Some(sink),
     };
-    let server_model = model.model.clone();
+    let server_model = model.model().clone();
     let mut ctl = Controller::new(
         cfg.control_params(),
         model,

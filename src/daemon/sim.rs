@@ -74,10 +74,10 @@ pub fn model_for(cfg: &DaemonConfig) -> anyhow::Result<ModelDynamics> {
     };
     let model =
         vscreen_model::Model::new(params).map_err(|e| anyhow::anyhow!("controller model: {e}"))?;
-    Ok(ModelDynamics {
+    Ok(ModelDynamics::with_extra_inertia(
         model,
-        extra_inertia_kg_m2: cfg.model.rotor_inertia_kg_m2,
-    })
+        cfg.model.rotor_inertia_kg_m2,
+    ))
 }
 
 /// Controller + plant on a simulated clock.
