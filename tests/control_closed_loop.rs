@@ -204,3 +204,39 @@ fn table_profile_follows_its_torque_curve() {
         "torque deviates from the table by {max_dev} N*m"
     );
 }
+
+#[test]
+fn speed_hold_at_4_khz_holds_and_a_broken_strut_is_still_caught() {
+    let mut r = SimRig::new(
+        &daemon_config_for_sim(4000),
+        mismatched_plant(),
+        FaultPlan::new(vec![vscreen_plant::Fault {
+            at_s: 4.0,
+            kind: vscreen_plant::FaultKind::BrokenStrut,
+        }])
+        .unwrap(),
+        Links::default(),
+    )
+    .unwrap();
+    start(
+        &mut r,
+        TorqueProfile::speed_hold("hold-4k", 3.0, 1.0, LIMITS),
+    );
+    r.run_for(2.0, |_, _| {});
+    let target = 3.0 * TAU;
+    let (mut sq, mut n) = (0.0, 0usize);
+    r.run_for(1.9, |_, plant| {
+        let e = plant.mechanism().qd_rad_s() - target;
+        sq += e * e;
+        n += 1;
+    });
+    let rms_rel = (sq / n as f64).sqrt() / target;
+    eprintln!("4 kHz speed-hold: RMS {:.3} %", rms_rel * 100.0);
+    assert!(rms_rel < 0.01, "RMS {:.3} %", rms_rel * 100.0);
+    assert_eq!(r.ctl.core().state(), SafetyState::Running);
+    r.run_for(1.0, |_, _| {});
+    assert_eq!(
+        r.ctl.core().fault(),
+        Some(vscreen::control::fault::FaultCode::ModelResidual)
+    );
+}

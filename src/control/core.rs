@@ -399,7 +399,9 @@ impl<D: CrankDynamics> ControlCore<D> {
     pub fn step(&mut self, now_ns: u64, cmd: Option<Command>) -> StepOutput {
         let period_s = self.params.period_s;
         let dt_s = match self.last_step_ns {
-            Some(t) => (now_ns.saturating_sub(t) as f64 * 1e-9).clamp(0.0, 10.0 * period_s),
+            // Up to 100 ms: the true interval (a stall shows as such); beyond that the
+            // loop was not running and the integrators must not jump.
+            Some(t) => (now_ns.saturating_sub(t) as f64 * 1e-9).clamp(0.0, 0.1),
             None => period_s,
         };
         self.last_step_ns = Some(now_ns);
@@ -526,12 +528,24 @@ impl<D: CrankDynamics> ControlCore<D> {
                             load_bound_nm: f.load_bound_nm,
                             persistence_s: f.residual_persistence_s,
                         };
-                        residual_fault =
-                            match self.residual.update(c.qd_rad_s, qdd, dt_s, &settings) {
-                                ResidualVerdict::Ok => None,
-                                ResidualVerdict::Residual => Some(FaultCode::ModelResidual),
-                                ResidualVerdict::Overload => Some(FaultCode::Overload),
-                            };
+                        // Judge the residual on fresh data on schedule only: after a
+                        // stall of the loop (more than 3 periods since the last tick)
+                        // or of the encoder stream (a sample older than half the
+                        // silence allowed) resynchronize; the silent-encoder fault
+                        // covers the latter.
+                        let stale = c.age_ns as f64 * 1e-9
+                            > 0.5 * f.encoder_silent_periods as f64 * period_s;
+                        let verdict = if dt_s > 3.0 * period_s || stale {
+                            self.residual.resync(c.qd_rad_s);
+                            ResidualVerdict::Ok
+                        } else {
+                            self.residual.update(c.qd_rad_s, qdd, dt_s, &settings)
+                        };
+                        residual_fault = match verdict {
+                            ResidualVerdict::Ok => None,
+                            ResidualVerdict::Residual => Some(FaultCode::ModelResidual),
+                            ResidualVerdict::Overload => Some(FaultCode::Overload),
+                        };
                         out.residual_rad_s = self.residual.residual_rad_s();
                         out.load_nm = self.residual.load_nm();
                     }

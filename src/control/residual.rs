@@ -80,6 +80,14 @@ impl ResidualMonitor {
         *self = ResidualMonitor::default();
     }
 
+    /// Hot path: the loop ran late (a scheduling stall): restart the speed estimate
+    /// from the measurement, keep the learned load and the RMS. A late tick says
+    /// nothing about the plant, only about the scheduler.
+    pub fn resync(&mut self, qd_meas_rad_s: f64) {
+        self.speed_hat_rad_s = Some(qd_meas_rad_s);
+        self.residual_rad_s = 0.0;
+    }
+
     /// The last residual, measured minus predicted crank speed, rad/s.
     pub fn residual_rad_s(&self) -> f64 {
         self.residual_rad_s
