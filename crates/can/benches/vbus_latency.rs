@@ -49,43 +49,70 @@ fn round_trip(c: &mut Criterion) {
     echo.join().unwrap();
 }
 
-fn one_way_percentiles() {
-    const N: usize = 200_000;
+fn report(what: &str, mut lat: Vec<u64>, dropped: u64) {
+    lat.sort_unstable();
+    let p = |q: f64| lat[((lat.len() as f64 - 1.0) * q) as usize] as f64 / 1e3;
+    println!(
+        "vbus one-way latency, {what}: p50 {:.2} us, p99 {:.2} us, p99.9 {:.2} us, \
+         max {:.2} us ({} received, {dropped} dropped by a full queue)",
+        p(0.5),
+        p(0.99),
+        p(0.999),
+        *lat.last().unwrap_or(&0) as f64 / 1e3,
+        lat.len()
+    );
+}
+
+/// `blocking`: the receiver sleeps in `recv_timeout` and the sender sleeps to absolute
+/// deadlines (the daemon's shape: loop thread ticks, plant thread waits for commands).
+/// Otherwise both spin.
+fn one_way_percentiles(n: usize, period_ns: u64, blocking: bool) {
     let clock = MonotonicClock;
     let bus = VirtualBus::new(VbusConfig::default(), clock);
     let mut tx = bus.endpoint("loop");
     let mut rx = bus.endpoint("plant");
+    let done = Arc::new(AtomicBool::new(false));
+    let done2 = done.clone();
     let receiver = std::thread::spawn(move || {
-        let mut lat = Vec::with_capacity(N);
-        while lat.len() < N {
-            match rx.try_recv() {
+        let mut lat = Vec::with_capacity(n);
+        loop {
+            let got = if blocking {
+                rx.recv_timeout(Duration::from_millis(50))
+            } else {
+                rx.try_recv()
+            };
+            match got {
                 Ok(Some(Rx::Frame(r))) => lat.push(clock.now_ns() - r.timestamp_ns),
+                // Sender finished and the queue is drained: frames lost to a full queue
+                // (receiver preempted) are counted, not waited for.
+                _ if done2.load(Ordering::Acquire) => break,
                 _ => std::hint::spin_loop(),
             }
         }
-        lat
+        (lat, rx.stats().rx_dropped)
     });
     let f = Frame::new(CanId::Standard(0x009), &[0; 8]).unwrap();
-    // One frame every 10 us, like a fast control loop; absolute schedule, spin-waiting.
-    let t0 = clock.now_ns();
-    for i in 0..N as u64 {
-        while clock.now_ns() < t0 + i * 10_000 {
-            std::hint::spin_loop();
+    let t0 = clock.now_ns() + 1_000_000;
+    for i in 0..n as u64 {
+        let deadline = t0 + i * period_ns;
+        if blocking {
+            clock.sleep_until_ns(deadline);
+        } else {
+            while clock.now_ns() < deadline {
+                std::hint::spin_loop();
+            }
         }
         tx.try_send(&f).unwrap();
     }
-    let mut lat = receiver.join().unwrap();
-    lat.sort_unstable();
-    let p = |q: f64| lat[((lat.len() as f64 - 1.0) * q) as usize] as f64 / 1e3;
-    println!(
-        "vbus one-way latency between two threads, {N} frames: p50 {:.2} us, p99 {:.2} us, \
-         p99.9 {:.2} us, max {:.2} us (dropped: {})",
-        p(0.5),
-        p(0.99),
-        p(0.999),
-        *lat.last().unwrap() as f64 / 1e3,
-        tx.stats().tx_queue_full
+    std::thread::sleep(Duration::from_millis(10));
+    done.store(true, Ordering::Release);
+    let (lat, dropped) = receiver.join().unwrap();
+    let what = format!(
+        "{} threads, one frame every {} us",
+        if blocking { "sleeping" } else { "spinning" },
+        period_ns / 1000
     );
+    report(&what, lat, dropped);
 }
 
 criterion_group! {
@@ -99,6 +126,7 @@ fn main() {
     Criterion::default().configure_from_args().final_summary();
     // Skip the percentile run when cargo test builds/runs benches in test mode.
     if !std::env::args().any(|a| a == "--test" || a == "--list") {
-        one_way_percentiles();
+        one_way_percentiles(20_000, 100_000, true);
+        one_way_percentiles(200_000, 10_000, false);
     }
 }

@@ -362,6 +362,27 @@ impl VbusEndpoint {
     pub fn name(&self) -> &'static str {
         self.name
     }
+
+    /// Like [`CanBus::try_recv`] but, when nothing is queued, block the thread up to
+    /// `timeout` for the next item (a plant or capture thread that would otherwise spin).
+    /// Not for the real-time loop, which must never block on the bus. With the bitrate model,
+    /// a frame that is queued but not yet due is not waited for: the call returns `Ok(None)`
+    /// and the caller waits on its clock.
+    pub fn recv_timeout(&mut self, timeout: std::time::Duration) -> Result<Option<Rx>, BusError> {
+        if let Some(rx) = self.try_recv()? {
+            return Ok(Some(rx));
+        }
+        if self.pending.is_some() {
+            return Ok(None);
+        }
+        match self.rx.recv_timeout(timeout) {
+            Ok(item) => {
+                self.pending = Some(item);
+                self.try_recv()
+            }
+            Err(_) => Ok(None),
+        }
+    }
 }
 
 impl CanBus for VbusEndpoint {
@@ -619,6 +640,28 @@ mod tests {
         );
         assert_eq!(a.try_recv().unwrap(), Some(Rx::Event(BusEvent::Restarted)));
         assert_eq!(a.try_recv().unwrap(), None);
+    }
+
+    #[test]
+    fn recv_timeout_blocks_until_a_frame_arrives() {
+        let bus = VirtualBus::new(VbusConfig::default(), crate::MonotonicClock);
+        let mut a = bus.endpoint("a");
+        let mut b = bus.endpoint("b");
+        assert_eq!(
+            b.recv_timeout(std::time::Duration::from_millis(1)).unwrap(),
+            None
+        );
+        let h = std::thread::spawn(move || {
+            b.recv_timeout(std::time::Duration::from_secs(10))
+                .unwrap()
+                .map(|rx| match rx {
+                    Rx::Frame(r) => r.frame,
+                    Rx::Event(e) => panic!("{e:?}"),
+                })
+        });
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        a.try_send(&f(3, &[3])).unwrap();
+        assert_eq!(h.join().unwrap(), Some(f(3, &[3])));
     }
 
     #[test]
