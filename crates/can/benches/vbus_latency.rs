@@ -63,17 +63,28 @@ fn report(what: &str, mut lat: Vec<u64>, dropped: u64) {
     );
 }
 
+/// Try to make the calling thread SCHED_FIFO (as the daemon's loop thread would be); true if
+/// the kernel allowed it.
+fn try_fifo(prio: i32) -> bool {
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    // SAFETY: plain syscall on the calling thread (pid 0) with a valid param.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
+}
+
 /// `blocking`: the receiver sleeps in `recv_timeout` and the sender sleeps to absolute
 /// deadlines (the daemon's shape: loop thread ticks, plant thread waits for commands).
 /// Otherwise both spin.
-fn one_way_percentiles(n: usize, period_ns: u64, blocking: bool) {
+fn one_way_percentiles(n: usize, period_ns: u64, blocking: bool, fifo: bool) {
     let clock = MonotonicClock;
     let bus = VirtualBus::new(VbusConfig::default(), clock);
-    let mut tx = bus.endpoint("loop");
+    let tx = bus.endpoint("loop");
     let mut rx = bus.endpoint("plant");
     let done = Arc::new(AtomicBool::new(false));
     let done2 = done.clone();
     let receiver = std::thread::spawn(move || {
+        let rt = fifo && try_fifo(50);
         let mut lat = Vec::with_capacity(n);
         loop {
             let got = if blocking {
@@ -89,27 +100,39 @@ fn one_way_percentiles(n: usize, period_ns: u64, blocking: bool) {
                 _ => std::hint::spin_loop(),
             }
         }
-        (lat, rx.stats().rx_dropped)
+        (lat, rx.stats().rx_dropped, rt)
     });
     let f = Frame::new(CanId::Standard(0x009), &[0; 8]).unwrap();
-    let t0 = clock.now_ns() + 1_000_000;
-    for i in 0..n as u64 {
-        let deadline = t0 + i * period_ns;
-        if blocking {
-            clock.sleep_until_ns(deadline);
-        } else {
-            while clock.now_ns() < deadline {
-                std::hint::spin_loop();
+    let sender_rt = std::thread::spawn(move || {
+        let rt = fifo && try_fifo(60);
+        let mut tx = tx;
+        let t0 = clock.now_ns() + 1_000_000;
+        for i in 0..n as u64 {
+            let deadline = t0 + i * period_ns;
+            if blocking {
+                clock.sleep_until_ns(deadline);
+            } else {
+                while clock.now_ns() < deadline {
+                    std::hint::spin_loop();
+                }
             }
+            tx.try_send(&f).unwrap();
         }
-        tx.try_send(&f).unwrap();
-    }
+        rt
+    })
+    .join()
+    .unwrap();
     std::thread::sleep(Duration::from_millis(10));
     done.store(true, Ordering::Release);
-    let (lat, dropped) = receiver.join().unwrap();
+    let (lat, dropped, receiver_rt) = receiver.join().unwrap();
     let what = format!(
-        "{} threads, one frame every {} us",
+        "{} threads ({}), one frame every {} us",
         if blocking { "sleeping" } else { "spinning" },
+        if sender_rt && receiver_rt {
+            "SCHED_FIFO"
+        } else {
+            "SCHED_OTHER"
+        },
         period_ns / 1000
     );
     report(&what, lat, dropped);
@@ -126,7 +149,11 @@ fn main() {
     Criterion::default().configure_from_args().final_summary();
     // Skip the percentile run when cargo test builds/runs benches in test mode.
     if !std::env::args().any(|a| a == "--test" || a == "--list") {
-        one_way_percentiles(20_000, 100_000, true);
-        one_way_percentiles(200_000, 10_000, false);
+        one_way_percentiles(20_000, 100_000, true, false);
+        // The daemon's configuration: real-time priority, sleeping between ticks. (Spinning
+        // threads are never made SCHED_FIFO here: on 2 shared cores they would starve the
+        // machine.)
+        one_way_percentiles(20_000, 100_000, true, true);
+        one_way_percentiles(200_000, 10_000, false, false);
     }
 }
