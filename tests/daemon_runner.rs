@@ -1,0 +1,159 @@
+//! The real-time runner on a simulated clock: graceful stop ends at Idle with
+//! zero torque as the very last frame, and a late tick is counted as overruns and
+//! re-anchored on the same phase instead of bursting.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use vscreen::can::cansimple::{self, AxisState, Message, ProtocolVersion};
+use vscreen::can::{CanBus, Clock, Rx, SimClock};
+use vscreen::control::core::Command;
+use vscreen::control::profile::{ProfileLimits, TorqueProfile};
+use vscreen::control::safety::SafetyState;
+use vscreen::daemon::runner::{run_loop, StopControl};
+use vscreen::daemon::sim::SimRig;
+
+fn running_rig() -> SimRig {
+    let mut r = SimRig::default_at(1000).unwrap();
+    r.run_for(0.05, |_, _| {});
+    let p = TorqueProfile::speed_hold(
+        "hold",
+        2.0,
+        0.5,
+        ProfileLimits {
+            torque_nm: 0.5,
+            speed_rad_s: 60.0,
+        },
+    );
+    r.ctl.core_mut().apply_profile(p, 0).unwrap();
+    r.ctl.inject_command(Command::Start);
+    r.run_for(1.5, |_, _| {});
+    assert_eq!(r.ctl.core().state(), SafetyState::Running);
+    r
+}
+
+/// A simulated clock whose `now` jumps ahead once, at a chosen tick, as if the
+/// loop thread had been preempted in the middle of a tick.
+struct StallingClock {
+    inner: SimClock,
+    calls: AtomicU64,
+    stall_at_call: u64,
+    stall_ns: u64,
+}
+
+impl Clock for StallingClock {
+    fn now_ns(&self) -> u64 {
+        let c = self.calls.fetch_add(1, Ordering::SeqCst);
+        if c == self.stall_at_call {
+            self.inner.advance_ns(self.stall_ns);
+        }
+        self.inner.now_ns()
+    }
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        self.inner.sleep_until_ns(deadline_ns)
+    }
+}
+
+#[test]
+fn graceful_stop_ends_idle_with_zero_torque_last() {
+    let mut r = running_rig();
+    r.tapped();
+    let t0 = r.clock.now_ns();
+    let stop = StopControl {
+        stop_at_ns: Some(t0 + 500_000_000),
+        ..StopControl::default()
+    };
+    let SimRig {
+        clock,
+        plant,
+        ctl,
+        bus,
+        tap,
+        ..
+    } = &mut r;
+    let dropped_before = tap.stats().rx_dropped;
+    let mut cmds = Vec::new();
+    let mut drain = |cmds: &mut Vec<Message>| {
+        while let Ok(Some(item)) = tap.try_recv() {
+            if let Rx::Frame(f) = item {
+                if let Ok((_, m @ (Message::SetInputTorque { .. } | Message::SetAxisState(_)))) =
+                    cansimple::decode(&f.frame, ProtocolVersion::V0_6)
+                {
+                    cmds.push(m);
+                }
+            }
+        }
+    };
+    let exit = run_loop(&*clock, bus, ctl, &stop, |_, now| {
+        plant.advance_to(now);
+        drain(&mut cmds);
+    });
+    drain(&mut cmds); // the shutdown frames
+    assert_eq!(exit.state, SafetyState::Idle);
+    assert!(!exit.forced);
+    assert_eq!(
+        tap.stats().rx_dropped,
+        dropped_before,
+        "the tap lost frames"
+    );
+    let n = cmds.len();
+    assert!(n > 100);
+    assert_eq!(
+        cmds[n - 1],
+        Message::SetInputTorque { torque_nm: 0.0 },
+        "last frame"
+    );
+    assert_eq!(cmds[n - 2], Message::SetAxisState(AxisState::Idle));
+    // Stopping took the ramp (2 Hz at 15 rad/s^2: ~0.85 s) after the stop at 0.5 s.
+    let took_s = (clock.now_ns() - t0) as f64 * 1e-9;
+    assert!(took_s > 1.2 && took_s < 3.0, "stopped after {took_s} s");
+}
+
+#[test]
+fn a_late_tick_is_counted_and_the_schedule_keeps_its_phase() {
+    let mut r = running_rig();
+    let sim = r.clock.clone();
+    let t0 = sim.now_ns();
+    let period = r.ctl.period_ns();
+    // The tick at ~0.2 s takes 3.5 periods (each iteration reads the clock at its
+    // wake-up and at its end; call 402 is the end of the 201st tick).
+    let clock = StallingClock {
+        inner: sim.clone(),
+        calls: AtomicU64::new(0),
+        stall_at_call: 402,
+        stall_ns: 3 * period + period / 2,
+    };
+    let stop = StopControl {
+        hard_deadline_ns: Some(t0 + 400_000_000),
+        ..StopControl::default()
+    };
+    let wakes = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let w = wakes.clone();
+    let SimRig {
+        plant, ctl, bus, ..
+    } = &mut r;
+    let overruns_before = ctl.overruns();
+    let exit = run_loop(&clock, bus, ctl, &stop, |_, now| {
+        plant.advance_to(now);
+        w.lock().unwrap().push(now);
+    });
+    let wakes = wakes.lock().unwrap();
+    // It ended 2.5 periods after the next deadline: that deadline and the two after
+    // it were missed, and skipped.
+    assert_eq!(exit.overruns - overruns_before, 3);
+    // Every wake-up is on the original phase (t0 + k * period), and no two wake-ups
+    // are closer than a period (no burst of catch-up ticks).
+    for pair in wakes.windows(2) {
+        assert!(
+            pair[1] - pair[0] >= period,
+            "burst: {} ns apart",
+            pair[1] - pair[0]
+        );
+    }
+    assert!(
+        wakes.iter().all(|&t| (t - t0) % period == 0),
+        "a wake-up left the phase"
+    );
+    // 400 ms at 1 kHz is 400 deadlines, 3 of them skipped.
+    assert_eq!(wakes.len(), 400 - 3);
+    let _ = bus.stats();
+}
