@@ -9,9 +9,11 @@
 //! ```
 //!
 //! The same file can be replayed with `canplayer -I run.log`, decoded by `cantools decode`,
-//! or loaded into SavvyCAN. [`CaptureWriter`] writes this format (buffered, for a capture
-//! thread draining a tap); [`CandumpReader`] reads it back as `(timestamp_ns, iface, Frame)`,
-//! and [`parse_line`] / [`parse_frame`] parse single lines or frame fields.
+//! or loaded into SavvyCAN. [`CaptureWriter`] writes this format (buffered);
+//! [`CaptureThread`] runs one on its own thread, draining a bus tap, so the real-time loop
+//! never touches the file; [`CandumpReader`] reads a log back as `(timestamp_ns, iface,
+//! Frame)` records for replay, and [`parse_line`] / [`parse_frame`] parse single lines or
+//! frame fields.
 //!
 //! Accepted on input beyond what candump writes: `.` separators between data bytes (cansend
 //! syntax), lowercase hex, 1..=9 fractional digits in the timestamp, blank lines, and the
@@ -394,6 +396,84 @@ impl<R: BufRead> Iterator for CandumpReader<R> {
     }
 }
 
+/// A background thread that drains a bus endpoint (typically a [`VirtualBus::tap`] or a
+/// dedicated SocketCAN socket) into a [`CaptureWriter`], so the real-time loop never touches
+/// the file. Bus events are not written (candump logs frames only).
+///
+/// [`VirtualBus::tap`]: crate::vbus::VirtualBus::tap
+pub struct CaptureThread {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    handle: Option<std::thread::JoinHandle<io::Result<u64>>>,
+}
+
+impl CaptureThread {
+    /// Start capturing everything `bus` receives, labelled `iface`, into `writer`. The thread
+    /// polls the bus and sleeps `idle_sleep` when nothing is waiting (1 ms is plenty: the
+    /// endpoint's queue buffers meanwhile), and flushes whenever it goes idle.
+    pub fn spawn<B, W>(
+        mut bus: B,
+        mut writer: CaptureWriter<W>,
+        iface: String,
+        idle_sleep: std::time::Duration,
+    ) -> CaptureThread
+    where
+        B: crate::bus::CanBus + 'static,
+        W: Write + Send + 'static,
+    {
+        use std::sync::atomic::Ordering;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let handle = std::thread::spawn(move || -> io::Result<u64> {
+            let mut dirty = false;
+            loop {
+                match bus.try_recv() {
+                    Ok(Some(crate::bus::Rx::Frame(r))) => {
+                        writer.write(r.timestamp_ns, &iface, &r.frame)?;
+                        dirty = true;
+                    }
+                    Ok(Some(crate::bus::Rx::Event(_))) => {}
+                    Ok(None) => {
+                        if dirty {
+                            writer.flush()?;
+                            dirty = false;
+                        }
+                        if stop2.load(Ordering::Acquire) {
+                            break;
+                        }
+                        std::thread::sleep(idle_sleep);
+                    }
+                    Err(e) => return Err(io::Error::other(e)),
+                }
+            }
+            writer.flush()?;
+            Ok(writer.frames())
+        });
+        CaptureThread {
+            stop,
+            handle: Some(handle),
+        }
+    }
+
+    /// Drain what is queued, stop, flush, and return the number of frames written.
+    pub fn stop(mut self) -> io::Result<u64> {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        match self.handle.take().map(|h| h.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(io::Error::other("capture thread panicked")),
+            None => Ok(0),
+        }
+    }
+}
+
+impl Drop for CaptureThread {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -502,6 +582,40 @@ mod tests {
             kind: ParseErrorKind::CanFd,
         };
         assert!(e.to_string().contains("line 7"));
+    }
+
+    #[test]
+    fn capture_thread_writes_what_the_tap_sees() {
+        use crate::bus::CanBus;
+        use crate::vbus::{VbusConfig, VirtualBus};
+        let clock = crate::SimClock::new();
+        clock.set_ns(1_700_000_000_000_000_000);
+        let bus = VirtualBus::new(VbusConfig::default(), clock.clone());
+        let mut a = bus.endpoint("loop");
+        let path = std::env::temp_dir().join(format!("vscreen-capture-{}.log", std::process::id()));
+        let cap = CaptureThread::spawn(
+            bus.tap("capture"),
+            CaptureWriter::create(&path).unwrap(),
+            "vcan0".into(),
+            std::time::Duration::from_millis(1),
+        );
+        for i in 0..100u16 {
+            clock.advance_ns(1_000_000);
+            a.try_send(&Frame::new(CanId::Standard(i), &[i as u8]).unwrap())
+                .unwrap();
+        }
+        assert_eq!(cap.stop().unwrap(), 100);
+        let recs: Vec<Record> = CandumpReader::open(&path)
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        std::fs::remove_file(&path).ok();
+        assert_eq!(recs.len(), 100);
+        assert_eq!(
+            recs[99].frame,
+            Frame::new(CanId::Standard(99), &[99]).unwrap()
+        );
+        assert_eq!(recs[0].timestamp_ns, 1_700_000_000_001_000_000);
     }
 
     #[test]
