@@ -157,3 +157,45 @@ fn a_late_tick_is_counted_and_the_schedule_keeps_its_phase() {
     assert_eq!(wakes.len(), 400 - 3);
     let _ = bus.stats();
 }
+
+#[test]
+fn a_panic_in_the_loop_still_ends_with_zero_torque() {
+    let mut r = running_rig();
+    r.tapped();
+    let SimRig {
+        clock,
+        plant,
+        ctl,
+        bus,
+        tap,
+        ..
+    } = &mut r;
+    let stop = StopControl::default();
+    let mut n = 0;
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run_loop(&*clock, bus, ctl, &stop, |_, now| {
+            plant.advance_to(now);
+            n += 1;
+            if n == 50 {
+                panic!("injected failure");
+            }
+        })
+    }));
+    assert!(result.is_err());
+    let mut last = Vec::new();
+    while let Ok(Some(item)) = tap.try_recv() {
+        if let Rx::Frame(f) = item {
+            if let Ok((_, m @ (Message::SetInputTorque { .. } | Message::SetAxisState(_)))) =
+                cansimple::decode(&f.frame, ProtocolVersion::V0_6)
+            {
+                last.push(m);
+            }
+        }
+    }
+    let k = last.len();
+    assert!(k >= 3);
+    assert_eq!(last[k - 1], Message::SetInputTorque { torque_nm: 0.0 });
+    assert_eq!(last[k - 2], Message::SetAxisState(AxisState::Idle));
+    // Before the shutdown frames the loop was driving torque.
+    assert!(matches!(last[k - 4], Message::SetInputTorque { torque_nm } if torque_nm != 0.0));
+}

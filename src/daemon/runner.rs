@@ -10,8 +10,8 @@
 //! Stopping: a stop request (SIGTERM, SIGINT, or the caller's flag) puts the
 //! safety state machine into Stopping (ramp to rest, axis idle) and the loop
 //! exits once the state is Idle or Fault, or after the stopping timeout. A
-//! second signal exits at once. Every exit path ends with
-//! [`Controller::shutdown`], whose last frame is zero torque.
+//! second signal exits at once. Every exit path, a panic inside a tick
+//! included, ends with [`Controller::shutdown`], whose last frame is zero torque.
 
 use crate::can::{CanBus, Clock};
 use crate::control::core::Command;
@@ -96,7 +96,9 @@ where
     let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
     let mut forced = false;
     let mut next = clock.now_ns() + period;
-    loop {
+    // A panic anywhere in a tick must still leave the bus with zero torque: catch
+    // it, shut down, then let it continue.
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| loop {
         clock.sleep_until_ns(next);
         let wake = clock.now_ns();
         let late = wake.saturating_sub(next);
@@ -141,9 +143,12 @@ where
             next += skipped * period;
             ctl.account_overrun(end, end - missed_deadline, skipped);
         }
-    }
+    }));
     let now = clock.now_ns();
     ctl.shutdown(bus, now);
+    if let Err(panic) = outcome {
+        std::panic::resume_unwind(panic);
+    }
     LoopExit {
         ticks: ctl.ticks(),
         overruns: ctl.overruns(),
