@@ -356,11 +356,16 @@ mod tests {
 
     #[test]
     fn open_vcan0_here_fails_cleanly() {
-        if let Err(e) = SocketCanBus::open("vcan0") {
-            assert!(
-                matches!(&e, BusError::Io { iface, .. } if iface == "vcan0"),
-                "{e}"
-            );
+        // Where vcan0 exists (the VM) opening works; here it must fail cleanly, never panic.
+        match SocketCanBus::open("vcan0") {
+            Err(e) => {
+                eprintln!("SocketCanBus::open(\"vcan0\") here: {e}");
+                assert!(
+                    matches!(&e, BusError::Io { iface, .. } if iface == "vcan0"),
+                    "{e}"
+                );
+            }
+            Ok(bus) => assert_eq!(bus.iface(), "vcan0"),
         }
     }
 
