@@ -12,8 +12,8 @@
 //! or loaded into SavvyCAN. [`CaptureWriter`] writes this format (buffered);
 //! [`CaptureThread`] runs one on its own thread, draining a bus tap, so the real-time loop
 //! never touches the file; [`CandumpReader`] reads a log back as `(timestamp_ns, iface,
-//! Frame)` records for replay, and [`parse_line`] / [`parse_frame`] parse single lines or
-//! frame fields.
+//! Frame)` records and [`replay`] plays them onto a bus with the log's timing (into the plant
+//! or a test); [`parse_line`] / [`parse_frame`] parse single lines or frame fields.
 //!
 //! Accepted on input beyond what candump writes: `.` separators between data bytes (cansend
 //! syntax), lowercase hex, 1..=9 fractional digits in the timestamp, blank lines, and the
@@ -396,6 +396,76 @@ impl<R: BufRead> Iterator for CandumpReader<R> {
     }
 }
 
+/// Why a replay stopped.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum ReplayError {
+    /// The log could not be read.
+    #[error(transparent)]
+    Log(#[from] CandumpError),
+    /// The bus refused a frame for a reason other than back-pressure.
+    #[error("replay: bus error at log line {line}: {source}")]
+    Bus {
+        /// 1-based record number in the log.
+        line: usize,
+        /// The bus error.
+        #[source]
+        source: crate::bus::BusError,
+    },
+}
+
+/// What a replay did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ReplayStats {
+    /// Frames sent.
+    pub sent: u64,
+    /// Frames skipped because the bus reported back-pressure (TxQueueFull).
+    pub skipped_tx_full: u64,
+    /// Records skipped because their interface did not match the filter.
+    pub skipped_iface: u64,
+}
+
+/// Replay a `candump -L` log onto `bus`, keeping the log's relative timing on `clock` (as
+/// `canplayer` does): the first frame goes out now, each next one `t_i - t_0` later, waiting
+/// with [`Clock::sleep_until_ns`](crate::Clock::sleep_until_ns) (a [`SimClock`](crate::SimClock)
+/// jumps, so a replay in simulated time runs at once). `only_iface` keeps the records of one
+/// interface. Back-pressure skips the frame and counts it; another bus error stops the replay.
+pub fn replay<R, B, C>(
+    reader: CandumpReader<R>,
+    bus: &mut B,
+    clock: &C,
+    only_iface: Option<&str>,
+) -> Result<ReplayStats, ReplayError>
+where
+    R: BufRead,
+    B: crate::bus::CanBus + ?Sized,
+    C: crate::clock::Clock + ?Sized,
+{
+    let mut stats = ReplayStats::default();
+    let start_ns = clock.now_ns();
+    let mut t0: Option<u64> = None;
+    for (i, rec) in reader.enumerate() {
+        let rec = rec?;
+        if only_iface.is_some_and(|want| want != rec.iface) {
+            stats.skipped_iface += 1;
+            continue;
+        }
+        let first = *t0.get_or_insert(rec.timestamp_ns);
+        clock.sleep_until_ns(start_ns + rec.timestamp_ns.saturating_sub(first));
+        match bus.try_send(&rec.frame) {
+            Ok(()) => stats.sent += 1,
+            Err(crate::bus::BusError::TxQueueFull) => stats.skipped_tx_full += 1,
+            Err(source) => {
+                return Err(ReplayError::Bus {
+                    line: i + 1,
+                    source,
+                })
+            }
+        }
+    }
+    Ok(stats)
+}
+
 /// A background thread that drains a bus endpoint (typically a [`VirtualBus::tap`] or a
 /// dedicated SocketCAN socket) into a [`CaptureWriter`], so the real-time loop never touches
 /// the file. Bus events are not written (candump logs frames only).
@@ -616,6 +686,51 @@ mod tests {
             Frame::new(CanId::Standard(99), &[99]).unwrap()
         );
         assert_eq!(recs[0].timestamp_ns, 1_700_000_000_001_000_000);
+    }
+
+    #[test]
+    fn replay_keeps_relative_timing_in_simulated_time() {
+        use crate::bus::{CanBus, Rx};
+        use crate::clock::Clock;
+        use crate::vbus::{VbusConfig, VirtualBus};
+        let log = "(100.000000) can0 00E#0000003F\n\
+                   (100.000500) can1 009#R8\n\
+                   (100.002000) can0 001#0000000008000000\n";
+        let clock = crate::SimClock::new();
+        clock.set_ns(5_000);
+        let bus = VirtualBus::new(VbusConfig::default(), clock.clone());
+        let mut player = bus.endpoint("player");
+        let mut plant = bus.endpoint("plant");
+        let stats = replay(
+            CandumpReader::new(log.as_bytes()),
+            &mut player,
+            &clock,
+            Some("can0"),
+        )
+        .unwrap();
+        assert_eq!(
+            stats,
+            ReplayStats {
+                sent: 2,
+                skipped_tx_full: 0,
+                skipped_iface: 1
+            }
+        );
+        let mut ts = vec![];
+        while let Some(Rx::Frame(r)) = plant.try_recv().unwrap() {
+            ts.push(r.timestamp_ns);
+        }
+        assert_eq!(ts, vec![5_000, 5_000 + 2_000_000]);
+        let bad = "(1.0) can0 00E#00\n(x) can0 00E#00\n";
+        match replay(
+            CandumpReader::new(bad.as_bytes()),
+            &mut player,
+            &clock,
+            None,
+        ) {
+            Err(ReplayError::Log(CandumpError::Parse { line: 2, .. })) => {}
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]

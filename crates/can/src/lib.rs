@@ -13,6 +13,25 @@
 //!   [`socketcan_bus`] (Linux SocketCAN).
 //! - [`clock`]: the [`clock::Clock`] trait (monotonic and simulated time).
 //! - [`candump`]: capture and replay in can-utils' `candump -L` format.
+//! - [`scenarios`]: protocol scenarios written against [`CanBus`] only, run on the virtual
+//!   bus here and on SocketCAN in the VM test.
+//!
+//! The DBC describing both the drive's messages (node 0) and the telemetry is
+//! `dbc/vscreen.dbc` at the repository root; `tests/dbc/run.sh` cross-checks it against this
+//! codec with Python cantools.
+//!
+//! ```
+//! use vscreen_can::cansimple::{self, Message, NodeId, ProtocolVersion};
+//! use vscreen_can::{CanBus, Rx, SimClock, VbusConfig, VirtualBus};
+//!
+//! let bus = VirtualBus::new(VbusConfig::default(), SimClock::new());
+//! let (mut master, mut drive) = (bus.endpoint("loop"), bus.endpoint("plant"));
+//! let node = NodeId::new(0).unwrap();
+//! master.try_send(&cansimple::encode(node, &Message::set_input_torque(0.05))).unwrap();
+//! let Some(Rx::Frame(r)) = drive.try_recv().unwrap() else { panic!() };
+//! let (n, msg) = cansimple::decode(&r.frame, ProtocolVersion::V0_6).unwrap();
+//! assert_eq!((n, msg), (node, Message::SetInputTorque { torque_nm: 0.05 }));
+//! ```
 #![deny(missing_docs)]
 
 pub mod bus;
