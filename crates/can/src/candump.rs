@@ -691,7 +691,6 @@ mod tests {
     #[test]
     fn replay_keeps_relative_timing_in_simulated_time() {
         use crate::bus::{CanBus, Rx};
-        use crate::clock::Clock;
         use crate::vbus::{VbusConfig, VirtualBus};
         let log = "(100.000000) can0 00E#0000003F\n\
                    (100.000500) can1 009#R8\n\
