@@ -175,8 +175,13 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     vcfg.rx_queue_len = 8192;
     let vbus = VirtualBus::new(vcfg, clock);
     let mut ctl_bus = vbus.endpoint("vscreen");
-    let mut plant = Plant::new(plant_config_for_daemon(), vbus.endpoint("plant"))
-        .context("virtual prototype")?;
+    // The prototype as built differs from the model on purpose: a platform 5 %
+    // heavier than drawn, and bearing friction the model does not know.
+    let mut plant_cfg = plant_config_for_daemon();
+    plant_cfg.model.masses_kg[3] *= 1.05;
+    plant_cfg.model.friction.coulomb_nm = 0.003;
+    plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
+    let mut plant = Plant::new(plant_cfg, vbus.endpoint("plant")).context("virtual prototype")?;
     plant.attach_vbus(vbus.clone());
 
     let (logger, sink) = Logger::spawn().context("logger thread")?;
