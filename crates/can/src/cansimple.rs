@@ -1059,6 +1059,9 @@ pub fn try_encode(node: NodeId, msg: &Message) -> Result<Frame, EncodeError> {
 
 /// Decode a frame as a CANSimple message for firmware `version`. Total: never panics.
 ///
+/// The node id comes from the identifier's upper 6 bits, so it is always in 0..=63; filter on
+/// it (`node == my_node`) as the firmware does.
+///
 /// A data frame of length 0 on a requestable command is read as a request, as the firmware
 /// does (`if (msg.rtr || msg.len == 0)` in `can_simple.cpp`). An RTR frame's DLC is not
 /// checked (the firmware answers any).

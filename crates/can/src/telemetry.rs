@@ -26,7 +26,9 @@
 //! Out-of-range values saturate to the largest representable value. A non-finite value
 //! (NaN, ±inf) is sent as the *invalid* sentinel, the most negative value of a signed signal
 //! or the largest value of an unsigned one (`i16::MIN`, `u16::MAX`, `i32::MIN`), and decodes
-//! back to NaN; saturation therefore stops one step short of the sentinel.
+//! back to NaN; saturation therefore stops one step short of the sentinel. The crank angle
+//! uses all 65536 codes for a full turn, so a non-finite angle is sent as 0 with `residual`
+//! set to the sentinel: a receiver treats a NaN residual as "crank state invalid".
 
 use crate::frame::{CanId, Frame};
 use core::f64::consts::TAU;

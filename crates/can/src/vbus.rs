@@ -20,7 +20,10 @@
 //!   exactly when it advances time past their delivery. If the backlog exceeds
 //!   [`VbusConfig::max_tx_backlog_ns`] a send is refused with [`BusError::TxQueueFull`] (the
 //!   analogue of ENOBUFS on a saturated SocketCAN interface). Bus load is reported by
-//!   [`VirtualBus::load`].
+//!   [`VirtualBus::load`]. Frames are put on the timeline in the order they are sent, not
+//!   re-ordered by identifier priority as arbitration would when several nodes have a frame
+//!   pending at the same instant: the model gets the bus occupancy and delays right, not the
+//!   order of simultaneous contenders.
 //! - Timestamps come from the [`Clock`] given at construction; a received frame's
 //!   `timestamp_ns` is its delivery (end-of-frame) time.
 //! - Fault injection: [`VirtualBus::inject_event`] delivers a [`BusEvent`] to every endpoint;
