@@ -11,12 +11,12 @@
 # the capture carries its own timeline; the verdict is the host checker's.
 out=$1
 . /vm/scenario.env
-SOCK=/run/vscreen.sock
+SOCK=/run/vscreen/control.sock
 
 now() { cut -d' ' -f1 /proc/uptime; }
 log() { echo "[$(now)] $*"; }
 mark() { # mark TAG: a marker frame on the bus, and a line in events.txt
-    cansend vcan0 "1FFFFFF0#$(printf '%s' "$1" | od -An -tx1 | tr -d ' \n')"
+    taskset -c 1 cansend vcan0 "1FFFFFF0#$(printf '%s' "$1" | od -An -tx1 | tr -d ' \n')"
     echo "$(now) $1" >> "$out/events.txt"
 }
 until_plant_s() { # sleep until plant time $1
@@ -25,26 +25,34 @@ until_plant_s() { # sleep until plant time $1
 }
 ctl() { # ctl ARGS...: an operator command through the control socket, logged with its status
     log "vscreen $* --socket $SOCK"
-    timeout 10 vscreen "$@" --socket "$SOCK" >> "$out/ctl.log" 2>&1
+    timeout 10 taskset -c 1 vscreen "$@" --socket "$SOCK" >> "$out/ctl.log" 2>&1
     rc=$?
     echo "  -> exit $rc" >> "$out/ctl.log"
     [ $rc = 0 ] || log "  vscreen $1 failed (exit $rc)"
     return $rc
 }
 
-candump -L vcan0 > "$out/capture.log" &
+# CPU 0 is the plant's alone (reniced); everything else runs on CPU 1, where the
+# daemon's SCHED_FIFO loop thread preempts it whenever a tick is due. A plant that
+# loses its CPU for 100 ms misses frames and its watchdog trips (seen, with the
+# clients' start-up sharing CPU 0).
+taskset -c 1 candump -L vcan0 > "$out/capture.log" &
 DUMP=$!
 sleep 0.3
 
 mark PLANT
 T0=$(now)
-vscreen-plant --iface vcan0 --config /vm/plant.toml \
+# The plant on CPU 0, the daemon's loop thread pins itself to CPU 1 (vm/vscreen.toml).
+taskset -c 0 vscreen-plant --iface vcan0 --config /vm/plant.toml \
     --fault "silent@$T_SILENT" --fault "resume@$T_RESUME" \
-    --summary "$out/plant-summary.json" > "$out/plant.log" 2>&1 &
+    --json > "$out/plant-summary.json" 2> "$out/plant.log" &
 PLANT=$!
+renice -n -10 -p $PLANT > /dev/null
 
 mark DAEMON
-vscreen run --config /vm/vscreen.toml > "$out/daemon.log" 2>&1 &
+# What systemd's RuntimeDirectory= and StateDirectory= provide when deployed.
+mkdir -p /run/vscreen /tmp/vscreen-state
+taskset -c 1 vscreen run --config /vm/vscreen.toml > "$out/daemon.log" 2>&1 &
 DAEMON=$!
 i=0
 while [ ! -S "$SOCK" ] && [ $i -lt 50 ]; do sleep 0.1; i=$((i + 1)); done
@@ -70,9 +78,20 @@ ctl start
 
 until_plant_s "$T_KILL"
 ctl status
-mark KILL
+# CPU used so far (utime + stime, in clock ticks of 1/100 s) and the guest's idle
+# time: what the scenario costs the emulated CPUs (reported in summary.json).
+{
+    echo "elapsed_s $(awk -v t0="$T0" -v n="$(now)" 'BEGIN { print n - t0 }')"
+    echo "daemon_cpu_ticks $(awk '{ print $14 + $15 }' /proc/$DAEMON/stat)"
+    echo "plant_cpu_ticks $(awk '{ print $14 + $15 }' /proc/$PLANT/stat)"
+    echo "candump_cpu_ticks $(awk '{ print $14 + $15 }' /proc/$DUMP/stat)"
+    head -n 1 /proc/stat
+} > "$out/cpu.txt"
+# Kill first, reap, then mark: the daemon is certainly dead when the KILL marker
+# goes out, so no command of its may follow the marker in the capture.
 kill -9 $DAEMON
 wait $DAEMON 2>/dev/null
+mark KILL
 log "daemon killed (SIGKILL)"
 
 until_plant_s "$T_END"

@@ -41,15 +41,16 @@ t_first=$(head -n 1 "$out/replayed.log" | cut -d' ' -f1 | tr -d '()')
 lead=$(awk -v a="$t_first" -v p="$t_plant" 'BEGIN { printf "%.3f", a - p }')
 echo "first command at plant time $lead s"
 
-candump -L vcan0 > "$out/capture.log" &
+taskset -c 1 candump -L vcan0 > "$out/capture.log" &
 DUMP=$!
 sleep 0.3
 cansend vcan0 "1FFFFFF0#$(printf '%s' PLANT | od -An -tx1 | tr -d ' \n')"
 T0=$(now)
-vscreen-plant --iface vcan0 --config /vm/plant.toml --summary "$out/plant-summary.json" > "$out/plant.log" 2>&1 &
+taskset -c 0 vscreen-plant --iface vcan0 --config /vm/plant.toml --json > "$out/plant-summary.json" 2> "$out/plant.log" &
 PLANT=$!
+renice -n -10 -p $PLANT > /dev/null
 sleep "$(awk -v t0="$T0" -v l="$lead" -v n="$(now)" 'BEGIN { d = t0 + l - n; if (d < 0) d = 0; printf "%.2f", d }')"
-canplayer -I "$out/replayed.log"
+taskset -c 1 canplayer -I "$out/replayed.log"
 echo "canplayer exit $?"
 # Longer than the plant watchdog (0.1 s) plus a heartbeat period, under TCG.
 sleep 0.6

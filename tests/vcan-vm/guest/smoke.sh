@@ -10,9 +10,10 @@ sleep 0.5   # let candump bind before the first frame
 for f in 123#DEADBEEF 7FF# 000#00 12345678#0102030405060708 00E#0000803E 001#R 1FFFFFFF#11223344556677; do
     cansend vcan0 "$f" || echo "cansend $f failed"
 done
-# 100 frames back to back: none may be lost on a local vcan with one reader.
+# 20 frames back to back (each cansend is a process start, slow under TCG): none
+# may be lost on a local vcan with one reader.
 i=0
-while [ $i -lt 100 ]; do
+while [ $i -lt 20 ]; do
     cansend vcan0 "$(printf '%03X#%08X' $((0x200 + i % 16)) $i)"
     i=$((i + 1))
 done
