@@ -1284,6 +1284,35 @@ mod tests {
         assert_eq!(encode(NODE1, &m), f);
     }
 
+    /// Heartbeat bytes from the cantools example of the odrive-can (roxautomation) docs for
+    /// the 0.5.6 DBC: `b'\x01\x00\x00\x00\x0b\x00\x00\x00'` decodes to
+    /// Axis_Error INVALID_STATE, Axis_State HOMING, all flags 0.
+    const HEARTBEAT_0_5_6_DOC_EXAMPLE: [u8; 8] = [0x01, 0, 0, 0, 0x0B, 0, 0, 0];
+
+    #[test]
+    fn heartbeat_fixture_from_the_0_5_6_dbc_docs() {
+        let f = Frame::new(CanId::Standard(0x001), &HEARTBEAT_0_5_6_DOC_EXAMPLE).unwrap();
+        let (node, m) = decode(&f, ProtocolVersion::V0_5).unwrap();
+        assert_eq!(node, NodeId::ZERO);
+        let Message::HeartbeatV05(h) = m else {
+            panic!("{m:?}")
+        };
+        assert_eq!(h.axis_state, AxisState::Homing);
+        assert!(h.axis_error.contains(axis_error_v0_5::INVALID_STATE));
+        assert_eq!(
+            h.axis_error
+                .names(ProtocolVersion::V0_5)
+                .collect::<Vec<_>>(),
+            ["INVALID_STATE"]
+        );
+        assert!(!h.motor_error_flag && !h.encoder_error_flag && !h.controller_error_flag);
+        assert!(!h.trajectory_done);
+        assert_eq!(
+            encode(NodeId::ZERO, &m).data(),
+            &HEARTBEAT_0_5_6_DOC_EXAMPLE
+        );
+    }
+
     #[test]
     fn rtr_requests() {
         let f = encode(NODE1, &Message::Request(CmdId::GetEncoderEstimates));
