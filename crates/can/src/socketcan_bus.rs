@@ -138,6 +138,19 @@ pub fn error_frame_events(
     out
 }
 
+/// Map a failed `write(2)` on a CAN socket to a [`BusError`]: ENOBUFS (the interface's
+/// `txqueuelen` is full: the kernel's back-pressure on CAN) and EAGAIN (socket send buffer
+/// full on a non-blocking socket) are [`BusError::TxQueueFull`]; every other errno (ENETDOWN
+/// when the interface is down, …) is [`BusError::Io`] naming the interface. Bus-off itself is
+/// not a write error on SocketCAN: it arrives as an error frame ([`error_frame_events`]).
+pub fn classify_write_error(iface: &str, e: io::Error) -> BusError {
+    if e.raw_os_error() == Some(libc::ENOBUFS) || e.kind() == io::ErrorKind::WouldBlock {
+        BusError::TxQueueFull
+    } else {
+        io_err(iface, e)
+    }
+}
+
 fn to_socketcan(frame: &Frame) -> Option<CanFrame> {
     let id: Id = match frame.id() {
         CanId::Standard(v) => Id::Standard(StandardId::new(v)?),
@@ -264,14 +277,13 @@ impl CanBus for SocketCanBus {
                 self.stats.tx_frames += 1;
                 Ok(())
             }
-            Err(e)
-                if e.raw_os_error() == Some(libc::ENOBUFS)
-                    || e.kind() == io::ErrorKind::WouldBlock =>
-            {
-                self.stats.tx_queue_full += 1;
-                Err(BusError::TxQueueFull)
+            Err(e) => {
+                let err = classify_write_error(&self.iface, e);
+                if matches!(err, BusError::TxQueueFull) {
+                    self.stats.tx_queue_full += 1;
+                }
+                Err(err)
             }
-            Err(e) => Err(io_err(&self.iface, e)),
         }
     }
 
@@ -379,6 +391,27 @@ mod tests {
                 }
                 other => panic!("{name:?}: {other:?}"),
             }
+        }
+    }
+
+    #[test]
+    fn enobufs_and_eagain_are_back_pressure_other_errnos_are_io() {
+        let e = |errno| io::Error::from_raw_os_error(errno);
+        assert!(matches!(
+            classify_write_error("can0", e(libc::ENOBUFS)),
+            BusError::TxQueueFull
+        ));
+        assert!(matches!(
+            classify_write_error("can0", e(libc::EAGAIN)),
+            BusError::TxQueueFull
+        ));
+        assert!(BusError::TxQueueFull.should_retry());
+        match classify_write_error("can0", e(libc::ENETDOWN)) {
+            BusError::Io { iface, source } => {
+                assert_eq!(iface, "can0");
+                assert_eq!(source.raw_os_error(), Some(libc::ENETDOWN));
+            }
+            other => panic!("{other:?}"),
         }
     }
 
