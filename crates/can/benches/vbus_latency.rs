@@ -34,6 +34,19 @@ fn round_trip(c: &mut Criterion) {
         }
     });
     let f = Frame::new(CanId::Standard(0x00E), &[0, 0, 0, 0x3F]).unwrap();
+    {
+        // The bus's own cost, no scheduler in the way: send on one endpoint, receive on
+        // another, same thread.
+        let bus = VirtualBus::new(VbusConfig::default(), MonotonicClock);
+        let mut a = bus.endpoint("a");
+        let mut b2 = bus.endpoint("b");
+        c.bench_function("vbus send + receive, same thread", |b| {
+            b.iter(|| {
+                a.try_send(&f).unwrap();
+                b2.try_recv().unwrap()
+            })
+        });
+    }
     c.bench_function("vbus round trip between two threads", |b| {
         b.iter(|| {
             master.try_send(&f).unwrap();
