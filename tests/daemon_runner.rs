@@ -199,3 +199,43 @@ fn a_panic_in_the_loop_still_ends_with_zero_torque() {
     // Before the shutdown frames the loop was driving torque.
     assert!(matches!(last[k - 4], Message::SetInputTorque { torque_nm } if torque_nm != 0.0));
 }
+
+#[test]
+fn sigterm_means_stopping_then_exit() {
+    assert!(vscreen::daemon::runner::install_signal_handlers());
+    let mut r = running_rig();
+    let SimRig {
+        clock,
+        plant,
+        ctl,
+        bus,
+        ..
+    } = &mut r;
+    let stop = StopControl {
+        watch_signals: true,
+        ..StopControl::default()
+    };
+    let mut n = 0;
+    let mut states = Vec::new();
+    let exit = run_loop(&*clock, bus, ctl, &stop, |rep, now| {
+        plant.advance_to(now);
+        n += 1;
+        states.push(rep.step.state);
+        if n == 100 {
+            // SAFETY: raising a signal whose handler only bumps an atomic.
+            unsafe { libc::raise(libc::SIGTERM) };
+        }
+    });
+    assert_eq!(exit.state, SafetyState::Idle);
+    assert!(!exit.forced);
+    assert!(states[..100].iter().all(|s| *s == SafetyState::Running));
+    assert!(
+        states.contains(&SafetyState::Stopping),
+        "never went through Stopping"
+    );
+    assert!(
+        states.len() > 500,
+        "exited without ramping down ({} ticks)",
+        states.len()
+    );
+}
