@@ -47,4 +47,4 @@ pub mod vbus;
 pub use bus::{BusError, BusEvent, BusStats, CanBus, Received, Rx};
 pub use clock::{Clock, MonotonicClock, SimClock};
 pub use frame::{CanId, Frame, FrameError};
-pub use vbus::{VbusConfig, VbusEndpoint, VirtualBus};
+pub use vbus::{VbusConfig, VbusConfigError, VbusEndpoint, VirtualBus};

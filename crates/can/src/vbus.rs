@@ -85,7 +85,38 @@ impl Default for VbusConfig {
     }
 }
 
+/// A [`VbusConfig`] field out of range.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum VbusConfigError {
+    /// `rx_queue_len` must be at least 1.
+    #[error("vbus rx_queue_len must be >= 1 (got 0)")]
+    ZeroQueue,
+    /// `bitrate_bps` must be within 1 kbit/s ..= 1 Mbit/s (classic CAN).
+    #[error("vbus bitrate_bps {0} outside 1000..=1000000 (classic CAN)")]
+    Bitrate(u32),
+    /// `load_window_ns` must be non-zero.
+    #[error("vbus load_window_ns must be > 0")]
+    ZeroWindow,
+}
+
 impl VbusConfig {
+    /// Check every field; [`VirtualBus::try_new`] calls this.
+    pub fn validate(&self) -> Result<(), VbusConfigError> {
+        if self.rx_queue_len == 0 {
+            return Err(VbusConfigError::ZeroQueue);
+        }
+        if let Some(b) = self.bitrate_bps {
+            if !(1_000..=1_000_000).contains(&b) {
+                return Err(VbusConfigError::Bitrate(b));
+            }
+        }
+        if self.load_window_ns == 0 {
+            return Err(VbusConfigError::ZeroWindow);
+        }
+        Ok(())
+    }
+
     /// Default configuration with a bitrate model at `bitrate_bps`.
     pub fn with_bitrate(bitrate_bps: u32) -> VbusConfig {
         VbusConfig {
@@ -198,8 +229,19 @@ impl core::fmt::Debug for VirtualBus {
 }
 
 impl VirtualBus {
+    /// Like [`VirtualBus::new`], refusing an invalid configuration with a typed error.
+    pub fn try_new<C: Clock + 'static>(
+        config: VbusConfig,
+        clock: C,
+    ) -> Result<VirtualBus, VbusConfigError> {
+        config.validate()?;
+        Ok(VirtualBus::new(config, clock))
+    }
+
     /// A bus with `config`, reading time from `clock` (a [`MonotonicClock`](crate::MonotonicClock)
-    /// for real time, a [`SimClock`](crate::SimClock) for simulated time).
+    /// for real time, a [`SimClock`](crate::SimClock) for simulated time). Never fails: a zero
+    /// queue length is taken as 1 and a zero bitrate as 1 bit/s; use [`VirtualBus::try_new`]
+    /// where the configuration comes from a user.
     pub fn new<C: Clock + 'static>(config: VbusConfig, clock: C) -> VirtualBus {
         let clock: Arc<dyn Clock> = Arc::new(clock);
         let now = clock.now_ns();
@@ -562,6 +604,31 @@ mod tests {
             n += 1;
         }
         assert_eq!(n, 4);
+    }
+
+    #[test]
+    fn config_is_validated_with_typed_errors() {
+        assert!(VbusConfig::default().validate().is_ok());
+        assert!(VbusConfig::with_bitrate(500_000).validate().is_ok());
+        let z = VbusConfig {
+            rx_queue_len: 0,
+            ..VbusConfig::default()
+        };
+        assert_eq!(z.validate(), Err(VbusConfigError::ZeroQueue));
+        assert_eq!(
+            VirtualBus::try_new(VbusConfig::with_bitrate(0), SimClock::new()).err(),
+            Some(VbusConfigError::Bitrate(0))
+        );
+        assert!(VbusConfigError::Bitrate(5_000_000)
+            .to_string()
+            .contains("5000000"));
+        // `new` never panics on the same input.
+        let bus = VirtualBus::new(z, SimClock::new());
+        let mut a = bus.endpoint("a");
+        let b = bus.endpoint("b");
+        a.try_send(&f(1, &[])).unwrap();
+        a.try_send(&f(2, &[])).unwrap();
+        assert_eq!(b.stats().rx_dropped, 1);
     }
 
     #[test]
