@@ -970,7 +970,7 @@ def check_replay(sdir: Path, vm: Path) -> Report:
             # seen: 2.99 recorded, 1.9..6.0 replayed).
             rep.measured["replay_speed_turn_s"] = {"recorded": round(sum(vo) / len(vo), 4),
                                                    "replayed": round(sum(vr) / len(vr), 4)}
-        p0 = [p for f, _p, _v in [(f, p, v) for f, p, v in b.encoder] if f.t_s <= sent[0].t_s]
+        p0 = [p for f, p, _v in b.encoder if f.t_s <= sent[0].t_s]
         p1 = [p for f, p, _v in b.encoder if f.t_s <= sent[-1].t_s]
         if p0 and p1:
             rep.check("the replayed torques turn the crank over", p1[-1] - p0[-1] > 1.0,
@@ -1116,7 +1116,13 @@ def main() -> int:
             print(f"  [FAIL] unknown scenario '{name}'")
             summary["ok"] = False
             continue
-        rep = fn(a.results / name) if name in ("smoke", "probe") else fn(a.results / name, VM_DIR)
+        try:
+            rep = fn(a.results / name) if name in ("smoke", "probe") else fn(a.results / name, VM_DIR)
+        except Exception as e:  # a checker bug or an unforeseen capture: a failure, never a pass
+            import traceback
+
+            rep = Report(name)
+            rep.check("checker ran", False, f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
         summary["scenarios"][name] = rep.as_json()
         summary["ok"] &= rep.ok
     if a.summary:
