@@ -47,6 +47,21 @@ fn round_trip(c: &mut Criterion) {
             })
         });
     }
+    {
+        // The same with simulated time: separates the bus's own work from clock_gettime.
+        let bus = VirtualBus::new(VbusConfig::default(), vscreen_can::SimClock::new());
+        let mut a = bus.endpoint("a");
+        let mut b2 = bus.endpoint("b");
+        c.bench_function("vbus send + receive, same thread, SimClock", |b| {
+            b.iter(|| {
+                a.try_send(&f).unwrap();
+                b2.try_recv().unwrap()
+            })
+        });
+        c.bench_function("MonotonicClock::now_ns", |b| {
+            b.iter(|| MonotonicClock.now_ns())
+        });
+    }
     c.bench_function("vbus round trip between two threads", |b| {
         b.iter(|| {
             master.try_send(&f).unwrap();
