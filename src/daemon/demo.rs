@@ -164,12 +164,31 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         "--target-hz {}: expected 0 < f <= 6 Hz (the drive's torque limit holds ~6 Hz)",
         args.target_hz
     );
+    let mut rt_lines = Vec::new();
+    if !args.no_rt {
+        let r = rt::apply(&crate::daemon::config::RtConfig {
+            sched_fifo_priority: 50,
+            cpu_affinity: vec![],
+            mlockall: false,
+        });
+        match &r.sched_fifo {
+            Some(Ok(p)) => rt_lines.push(format!("loop: SCHED_FIFO priority {p}")),
+            Some(Err(e)) => {
+                rt_lines.push(format!("loop: SCHED_FIFO refused ({e}); default scheduler"))
+            }
+            None => {}
+        }
+    }
+    let rt_granted = rt_lines.iter().any(|l| l.contains("SCHED_FIFO priority"));
     let mut cfg = daemon_config_for_sim(args.rate_hz);
-    // The demo runs on whatever machine it is given, usually without real-time
-    // priority and next to other work: a plant thread preempted for 10-20 ms is
-    // common there. Tolerate 25 ms of encoder silence instead of the daemon's
-    // 5 periods (a real controller with SCHED_FIFO keeps the default).
-    cfg.faults.encoder_silent_periods = (25 * args.rate_hz).div_ceil(1000).max(5);
+    // The demo runs on whatever machine it is given, often a shared one: a plant
+    // thread preempted for 10-20 ms happens there even with SCHED_FIFO (a VM's
+    // host steals CPU), and far more without it. Tolerate 25 ms of encoder
+    // silence with SCHED_FIFO, 100 ms without, instead of the daemon's 5 periods
+    // (a real controller on an RT-capable host keeps the default).
+    let silent_ms = if rt_granted { 25 } else { 100 };
+    cfg.faults.encoder_silent_periods = (silent_ms * args.rate_hz).div_ceil(1000).max(5);
+
     let clock = MonotonicClock;
     let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
     vcfg.rx_queue_len = 8192;
@@ -261,6 +280,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
                 std::thread::Builder::new()
                     .name("vscreen-capture".into())
                     .spawn(move || -> std::io::Result<u64> {
+                        crate::daemon::rt::reset_to_default_scheduler();
                         let mut drain =
                             |w: &mut CaptureWriter<std::fs::File>| -> std::io::Result<()> {
                                 while let Ok(Some(item)) = tap.try_recv() {
@@ -295,6 +315,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         let st = status.clone();
         let t0 = clock.now_ns();
         Some(std::thread::Builder::new().name("vscreen-progress".into()).spawn(move || {
+                crate::daemon::rt::reset_to_default_scheduler();
             use std::io::Write;
             while !stop.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(200));
@@ -316,21 +337,6 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     };
 
     // The loop, on this thread.
-    let mut rt_lines = Vec::new();
-    if !args.no_rt {
-        let r = rt::apply(&crate::daemon::config::RtConfig {
-            sched_fifo_priority: 50,
-            cpu_affinity: vec![],
-            mlockall: false,
-        });
-        match &r.sched_fifo {
-            Some(Ok(p)) => rt_lines.push(format!("loop: SCHED_FIFO priority {p}")),
-            Some(Err(e)) => {
-                rt_lines.push(format!("loop: SCHED_FIFO refused ({e}); default scheduler"))
-            }
-            None => {}
-        }
-    }
     install_signal_handlers();
     let t0 = clock.now_ns();
     let stop_ramp_s = args.target_hz * core::f64::consts::TAU / cfg.stop.decel_rad_s2;

@@ -170,6 +170,7 @@ impl Logger {
 }
 
 fn run(events: Receiver<LogEvent>, reclaim: Receiver<Box<TorqueProfile>>) {
+    crate::daemon::rt::reset_to_default_scheduler();
     use crossbeam_channel::RecvTimeoutError;
     loop {
         match events.recv_timeout(std::time::Duration::from_millis(50)) {

@@ -81,6 +81,14 @@ pub fn apply(cfg: &RtConfig) -> RtReport {
     r
 }
 
+/// Put the calling thread back on the default scheduler (helper threads spawned
+/// by a SCHED_FIFO thread inherit its policy; a logger must not compete with the loop).
+pub fn reset_to_default_scheduler() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: valid pointer to a sched_param; 0 is the calling thread. Failure leaves it as is.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+}
+
 /// Resident memory of this process (VmRSS from /proc/self/status), KiB.
 pub fn vm_rss_kib() -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
