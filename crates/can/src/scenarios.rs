@@ -7,6 +7,27 @@
 //! [`MAX_POLLS`] times for each expected frame before failing with
 //! [`ScenarioError::Timeout`]. Each returns `Ok(())` or a [`ScenarioError`] that says which
 //! step failed and what arrived instead.
+//!
+//! On a real kernel, two sockets on one interface play the two nodes (a socket does not
+//! receive its own frames, exactly like two virtual-bus endpoints):
+//!
+//! ```no_run
+//! use std::time::Duration;
+//! use vscreen_can::cansimple::NodeId;
+//! use vscreen_can::scenarios;
+//! use vscreen_can::socketcan_bus::SocketCanBus;
+//!
+//! let mut master = SocketCanBus::open("vcan0")?;
+//! let mut drive = SocketCanBus::open("vcan0")?;
+//! let mut monitor = SocketCanBus::open("vcan0")?;
+//! let mut wait = || std::thread::sleep(Duration::from_micros(20));
+//! let node = NodeId::new(3).unwrap();
+//! scenarios::request_reply(&mut master, &mut drive, node, &mut wait)?;
+//! scenarios::torque_stream(&mut master, &mut drive, node, 50, &mut wait)?;
+//! scenarios::heartbeat_broadcast(&mut drive, &mut master, &mut monitor, node, &mut wait)?;
+//! scenarios::telemetry_coexists(&mut master, &mut drive, &mut wait)?;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 use crate::bus::{BusError, CanBus, Received, Rx};
 use crate::cansimple::{self, AxisError, AxisState, CmdId, Heartbeat, Message, NodeId};
