@@ -257,7 +257,20 @@ pub fn torque_stream<M: CanBus + ?Sized, D: CanBus + ?Sized>(
     Ok(())
 }
 
-/// The drive's heartbeat reaches the master and a third node (a monitor).
+/// Discard whatever is already queued (earlier scenarios' traffic), without waiting.
+fn drain<B: CanBus + ?Sized>(bus: &mut B, step: &'static str) -> Result<(), ScenarioError> {
+    for _ in 0..MAX_POLLS {
+        match bus.try_recv() {
+            Ok(Some(_)) => continue,
+            Ok(None) => return Ok(()),
+            Err(source) => return Err(ScenarioError::Bus { step, source }),
+        }
+    }
+    Ok(())
+}
+
+/// The drive's heartbeat reaches the master and a third node (a monitor). Frames already
+/// queued at the master and the monitor are discarded first.
 pub fn heartbeat_broadcast<D: CanBus + ?Sized, M: CanBus + ?Sized, O: CanBus + ?Sized>(
     drive: &mut D,
     master: &mut M,

@@ -21,8 +21,7 @@ fn run_all(cfg: VbusConfig) {
     let mut wait = || clock.advance_ns(10_000);
     scenarios::request_reply(&mut master, &mut drive, node3(), &mut wait).unwrap();
     scenarios::torque_stream(&mut master, &mut drive, node3(), 50, &mut wait).unwrap();
-    // Drain what the monitor heard so far, then the broadcast scenario.
-    while let Ok(Some(_)) = vscreen_can::CanBus::try_recv(&mut monitor) {}
+    // The monitor has heard all the traffic so far; the scenario must cope with that.
     scenarios::heartbeat_broadcast(&mut drive, &mut master, &mut monitor, node3(), &mut wait)
         .unwrap();
     scenarios::telemetry_coexists(&mut master, &mut drive, &mut wait).unwrap();
