@@ -284,6 +284,8 @@ pub fn heartbeat_broadcast<D: CanBus + ?Sized, M: CanBus + ?Sized, O: CanBus + ?
         procedure_result: 0,
         trajectory_done: false,
     });
+    drain(master, "drain master")?;
+    drain(monitor, "drain monitor")?;
     send(
         drive,
         &cansimple::encode(node_id, &hb),
