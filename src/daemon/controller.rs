@@ -109,6 +109,9 @@ pub struct Controller<D> {
     peak_acc_g: f64,
     turn_peak_acc_g: f64,
     turn_start_q_rad: f64,
+    turn_start_ns: u64,
+    turn_hz: f64,
+    turn_hz_at_ns: u64,
     log_dropped: u64,
     status_pending: bool,
     stash: [Option<Box<TorqueProfile>>; RECLAIM_STASH],
@@ -174,6 +177,9 @@ impl<D: CrankDynamics> Controller<D> {
             peak_acc_g: 0.0,
             turn_peak_acc_g: 0.0,
             turn_start_q_rad: f64::NAN,
+            turn_start_ns: 0,
+            turn_hz: 0.0,
+            turn_hz_at_ns: 0,
             log_dropped: 0,
             status_pending: false,
             stash: [None, None, None, None],
@@ -534,11 +540,20 @@ impl<D: CrankDynamics> Controller<D> {
         self.turn_peak_acc_g = self.turn_peak_acc_g.max(step.platform.acc_g);
         if !self.turn_start_q_rad.is_finite() {
             self.turn_start_q_rad = step.crank.q_rad;
+            self.turn_start_ns = now_ns;
         }
-        if (step.crank.q_rad - self.turn_start_q_rad).abs() >= core::f64::consts::TAU {
+        let turned = step.crank.q_rad - self.turn_start_q_rad;
+        if turned.abs() >= core::f64::consts::TAU {
             self.peak_acc_g = self.turn_peak_acc_g;
             self.turn_peak_acc_g = 0.0;
+            // The screen frequency an operator means: whole turns per second over the last turn.
+            let dt_s = now_ns.saturating_sub(self.turn_start_ns) as f64 * 1e-9;
+            if dt_s > 0.0 {
+                self.turn_hz = turned / core::f64::consts::TAU / dt_s;
+                self.turn_hz_at_ns = now_ns;
+            }
             self.turn_start_q_rad = step.crank.q_rad;
+            self.turn_start_ns = now_ns;
         } else if self.turn_peak_acc_g > self.peak_acc_g {
             self.peak_acc_g = self.turn_peak_acc_g;
         }
@@ -651,7 +666,7 @@ impl<D: CrankDynamics> Controller<D> {
             profile_hash: hash,
             crank_q_rad: crank.q_rad.rem_euclid(core::f64::consts::TAU),
             crank_speed_rad_s: crank.qd_rad_s,
-            crank_hz: crank.qd_rad_s / core::f64::consts::TAU,
+            crank_hz: self.crank_hz(now_ns, crank.qd_rad_s),
             speed_ref_rad_s: s.and_then(|s| {
                 if s.speed_ref_rad_s.is_finite() {
                     Some(s.speed_ref_rad_s)
@@ -676,6 +691,22 @@ impl<D: CrankDynamics> Controller<D> {
             }),
             drive_axis_error: hb.map_or(0, |h| h.axis_error),
             log_events_dropped: self.log_dropped,
+        }
+    }
+
+    /// The crank (screen) frequency: the mean over the last whole turn while turns
+    /// keep completing (within two turn times, at least 0.5 s), else the
+    /// instantaneous speed (starting, stopping, rocking), Hz.
+    fn crank_hz(&self, now_ns: u64, qd_rad_s: f64) -> f64 {
+        let fresh_ns = if self.turn_hz.abs() > 0.0 {
+            (2e9 / self.turn_hz.abs()).max(5e8) as u64
+        } else {
+            0
+        };
+        if self.turn_hz_at_ns > 0 && now_ns.saturating_sub(self.turn_hz_at_ns) <= fresh_ns {
+            self.turn_hz
+        } else {
+            qd_rad_s / core::f64::consts::TAU
         }
     }
 

@@ -101,7 +101,9 @@ pub struct StatusSnapshot {
     pub crank_q_rad: f64,
     /// Crank speed, rad/s.
     pub crank_speed_rad_s: f64,
-    /// Crank (= screen) frequency, Hz.
+    /// Crank (= screen) frequency, Hz: whole turns per second over the last turn
+    /// (the speed ripples within a turn as the inertia varies); the instantaneous
+    /// speed while turns are not completing (starting, rocking).
     pub crank_hz: f64,
     /// Speed reference, rad/s (null when not in a speed mode).
     pub speed_ref_rad_s: Option<f64>,
