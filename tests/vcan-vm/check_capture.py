@@ -449,6 +449,16 @@ def check_main(sdir: Path, vm: Path) -> Report:
         rep.check("capture and configs readable", False, str(e))
         return rep
     rep.check("capture parses", True, f"{len(frames)} frames in candump -L format")
+    cpu = sdir / "cpu.txt"
+    if cpu.is_file():
+        # /proc in the guest just before the kill: CPU-s per second of the run, per program.
+        vals = dict(line.split(None, 1) for line in cpu.read_text().splitlines() if line.strip())
+        try:
+            el = float(vals["elapsed_s"])
+            rep.measured["guest_cpu_fraction"] = {k[:-10]: round(int(v) / 100 / el, 3)
+                                                  for k, v in vals.items() if k.endswith("_cpu_ticks")}
+        except (KeyError, ValueError, ZeroDivisionError):
+            pass
     return check_main_frames(rep, frames, P, find_dbc())
 
 

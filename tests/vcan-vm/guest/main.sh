@@ -69,7 +69,6 @@ mark PROF_B
 ctl profile apply /vm/profiles/hold-b.toml
 
 until_plant_s "$T_FAULT_RESET"
-ctl status
 mark FLTRST
 ctl fault-reset
 until_plant_s "$T_START2"
