@@ -14,11 +14,15 @@ mark PLANT
 vscreen-plant --iface vcan0 --config /vm/plant.toml --json > "$out/plant-summary.json" 2> "$out/plant.log" &
 PLANT=$!
 sleep 1
+# Set_Input_Torque 0.05 N*m (the paper's drive case) every 20 ms for 1.4 s (well
+# inside the 0.1 s watchdog), started before the arming request: cangen takes a
+# few hundred ms to start under TCG, longer than the watchdog.
+cangen vcan0 -g 20 -I 00E -L 4 -D CDCC4C3D -n 70 &
+GEN=$!
+sleep 0.4
 mark ARM
 cansend vcan0 007#08000000           # Set_Axis_State CLOSED_LOOP_CONTROL
-# Set_Input_Torque 0.05 N*m (the paper's drive case) every 20 ms for 1 s (well
-# inside the watchdog): enough to turn the crank over against gravity.
-cangen vcan0 -g 20 -I 00E -L 4 -D CDCC4C3D -n 50
+wait $GEN
 mark STOP
 sleep 0.6
 mark END
