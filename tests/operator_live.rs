@@ -170,13 +170,25 @@ fn operator_drives_the_real_controller_through_the_socket() {
     for want in [
         "state:     running (latched fault: none)",
         "profile:   \"speed-hold-4hz\"",
-        "crank:     4.0",
+        "crank:     ",
         "target 4.000 Hz",
         "platform:  z ",
         "loop:      ",
     ] {
         assert!(shown.contains(want), "missing {want:?} in:\n{shown}");
     }
+    // the crank frequency is a mean over the last turn: just after the ramp it may
+    // read 3.99x, so compare as a number with the hold tolerance, not as text.
+    let crank_hz: f64 = shown
+        .lines()
+        .find_map(|l| l.strip_prefix("crank:"))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no crank frequency in:\n{shown}"));
+    assert!(
+        (crank_hz - 4.0).abs() < 0.04,
+        "crank {crank_hz} Hz in:\n{shown}"
+    );
 
     // a live switch to 5 Hz, bumpless, without leaving Running
     let fast = profile("speed-5hz.toml");
