@@ -3,7 +3,11 @@ use clap::{Parser, Subcommand};
 use vscreen::{daemon, operator, tools};
 
 #[derive(Parser)]
-#[command(name = "vscreen", version, about = "Drive controller for a 1-DOF parallel vibrating screen")]
+#[command(
+    name = "vscreen",
+    version,
+    about = "Drive controller for a 1-DOF parallel vibrating screen"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
