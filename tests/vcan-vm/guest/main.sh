@@ -40,14 +40,27 @@ taskset -c 1 candump -L vcan0 > "$out/capture.log" &
 DUMP=$!
 sleep 0.3
 
-mark PLANT
-T0=$(now)
+# Plant time (its fault schedule) starts when the plant's loop does, which under
+# TCG is 0.3-5 s after the launch: wait for its first heartbeat, so that T0 and
+# the timeline below are plant time (at most one heartbeat period late).
+HB_ID=$(printf '%03X' $(( (NODE_ID << 5) | 1 )))
+taskset -c 1 candump -n 1 "vcan0,$HB_ID:7FF" > /dev/null &
+FIRST_HB=$!
+sleep 0.3
 # The plant on CPU 0, the daemon's loop thread pins itself to CPU 1 (vm/vscreen.toml).
 taskset -c 0 vscreen-plant --iface vcan0 --config /vm/plant.toml \
     --fault "silent@$T_SILENT" --fault "resume@$T_RESUME" \
     --json > "$out/plant-summary.json" 2> "$out/plant.log" &
 PLANT=$!
 renice -n -10 -p $PLANT > /dev/null
+i=0
+# (kill -0 would also succeed on the exited, not yet reaped candump: read its state)
+alive() { st=$(sed -n 's/^State:[[:space:]]*\(.\).*/\1/p' /proc/$1/status 2>/dev/null); [ -n "$st" ] && [ "$st" != Z ]; }
+while alive $FIRST_HB && [ $i -lt 200 ]; do sleep 0.05; i=$((i + 1)); done
+kill $FIRST_HB 2>/dev/null
+T0=$(now)
+mark PLANT
+log "plant up (first heartbeat after $(awk -v i=$i 'BEGIN { print i * 0.05 }') s)"
 
 mark DAEMON
 # What systemd's RuntimeDirectory= and StateDirectory= provide when deployed.

@@ -44,11 +44,21 @@ echo "first command at plant time $lead s"
 taskset -c 1 candump -L vcan0 > "$out/capture.log" &
 DUMP=$!
 sleep 0.3
-cansend vcan0 "1FFFFFF0#$(printf '%s' PLANT | od -An -tx1 | tr -d ' \n')"
-T0=$(now)
+# T0 at the plant's first heartbeat (its loop's start), as in main.sh.
+HB_ID=$(printf '%03X' $(( (NODE_ID << 5) | 1 )))
+taskset -c 1 candump -n 1 "vcan0,$HB_ID:7FF" > /dev/null &
+FIRST_HB=$!
+sleep 0.3
 taskset -c 0 vscreen-plant --iface vcan0 --config /vm/plant.toml --json > "$out/plant-summary.json" 2> "$out/plant.log" &
 PLANT=$!
 renice -n -10 -p $PLANT > /dev/null
+i=0
+# (kill -0 would also succeed on the exited, not yet reaped candump: read its state)
+alive() { st=$(sed -n 's/^State:[[:space:]]*\(.\).*/\1/p' /proc/$1/status 2>/dev/null); [ -n "$st" ] && [ "$st" != Z ]; }
+while alive $FIRST_HB && [ $i -lt 200 ]; do sleep 0.05; i=$((i + 1)); done
+kill $FIRST_HB 2>/dev/null
+T0=$(now)
+cansend vcan0 "1FFFFFF0#$(printf '%s' PLANT | od -An -tx1 | tr -d ' \n')"
 sleep "$(awk -v t0="$T0" -v l="$lead" -v n="$(now)" 'BEGIN { d = t0 + l - n; if (d < 0) d = 0; printf "%.2f", d }')"
 taskset -c 1 canplayer -I "$out/replayed.log"
 echo "canplayer exit $?"
