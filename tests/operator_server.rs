@@ -823,3 +823,17 @@ fn shutdown_does_not_depend_on_the_socket_file() {
         t0.elapsed()
     );
 }
+
+/// Found by the VM test: run by hand (no systemd RuntimeDirectory=), the daemon
+/// found no /run/vscreen and came up without its control socket. The server now
+/// makes the socket's directory.
+#[test]
+fn the_socket_directory_is_created_when_missing() {
+    let f = start("mkdir", |cfg| {
+        cfg.socket_path = cfg.state_dir.join("run/vscreen/control.sock");
+    });
+    let sock = f.dir.join("run/vscreen/control.sock");
+    let mut c = Conn::open(&sock);
+    let r = c.ask(&json!({"cmd": "status"}));
+    assert_eq!(r["ok"], true, "{r}");
+}

@@ -473,6 +473,17 @@ impl PlantConfig {
                 "rates whose period is a whole number of ns",
             ));
         }
+        // The PLL is stepped once per substep. Its discrete update is stable only for
+        // bw*dt < 2*sqrt(2) - 2 = 0.83 (Jury test on the critically damped loop,
+        // kp = 2 bw, ki = bw^2); found by the VM test, where 1000 rad/s at 500 Hz
+        // put -inf speeds on the bus. Keep a margin: bw*dt <= 0.5.
+        if e.bandwidth_rad_s > 0.5 * s.substep_hz as f64 {
+            return Err(PlantConfigError::invalid(
+                "encoder.bandwidth_rad_s",
+                e.bandwidth_rad_s,
+                "at most 0.5 * sim.substep_hz (the PLL's discrete update is unstable above 0.83 * substep_hz)",
+            ));
+        }
         finite_in("sim.q0_rad", s.q0_rad, -1e6, 1e6, "a finite angle")?;
         finite_in("sim.qd0_rad_s", s.qd0_rad_s, -1e4, 1e4, "a finite speed")?;
         self.model
@@ -545,6 +556,10 @@ mod tests {
             ("[drive]\ncurrent_limit_a = -1.0", "drive.current_limit_a"),
             ("[encoder]\ncpr = 2", "encoder.cpr"),
             ("[sim]\nservice_hz = 3000", "sim.service_hz"),
+            (
+                "[sim]\nsubstep_hz = 500\nservice_hz = 250",
+                "encoder.bandwidth_rad_s",
+            ),
             (
                 "[motor]\nrotor_inertia_kg_m2 = nan",
                 "motor.rotor_inertia_kg_m2",

@@ -367,6 +367,11 @@ fn bind(path: &Path, mode: u32) -> Result<UnixListener, ServerError> {
         // a socket nobody answers on: left by a daemon that died
         std::fs::remove_file(path).map_err(io("remove stale socket"))?;
     }
+    // systemd's RuntimeDirectory= makes the directory; run by hand (a bench, a VM)
+    // nobody has, and a daemon without its control socket cannot be operated.
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io("create socket directory"))?;
+    }
     let listener = UnixListener::bind(path).map_err(io("bind"))?;
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
         .map_err(io("set permissions"))?;
