@@ -169,12 +169,74 @@ impl Logger {
     }
 }
 
+/// Shortest time between two overrun log lines, ns. On a starved machine the loop
+/// can overrun hundreds of times a second; one line per overrun buries the faults
+/// and state changes an operator needs to see (and the demo's progress line), so
+/// overruns after the first are summed into one line per interval. Every overrun
+/// is still counted in the loop's statistics.
+pub const OVERRUN_LOG_INTERVAL_NS: u64 = 1_000_000_000;
+
+/// Overruns held back by the rate limit.
+#[derive(Default)]
+struct OverrunDigest {
+    last_logged_ns: Option<u64>,
+    count: u64,
+    skipped: u64,
+    worst_late_ns: u64,
+    last_t_ns: u64,
+}
+
+impl OverrunDigest {
+    /// Log `e` now, or fold it into the digest. Other events pass straight through.
+    fn take(&mut self, e: &LogEvent) {
+        let LogEvent::Overrun {
+            t_ns,
+            late_ns,
+            skipped,
+        } = *e
+        else {
+            write(e);
+            return;
+        };
+        match self.last_logged_ns {
+            Some(t0) if t_ns.saturating_sub(t0) < OVERRUN_LOG_INTERVAL_NS => {
+                self.count += 1;
+                self.skipped += skipped;
+                self.worst_late_ns = self.worst_late_ns.max(late_ns);
+                self.last_t_ns = t_ns;
+            }
+            _ => {
+                self.flush();
+                write(e);
+                self.last_logged_ns = Some(t_ns);
+            }
+        }
+    }
+
+    fn flush(&mut self) {
+        if self.count > 0 {
+            log::warn!(
+                "t={:.3}s {} more overrun(s) in the last {:.1} s, {} period(s) skipped, worst {:.1} us late",
+                self.last_t_ns as f64 * 1e-9,
+                self.count,
+                OVERRUN_LOG_INTERVAL_NS as f64 * 1e-9,
+                self.skipped,
+                self.worst_late_ns as f64 * 1e-3
+            );
+        }
+        self.count = 0;
+        self.skipped = 0;
+        self.worst_late_ns = 0;
+    }
+}
+
 fn run(events: Receiver<LogEvent>, reclaim: Receiver<Box<TorqueProfile>>) {
     crate::daemon::rt::reset_to_default_scheduler();
     use crossbeam_channel::RecvTimeoutError;
+    let mut overruns = OverrunDigest::default();
     loop {
         match events.recv_timeout(std::time::Duration::from_millis(50)) {
-            Ok(e) => write(&e),
+            Ok(e) => overruns.take(&e),
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
@@ -182,6 +244,7 @@ fn run(events: Receiver<LogEvent>, reclaim: Receiver<Box<TorqueProfile>>) {
             drop(b);
         }
     }
+    overruns.flush();
     while let Ok(b) = reclaim.try_recv() {
         drop(b);
     }
@@ -190,6 +253,26 @@ fn run(events: Receiver<LogEvent>, reclaim: Receiver<Box<TorqueProfile>>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn overruns_are_summed_into_one_line_per_interval() {
+        let mut d = OverrunDigest::default();
+        let ov = |t_ns, late_ns| LogEvent::Overrun {
+            t_ns,
+            late_ns,
+            skipped: 2,
+        };
+        d.take(&ov(1_000, 10)); // first: logged at once
+        assert_eq!(d.last_logged_ns, Some(1_000));
+        for i in 1..=5u64 {
+            d.take(&ov(1_000 + i * 100_000_000, i * 1_000));
+        }
+        assert_eq!((d.count, d.skipped, d.worst_late_ns), (5, 10, 5_000));
+        // past the interval: the digest is flushed and this one logged
+        d.take(&ov(1_000 + OVERRUN_LOG_INTERVAL_NS, 7));
+        assert_eq!(d.count, 0);
+        assert_eq!(d.last_logged_ns, Some(1_000 + OVERRUN_LOG_INTERVAL_NS));
+    }
 
     #[test]
     fn logger_drains_and_ends_when_sink_dropped() {
