@@ -1,5 +1,7 @@
 //! A tiny seeded pseudo-random generator (SplitMix64), so that noise and random faults
-//! are reproducible from a seed without pulling in the `rand` crate.
+//! are reproducible from a seed without pulling in the `rand` crate. The bit source is
+//! the model crate's [`vscreen_model::optimize::SplitMix64`] (the one the mass
+//! optimizer uses); this wrapper adds the draws the plant needs (chance, normal).
 //!
 //! SplitMix64 (Steele, Lea, Flood 2014) passes BigCrush, needs one `u64` of state and
 //! a handful of instructions per draw: more than enough for measurement noise and for
@@ -8,7 +10,7 @@
 /// SplitMix64 generator. The same seed always gives the same sequence.
 #[derive(Clone, Debug)]
 pub struct SplitMix64 {
-    state: u64,
+    bits: vscreen_model::optimize::SplitMix64,
     /// A spare standard-normal draw from the last Box-Muller pair.
     spare_normal: Option<f64>,
 }
@@ -17,23 +19,19 @@ impl SplitMix64 {
     /// A generator seeded with `seed` (any value, including 0, is fine).
     pub fn new(seed: u64) -> SplitMix64 {
         SplitMix64 {
-            state: seed,
+            bits: vscreen_model::optimize::SplitMix64::new(seed),
             spare_normal: None,
         }
     }
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.bits.next_u64()
     }
 
     /// Uniform in [0, 1), 53 bits of precision.
     pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        self.bits.next_f64()
     }
 
     /// True with probability `p` (clamped to [0, 1]).
