@@ -29,14 +29,23 @@ enum Command {
     Operator(operator::cli::Command),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Simulate(a) => tools::simulate::run(a),
         Command::Efficiency(a) => tools::efficiency::run(a),
         Command::Optimize(a) => tools::optimize::run(a),
         Command::Run(a) => daemon::run::run(a),
         Command::Demo(a) => daemon::demo::run(a),
         Command::Operator(c) => operator::cli::run(c),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // `{:#}`: the whole context chain on one line (which file, field or
+            // interface, then why), and no backtrace: this is an operator's tool.
+            eprintln!("vscreen: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
