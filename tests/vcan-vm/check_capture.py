@@ -230,12 +230,19 @@ def check_probe(sdir: Path) -> Report:
         rep.check("capture: no flood frame invented", len(flood) <= sent,
                   f"{len(flood)} in the capture, {sent} accepted by the kernel")
         m = own["measured"]
-        lost = sent - int(m.get("flood_received", 0))
-        if lost > 0 and int(m.get("flood_rx_dropped", 0)) == 0:
-            rep.warn("receive-queue overflow not counted by SocketCanBus",
-                     f"{lost} of {sent} flood frames never reached the reading socket (its receive "
-                     f"buffer overflowed) yet BusStats.rx_dropped = 0 and no RxOverflow event: "
-                     f"SO_RXQ_OVFL is not enabled in crates/can/src/socketcan_bus.rs")
+        received = int(m.get("flood_received", 0))
+        dropped = int(m.get("flood_rx_dropped", 0))
+        overflows = int(m.get("flood_rx_overflow_events", 0))
+        lost = sent - received
+        # The reading socket's receive queue overflows in a flood nobody reads; SocketCanBus
+        # must count every frame it lost (SO_RXQ_OVFL), never drop silently.
+        rep.check("flood: frames that did not arrive are counted as dropped",
+                  lost <= 0 or (dropped > 0 and overflows > 0),
+                  f"{lost} of {sent} flood frames did not reach the reading socket; "
+                  f"BusStats.rx_dropped = {dropped}, {overflows} RxOverflow events")
+        rep.check("flood: sent = received + dropped", received + dropped == sent,
+                  f"{sent} sent, {received} received, {dropped} dropped "
+                  f"({received + dropped - sent:+d})")
     return rep
 
 

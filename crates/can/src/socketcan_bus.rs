@@ -26,6 +26,26 @@
 //!   kernel gives no stamp (option refused, no control message), the read time is used and
 //!   [`SocketCanBus::kernel_timestamps`] reports false.
 //!
+//! - **Receive-queue overflow**: `SO_RXQ_OVFL` is enabled next to `SO_TIMESTAMPNS`. When a
+//!   reader is too slow, the kernel drops frames at this socket's receive queue (its
+//!   `SO_RCVBUF`, ~200 KiB by default, a few hundred frames) and counts them in the socket's
+//!   drop counter (`sk_drops`, a `u32`, cumulative since the socket was opened, wrapping).
+//!   With `SO_RXQ_OVFL` each queued frame carries the counter's value *at the moment the frame
+//!   was queued*, as an `SO_RXQ_OVFL` control message (`SOL_SOCKET`, a `u32`); the kernel
+//!   leaves the message out while the counter is still 0. So the drops are reported by the
+//!   first frame queued after them: the increase since the previous report (modulo 2^32, see
+//!   [`DropCounter`]) is added to [`BusStats::rx_dropped`], and one [`BusEvent::RxOverflow`]
+//!   is queued per increase (returned by the next [`CanBus::try_recv`], after the frame that
+//!   reported it). Frames dropped after the last frame that got into the queue are only
+//!   counted once another frame arrives. [`SocketCanBus::rx_drop_reporting`] says whether the
+//!   kernel accepted the option. Not in this counter: frames a controller's own RX FIFO lost
+//!   (those come as an error frame with `CAN_ERR_CRTL_RX_OVERFLOW`, see
+//!   [`error_frame_events`]) and drops before any socket (the netdev backlog).
+//!
+//! Each frame is read with one `recvmsg(2)` on the socket's fd into a stack `can_frame` and a
+//! fixed-size stack control buffer (no allocation on the receive path); the control messages
+//! are parsed by [`parse_cmsgs`], a pure function.
+//!
 //! Own frames are not received (`CAN_RAW_RECV_OWN_MSGS` off, the kernel default), the same as
 //! the virtual bus.
 //!
@@ -41,6 +61,7 @@ use socketcan::{
     StandardId,
 };
 use std::io;
+use std::os::fd::AsRawFd;
 use std::sync::Arc;
 use std::time::SystemTime;
 
@@ -151,6 +172,114 @@ pub fn classify_write_error(iface: &str, e: io::Error) -> BusError {
     }
 }
 
+/// `CAN_MTU`: the size of a classic `struct can_frame`.
+const CAN_MTU: usize = core::mem::size_of::<libc::can_frame>();
+const _: () = assert!(CAN_MTU == 16);
+
+/// Size of the `recvmsg` control buffer: room for `SCM_TIMESTAMPNS` (a `timespec`) and
+/// `SO_RXQ_OVFL` (a `u32`) with headroom for one more message of either size.
+const CTRL_LEN: usize = 128;
+// SAFETY: CMSG_SPACE is pure arithmetic on its argument.
+const _: () = assert!(
+    CTRL_LEN
+        >= unsafe {
+            2 * libc::CMSG_SPACE(core::mem::size_of::<libc::timespec>() as u32)
+                + libc::CMSG_SPACE(core::mem::size_of::<u32>() as u32)
+        } as usize
+);
+
+/// Control buffer aligned for `cmsghdr` (the kernel writes `size_t`-aligned headers).
+#[repr(C, align(8))]
+struct CtrlBuf([u8; CTRL_LEN]);
+
+/// What the control messages of one received frame carry.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RxCmsgs {
+    /// `SCM_TIMESTAMPNS`: the socket-layer arrival time (CLOCK_REALTIME), if present.
+    pub timestamp: Option<(i64, i64)>,
+    /// `SO_RXQ_OVFL`: the socket's cumulative drop counter when the frame was queued, if
+    /// present (the kernel omits it while the counter is 0).
+    pub drop_count: Option<u32>,
+}
+
+impl RxCmsgs {
+    /// The timestamp as a [`SystemTime`] (negative or out-of-range fields clamped, the same
+    /// conversion as `socketcan::timestamp::timespec_to_system_time`).
+    pub fn system_time(&self) -> Option<SystemTime> {
+        self.timestamp.map(|(sec, nsec)| {
+            // SAFETY: timespec is plain data; zeroed is a valid value.
+            let mut ts: libc::timespec = unsafe { core::mem::zeroed() };
+            ts.tv_sec = sec as libc::time_t;
+            ts.tv_nsec = nsec as _;
+            socketcan::timestamp::timespec_to_system_time(ts)
+        })
+    }
+}
+
+const fn cmsg_align(len: usize) -> usize {
+    let a = core::mem::size_of::<usize>();
+    (len + a - 1) & !(a - 1)
+}
+
+/// Parse the control messages `recvmsg` left in `ctrl` (exactly the `msg_controllen` bytes the
+/// kernel reported): `SCM_TIMESTAMPNS` and `SO_RXQ_OVFL` at level `SOL_SOCKET`; any other
+/// message is skipped, and a malformed or truncated header ends the walk (what has been parsed
+/// so far is kept). Pure and bounds-checked: the same walk as `CMSG_FIRSTHDR`/`CMSG_NXTHDR`.
+pub fn parse_cmsgs(ctrl: &[u8]) -> RxCmsgs {
+    let hdr = core::mem::size_of::<libc::cmsghdr>();
+    let data_off = cmsg_align(hdr);
+    let mut out = RxCmsgs::default();
+    let mut off = 0usize;
+    while off + hdr <= ctrl.len() {
+        // SAFETY: `off + hdr <= ctrl.len()`; read_unaligned has no alignment requirement and
+        // cmsghdr is plain data.
+        let h: libc::cmsghdr =
+            unsafe { core::ptr::read_unaligned(ctrl.as_ptr().add(off).cast::<libc::cmsghdr>()) };
+        let len = h.cmsg_len as usize;
+        if len < data_off || len > ctrl.len() - off {
+            break;
+        }
+        let data = &ctrl[off + data_off..off + len];
+        if h.cmsg_level == libc::SOL_SOCKET {
+            if h.cmsg_type == libc::SCM_TIMESTAMPNS
+                && data.len() >= core::mem::size_of::<libc::timespec>()
+            {
+                // SAFETY: length checked above; timespec is plain data.
+                let ts: libc::timespec =
+                    unsafe { core::ptr::read_unaligned(data.as_ptr().cast::<libc::timespec>()) };
+                out.timestamp = Some((ts.tv_sec as i64, ts.tv_nsec as i64));
+            } else if h.cmsg_type == libc::SO_RXQ_OVFL && data.len() >= 4 {
+                out.drop_count = Some(u32::from_ne_bytes([data[0], data[1], data[2], data[3]]));
+            }
+        }
+        off += cmsg_align(len);
+    }
+    out
+}
+
+/// Follows the kernel's cumulative receive-drop counter (`SO_RXQ_OVFL`, a wrapping `u32`,
+/// 0 when the socket is opened).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DropCounter {
+    last: u32,
+}
+
+impl DropCounter {
+    /// Frames dropped since the previous report, given this frame's counter (`None`: the
+    /// kernel sent no `SO_RXQ_OVFL` message, the counter has not moved from 0). Modulo 2^32,
+    /// so a counter that wrapped still gives the right increase.
+    pub fn update(&mut self, reported: Option<u32>) -> u32 {
+        match reported {
+            Some(now) => {
+                let delta = now.wrapping_sub(self.last);
+                self.last = now;
+                delta
+            }
+            None => 0,
+        }
+    }
+}
+
 fn to_socketcan(frame: &Frame) -> Option<CanFrame> {
     let id: Id = match frame.id() {
         CanId::Standard(v) => Id::Standard(StandardId::new(v)?),
@@ -178,6 +307,8 @@ pub struct SocketCanBus {
     stats: BusStats,
     events: heapless::Deque<BusEvent, 16>,
     kernel_timestamps: bool,
+    rx_drop_reporting: bool,
+    drops: DropCounter,
 }
 
 impl core::fmt::Debug for SocketCanBus {
@@ -186,6 +317,7 @@ impl core::fmt::Debug for SocketCanBus {
             .field("iface", &self.iface)
             .field("stats", &self.stats)
             .field("kernel_timestamps", &self.kernel_timestamps)
+            .field("rx_drop_reporting", &self.rx_drop_reporting)
             .finish_non_exhaustive()
     }
 }
@@ -224,6 +356,9 @@ impl SocketCanBus {
             .set_error_filter_accept_all()
             .map_err(|e| io_err(iface, e))?;
         let kernel_timestamps = socket.set_recv_timestamp(true).is_ok();
+        let rx_drop_reporting = socket
+            .set_socket_option_int(libc::SOL_SOCKET, libc::SO_RXQ_OVFL, 1)
+            .is_ok();
         Ok(SocketCanBus {
             socket,
             iface: iface.to_string(),
@@ -231,6 +366,8 @@ impl SocketCanBus {
             stats: BusStats::default(),
             events: heapless::Deque::new(),
             kernel_timestamps,
+            rx_drop_reporting,
+            drops: DropCounter::default(),
         })
     }
 
@@ -243,6 +380,52 @@ impl SocketCanBus {
     /// the time of the read is used).
     pub fn kernel_timestamps(&self) -> bool {
         self.kernel_timestamps
+    }
+
+    /// True when the kernel accepted `SO_RXQ_OVFL`: receive-queue drops are counted in
+    /// [`BusStats::rx_dropped`] and raised as [`BusEvent::RxOverflow`].
+    pub fn rx_drop_reporting(&self) -> bool {
+        self.rx_drop_reporting
+    }
+
+    /// One `recvmsg` of one classic frame, with its control messages; no allocation.
+    fn recv_raw(&self) -> io::Result<(libc::can_frame, RxCmsgs)> {
+        let mut frame = socketcan::frame::can_frame_default();
+        let mut ctrl = CtrlBuf([0u8; CTRL_LEN]);
+        let mut iov = libc::iovec {
+            iov_base: (&mut frame as *mut libc::can_frame).cast::<libc::c_void>(),
+            iov_len: CAN_MTU,
+        };
+        // SAFETY: msghdr is plain data; all-zero is a valid empty header.
+        let mut msg: libc::msghdr = unsafe { core::mem::zeroed() };
+        msg.msg_iov = &mut iov;
+        msg.msg_iovlen = 1;
+        msg.msg_control = ctrl.0.as_mut_ptr().cast::<libc::c_void>();
+        msg.msg_controllen = CTRL_LEN as _;
+        // SAFETY: iov and control point at live stack buffers of the lengths given.
+        let n = unsafe { libc::recvmsg(self.socket.as_raw_fd(), &mut msg, libc::MSG_TRUNC) };
+        if n < 0 {
+            return Err(io::Error::last_os_error());
+        }
+        if msg.msg_flags & libc::MSG_CTRUNC != 0 {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                "recvmsg ancillary control buffer overflowed (MSG_CTRUNC)",
+            ));
+        }
+        if n as usize != CAN_MTU {
+            return Err(io::Error::from(io::ErrorKind::InvalidData));
+        }
+        let used = (msg.msg_controllen as usize).min(CTRL_LEN);
+        Ok((frame, parse_cmsgs(&ctrl.0[..used])))
+    }
+
+    /// Queue an event, dropping the oldest rather than growing.
+    fn queue_event(&mut self, ev: BusEvent) {
+        if self.events.is_full() {
+            self.events.pop_front();
+        }
+        let _ = self.events.push_back(ev);
     }
 
     fn stamp(&mut self, kernel: Option<SystemTime>) -> u64 {
@@ -293,13 +476,21 @@ impl CanBus for SocketCanBus {
             return Ok(Some(Rx::Event(e)));
         }
         loop {
-            let (frame, ts) = match self.socket.read_frame_with_timestamps() {
+            let (raw, cmsgs) = match self.recv_raw() {
                 Ok(v) => v,
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
                 Err(e) => return Err(io_err(&self.iface, e)),
             };
-            let timestamp_ns = self.stamp(ts.socket);
+            let dropped = self.drops.update(cmsgs.drop_count);
+            if dropped > 0 {
+                self.stats.rx_dropped += u64::from(dropped);
+                self.queue_event(BusEvent::RxOverflow);
+            }
+            let timestamp_ns = self.stamp(cmsgs.system_time());
+            // socketcan's conversion: CAN_ERR_FLAG -> error, CAN_RTR_FLAG -> remote, else data;
+            // CAN_EFF_FLAG picks the extended id; dlc normalized.
+            let frame = CanFrame::from(raw);
             let ours = match frame {
                 CanFrame::Data(d) => Frame::new(from_id(d.id()), d.data()),
                 CanFrame::Remote(r) => Frame::remote(from_id(r.id()), r.dlc().min(8) as u8),
@@ -310,10 +501,7 @@ impl CanBus for SocketCanBus {
                     data[..n].copy_from_slice(&d[..n]);
                     for ev in error_frame_events(ef.error_bits(), &data) {
                         // Bounded: drop the oldest rather than grow.
-                        if self.events.is_full() {
-                            self.events.pop_front();
-                        }
-                        let _ = self.events.push_back(ev);
+                        self.queue_event(ev);
                     }
                     match self.events.pop_front() {
                         Some(ev) => {
@@ -474,6 +662,187 @@ mod tests {
                 CanFrame::Error(_) => panic!("error frame"),
             };
             assert_eq!(back, f);
+        }
+    }
+    /// Append one control message the way the kernel lays it out (header, aligned data,
+    /// padding to the next aligned header).
+    fn push_cmsg(buf: &mut Vec<u8>, level: i32, typ: i32, data: &[u8]) {
+        let start = buf.len();
+        let hdr = core::mem::size_of::<libc::cmsghdr>();
+        let len = unsafe { libc::CMSG_LEN(data.len() as u32) } as usize;
+        let space = unsafe { libc::CMSG_SPACE(data.len() as u32) } as usize;
+        buf.resize(start + space, 0);
+        let h = &mut buf[start..start + hdr];
+        let lo = core::mem::offset_of!(libc::cmsghdr, cmsg_len);
+        let lv = core::mem::offset_of!(libc::cmsghdr, cmsg_level);
+        let ty = core::mem::offset_of!(libc::cmsghdr, cmsg_type);
+        let len_bytes = len.to_ne_bytes();
+        let n = core::mem::size_of_val(&unsafe { core::mem::zeroed::<libc::cmsghdr>() }.cmsg_len);
+        h[lo..lo + n].copy_from_slice(&len_bytes[..n]);
+        h[lv..lv + 4].copy_from_slice(&level.to_ne_bytes());
+        h[ty..ty + 4].copy_from_slice(&typ.to_ne_bytes());
+        let d = start + len - data.len();
+        buf[d..d + data.len()].copy_from_slice(data);
+    }
+
+    fn timespec_bytes(sec: i64, nsec: i64) -> Vec<u8> {
+        let mut ts: libc::timespec = unsafe { core::mem::zeroed() };
+        ts.tv_sec = sec as libc::time_t;
+        ts.tv_nsec = nsec as _;
+        let p = (&ts as *const libc::timespec).cast::<u8>();
+        unsafe { core::slice::from_raw_parts(p, core::mem::size_of::<libc::timespec>()) }.to_vec()
+    }
+
+    #[test]
+    fn control_buffer_with_timestamp_and_drop_counter_parses() {
+        let mut buf = Vec::new();
+        push_cmsg(
+            &mut buf,
+            libc::SOL_SOCKET,
+            libc::SCM_TIMESTAMPNS,
+            &timespec_bytes(1_765_000_000, 123_456_789),
+        );
+        push_cmsg(
+            &mut buf,
+            libc::SOL_SOCKET,
+            libc::SO_RXQ_OVFL,
+            &4722u32.to_ne_bytes(),
+        );
+        assert!(buf.len() <= CTRL_LEN, "{} bytes", buf.len());
+        let c = parse_cmsgs(&buf);
+        assert_eq!(c.timestamp, Some((1_765_000_000, 123_456_789)));
+        assert_eq!(c.drop_count, Some(4722));
+        let t = c.system_time().unwrap();
+        assert_eq!(
+            t.duration_since(SystemTime::UNIX_EPOCH).unwrap(),
+            std::time::Duration::new(1_765_000_000, 123_456_789)
+        );
+        // Order does not matter; in the buffer `CtrlBuf` gives, alignment is preserved.
+        let mut rev = Vec::new();
+        push_cmsg(
+            &mut rev,
+            libc::SOL_SOCKET,
+            libc::SO_RXQ_OVFL,
+            &7u32.to_ne_bytes(),
+        );
+        push_cmsg(
+            &mut rev,
+            libc::SOL_SOCKET,
+            libc::SCM_TIMESTAMPNS,
+            &timespec_bytes(5, 6),
+        );
+        let mut aligned = CtrlBuf([0u8; CTRL_LEN]);
+        aligned.0[..rev.len()].copy_from_slice(&rev);
+        let c = parse_cmsgs(&aligned.0[..rev.len()]);
+        assert_eq!(c.timestamp, Some((5, 6)));
+        assert_eq!(c.drop_count, Some(7));
+    }
+
+    #[test]
+    fn control_buffer_edge_cases() {
+        // Nothing: no stamp, counter not reported (the kernel omits it while it is 0).
+        assert_eq!(parse_cmsgs(&[]), RxCmsgs::default());
+        // Only a timestamp.
+        let mut buf = Vec::new();
+        push_cmsg(
+            &mut buf,
+            libc::SOL_SOCKET,
+            libc::SCM_TIMESTAMPNS,
+            &timespec_bytes(1, 2),
+        );
+        assert_eq!(
+            parse_cmsgs(&buf),
+            RxCmsgs {
+                timestamp: Some((1, 2)),
+                drop_count: None
+            }
+        );
+        // Unknown messages and other levels are skipped.
+        let mut buf = Vec::new();
+        push_cmsg(&mut buf, libc::SOL_SOCKET, 9999, &[1, 2, 3]);
+        push_cmsg(
+            &mut buf,
+            libc::SOL_CAN_RAW,
+            libc::SO_RXQ_OVFL,
+            &1u32.to_ne_bytes(),
+        );
+        push_cmsg(
+            &mut buf,
+            libc::SOL_SOCKET,
+            libc::SO_RXQ_OVFL,
+            &3u32.to_ne_bytes(),
+        );
+        assert_eq!(parse_cmsgs(&buf).drop_count, Some(3));
+        // A truncated buffer (header claims more than there is) stops the walk cleanly.
+        let mut buf = Vec::new();
+        push_cmsg(
+            &mut buf,
+            libc::SOL_SOCKET,
+            libc::SO_RXQ_OVFL,
+            &3u32.to_ne_bytes(),
+        );
+        push_cmsg(
+            &mut buf,
+            libc::SOL_SOCKET,
+            libc::SCM_TIMESTAMPNS,
+            &timespec_bytes(1, 2),
+        );
+        let cut = buf.len() - 8;
+        let c = parse_cmsgs(&buf[..cut]);
+        assert_eq!(c.drop_count, Some(3));
+        assert_eq!(c.timestamp, None);
+        // A zero-length header (malformed) does not loop.
+        let zeros = [0u8; 64];
+        assert_eq!(parse_cmsgs(&zeros), RxCmsgs::default());
+        // A payload too short for its type is ignored.
+        let mut buf = Vec::new();
+        push_cmsg(&mut buf, libc::SOL_SOCKET, libc::SO_RXQ_OVFL, &[1, 2]);
+        assert_eq!(parse_cmsgs(&buf).drop_count, None);
+    }
+
+    #[test]
+    fn drop_counter_delta_including_wrap_around() {
+        let mut d = DropCounter::default();
+        assert_eq!(d.update(None), 0, "no message: counter still 0");
+        assert_eq!(d.update(Some(4722)), 4722);
+        assert_eq!(d.update(Some(4722)), 0, "same counter on the next frames");
+        assert_eq!(d.update(None), 0);
+        assert_eq!(d.update(Some(4730)), 8);
+        let mut d = DropCounter { last: u32::MAX - 2 };
+        assert_eq!(d.update(Some(4)), 7, "wrapped: MAX-2 -> 4 is 7 drops");
+        assert_eq!(d.update(Some(4)), 0);
+    }
+
+    #[test]
+    fn raw_frames_keep_flags_through_socketcan_conversion() {
+        let raw = |id: u32, dlc: u8| {
+            let mut f = socketcan::frame::can_frame_default();
+            f.can_id = id;
+            f.can_dlc = dlc;
+            f.data = [1, 2, 3, 4, 5, 6, 7, 8];
+            CanFrame::from(f)
+        };
+        match raw(0x123, 3) {
+            CanFrame::Data(d) => {
+                assert_eq!(from_id(d.id()), CanId::Standard(0x123));
+                assert_eq!(d.data(), &[1, 2, 3]);
+            }
+            other => panic!("{other:?}"),
+        }
+        match raw(libc::CAN_EFF_FLAG | 0x1A5C_0006, 8) {
+            CanFrame::Data(d) => assert_eq!(from_id(d.id()), CanId::Extended(0x1A5C_0006)),
+            other => panic!("{other:?}"),
+        }
+        match raw(libc::CAN_RTR_FLAG | 0x029, 8) {
+            CanFrame::Remote(r) => {
+                assert_eq!(from_id(r.id()), CanId::Standard(0x029));
+                assert_eq!(r.dlc(), 8);
+            }
+            other => panic!("{other:?}"),
+        }
+        match raw(libc::CAN_ERR_FLAG | err_class::BUSOFF, 8) {
+            CanFrame::Error(e) => assert_eq!(e.error_bits(), err_class::BUSOFF),
+            other => panic!("{other:?}"),
         }
     }
 }

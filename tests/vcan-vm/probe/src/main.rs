@@ -7,14 +7,15 @@
 //! every kind (standard, extended, remote, 0..=8 bytes) in order and unchanged,
 //! and not their own; the kernel's receive timestamps are used and lie on the
 //! bus clock's axis; a flood meets back-pressure (`TxQueueFull`) or goes
-//! through, never an I/O error. Latency from send to receive is measured.
+//! through, never an I/O error, and every flood frame the reader's full receive
+//! queue lost is counted (`rx_dropped`, `RxOverflow`: sent = received + dropped). Latency from send to receive is measured.
 //!
 //! Prints one JSON object (the host checker reads it) and exits 1 if any check
 //! failed. The frames it sends are listed in `tests/vcan-vm/check_capture.py`
 //! too: the host finds them in candump's capture, independently of this program.
 use std::time::Instant;
 use vscreen_can::socketcan_bus::SocketCanBus;
-use vscreen_can::{BusError, CanBus, CanId, Clock, Frame, MonotonicClock, Rx};
+use vscreen_can::{BusError, BusEvent, CanBus, CanId, Clock, Frame, MonotonicClock, Rx};
 
 /// The ordered-delivery frames (must match `PROBE_ORDER_FRAMES` in check_capture.py).
 fn order_frames() -> Vec<Frame> {
@@ -234,17 +235,41 @@ fn run(iface: &str, c: &mut Checks) -> Result<Vec<(String, String)>, BusError> {
         }
     }
     let mut flood_rx = 0u32;
+    let mut overflow_events = 0u32;
     while let Some(rx) = b.try_recv()? {
-        if let Rx::Frame(r) = rx {
-            if r.frame.id() == CanId::Standard(0x500) {
-                flood_rx += 1;
-            }
+        match rx {
+            Rx::Frame(r) if r.frame.id() == CanId::Standard(0x500) => flood_rx += 1,
+            Rx::Event(BusEvent::RxOverflow) => overflow_events += 1,
+            _ => {}
         }
     }
-    measured.push(("flood_sent".into(), (FLOOD_FRAMES - full).to_string()));
+    // The kernel reports receive-queue drops with the next frame queued after them
+    // (SO_RXQ_OVFL: the socket's drop counter as of that frame's enqueue), so one more
+    // frame after the drain carries the count of everything the flood lost.
+    let reporter = Frame::new(CanId::Standard(0x501), &[0x0F]).unwrap();
+    a.try_send(&reporter)?;
+    let mut reporter_seen = false;
+    let t_rep = Instant::now();
+    while t_rep.elapsed().as_millis() < 2000 {
+        match b.try_recv()? {
+            Some(Rx::Frame(r)) if r.frame == reporter => reporter_seen = true,
+            Some(Rx::Frame(r)) if r.frame.id() == CanId::Standard(0x500) => flood_rx += 1,
+            Some(Rx::Event(BusEvent::RxOverflow)) => overflow_events += 1,
+            Some(_) => {}
+            None if reporter_seen => break,
+            None => std::thread::yield_now(),
+        }
+    }
+    let sent_ok = FLOOD_FRAMES - full;
+    let dropped = b.stats().rx_dropped;
+    measured.push(("flood_sent".into(), sent_ok.to_string()));
     measured.push(("flood_tx_queue_full".into(), full.to_string()));
     measured.push(("flood_received".into(), flood_rx.to_string()));
-    measured.push(("flood_rx_dropped".into(), b.stats().rx_dropped.to_string()));
+    measured.push(("flood_rx_dropped".into(), dropped.to_string()));
+    measured.push((
+        "flood_rx_overflow_events".into(),
+        overflow_events.to_string(),
+    ));
     measured.push(("flood_rx_events".into(), b.stats().events.to_string()));
     c.check(
         "flood: back-pressure counted, no I/O error",
@@ -252,6 +277,22 @@ fn run(iface: &str, c: &mut Checks) -> Result<Vec<(String, String)>, BusError> {
         format!(
             "{FLOOD_FRAMES} attempted, {full} TxQueueFull, {flood_rx} read back; error {io_error:?}; stats {:?}",
             a.stats()
+        ),
+    );
+    c.check(
+        "receive-drop reporting (SO_RXQ_OVFL) enabled",
+        b.rx_drop_reporting(),
+        format!("rx_drop_reporting {}", b.rx_drop_reporting()),
+    );
+    c.check(
+        "flood: every frame received or counted in rx_dropped",
+        reporter_seen
+            && u64::from(flood_rx) + dropped == u64::from(sent_ok)
+            && (dropped == 0 || overflow_events > 0),
+        format!(
+            "{sent_ok} sent, {flood_rx} received, rx_dropped {dropped}, {overflow_events} RxOverflow \
+             events, reporter frame seen {reporter_seen}; stats {:?}",
+            b.stats()
         ),
     );
     Ok(measured)
