@@ -22,7 +22,9 @@
 //! - **Receive timestamps**: `SO_TIMESTAMPNS` is enabled and every frame is read with
 //!   `recvmsg`, so the kernel's socket-layer arrival time (CLOCK_REALTIME) comes with it. It
 //!   is converted to the bus's [`Clock`] by subtracting the frame's age (realtime now − kernel
-//!   stamp) from the clock's now; the loop thus sees all times on one monotonic axis. If the
+//!   stamp) from the clock's now; the loop thus sees all times on one monotonic axis. The
+//!   realtime clock is read between two reads of the bus clock and the age taken from their
+//!   midpoint, and stamps are never handed out backwards ([`stamp_on_bus_clock`]). If the
 //!   kernel gives no stamp (option refused, no control message), the read time is used and
 //!   [`SocketCanBus::kernel_timestamps`] reports false.
 //!
@@ -309,6 +311,8 @@ pub struct SocketCanBus {
     kernel_timestamps: bool,
     rx_drop_reporting: bool,
     drops: DropCounter,
+    /// The last receive stamp handed out, ns on `clock`: stamps never go backwards.
+    last_stamp_ns: u64,
 }
 
 impl core::fmt::Debug for SocketCanBus {
@@ -366,6 +370,7 @@ impl SocketCanBus {
             stats: BusStats::default(),
             events: heapless::Deque::new(),
             kernel_timestamps,
+            last_stamp_ns: 0,
             rx_drop_reporting,
             drops: DropCounter::default(),
         })
@@ -429,21 +434,39 @@ impl SocketCanBus {
     }
 
     fn stamp(&mut self, kernel: Option<SystemTime>) -> u64 {
-        let now_ns = self.clock.now_ns();
-        match kernel {
+        let stamp = match kernel {
             Some(ts) => {
-                let age_ns = SystemTime::now()
+                // The realtime clock is read between two reads of the bus clock, and
+                // the age is taken from the midpoint: a preemption between the reads
+                // (seen under qemu TCG: 20 ms) then costs half its length, not all of it.
+                let before_ns = self.clock.now_ns();
+                let real_now = SystemTime::now();
+                let after_ns = self.clock.now_ns();
+                let age_ns = real_now
                     .duration_since(ts)
                     .map(|d| d.as_nanos().min(u64::MAX as u128) as u64)
                     .unwrap_or(0);
-                now_ns.saturating_sub(age_ns)
+                stamp_on_bus_clock(before_ns, after_ns, age_ns, self.last_stamp_ns)
             }
             None => {
                 self.kernel_timestamps = false;
-                now_ns
+                self.clock.now_ns().max(self.last_stamp_ns)
             }
-        }
+        };
+        self.last_stamp_ns = stamp;
+        stamp
     }
+}
+
+/// A kernel receive stamp moved onto the bus clock: the frame arrived `age_ns` before
+/// the realtime clock was read, which happened between the bus-clock reads `before_ns`
+/// and `after_ns`. The midpoint halves the error of a preemption between the reads,
+/// the result is never after `after_ns`, and never before `last_ns` (the previous
+/// frame's stamp): frames leave one socket queue in arrival order, so what is left of
+/// the conversion error, or a step of the realtime clock, must not reorder them.
+pub fn stamp_on_bus_clock(before_ns: u64, after_ns: u64, age_ns: u64, last_ns: u64) -> u64 {
+    let mid_ns = before_ns + after_ns.saturating_sub(before_ns) / 2;
+    mid_ns.saturating_sub(age_ns).min(after_ns).max(last_ns)
 }
 
 impl CanBus for SocketCanBus {
@@ -534,6 +557,26 @@ impl CanBus for SocketCanBus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the VM test: under qemu TCG a 20 ms preemption between the bus-clock
+    /// read and the realtime read made one frame's stamp older than its predecessor's.
+    #[test]
+    fn receive_stamps_use_the_midpoint_and_never_go_backwards() {
+        // quiet: both reads at 1000, frame 100 ns old
+        assert_eq!(stamp_on_bus_clock(1_000, 1_000, 100, 0), 900);
+        // a 20 ms preemption between the reads costs half of it, not all of it
+        assert_eq!(stamp_on_bus_clock(1_000, 20_001_000, 100, 0), 10_000_900);
+        // the previous frame's stamp is a floor; the later bus-clock read a ceiling
+        assert_eq!(
+            stamp_on_bus_clock(1_000, 20_001_000, 15_000_000, 9_000_000),
+            9_000_000
+        );
+        assert_eq!(stamp_on_bus_clock(1_000, 1_000, 0, 0), 1_000);
+        // a realtime clock stepped back (negative age reads as 0): never past `after`
+        assert_eq!(stamp_on_bus_clock(5, 7, 0, 0), 6);
+        // an age larger than the clock (realtime stepped forward): floor at 0 / last
+        assert_eq!(stamp_on_bus_clock(5, 7, u64::MAX, 3), 3);
+    }
 
     #[test]
     fn open_fails_with_typed_error_naming_the_interface() {
