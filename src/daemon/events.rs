@@ -5,7 +5,7 @@
 //! The logger thread also drops the profile boxes the loop hands back (see
 //! [`crate::daemon::handoff`]), so no heap memory is freed on the loop's thread.
 
-use crate::can::BusEvent;
+use crate::can::{BusEvent, Clock, MonotonicClock};
 use crate::control::fault::FaultCode;
 use crate::control::profile::TorqueProfile;
 use crate::control::safety::SafetyState;
@@ -213,6 +213,18 @@ impl OverrunDigest {
         }
     }
 
+    /// The event queue went quiet: if overruns are held back and their interval
+    /// has passed on the loop's clock (`now_ns`), write them now rather than at the
+    /// next overrun, which may never come.
+    fn idle(&mut self, now_ns: u64) {
+        if let Some(t0) = self.last_logged_ns {
+            if self.count > 0 && now_ns.saturating_sub(t0) >= OVERRUN_LOG_INTERVAL_NS {
+                self.flush();
+                self.last_logged_ns = Some(self.last_t_ns);
+            }
+        }
+    }
+
     fn flush(&mut self) {
         if self.count > 0 {
             log::warn!(
@@ -237,7 +249,8 @@ fn run(events: Receiver<LogEvent>, reclaim: Receiver<Box<TorqueProfile>>) {
     loop {
         match events.recv_timeout(std::time::Duration::from_millis(50)) {
             Ok(e) => overruns.take(&e),
-            Err(RecvTimeoutError::Timeout) => {}
+            // Loop time is CLOCK_MONOTONIC in the daemon and the demo.
+            Err(RecvTimeoutError::Timeout) => overruns.idle(MonotonicClock.now_ns()),
             Err(RecvTimeoutError::Disconnected) => break,
         }
         while let Ok(b) = reclaim.try_recv() {
@@ -272,6 +285,15 @@ mod tests {
         d.take(&ov(1_000 + OVERRUN_LOG_INTERVAL_NS, 7));
         assert_eq!(d.count, 0);
         assert_eq!(d.last_logged_ns, Some(1_000 + OVERRUN_LOG_INTERVAL_NS));
+        // held-back overruns are written once the queue is idle past the interval,
+        // not only when the next overrun comes
+        let t1 = 1_000 + OVERRUN_LOG_INTERVAL_NS;
+        d.take(&ov(t1 + 10, 3));
+        d.idle(t1 + OVERRUN_LOG_INTERVAL_NS / 2);
+        assert_eq!(d.count, 1, "still inside the interval: held back");
+        d.idle(t1 + OVERRUN_LOG_INTERVAL_NS);
+        assert_eq!(d.count, 0, "interval passed: written");
+        assert_eq!(d.last_logged_ns, Some(t1 + 10));
     }
 
     #[test]
