@@ -1,25 +1,38 @@
 //! `vscreen demo`: the daemon and the virtual prototype together on the
-//! in-process bus, in real time. Needs no CAN hardware and no vcan.
+//! in-process bus, in real time or (`--simulated`) in lock-step simulated time.
+//! Needs no CAN hardware and no vcan.
 //!
+//! In real time:
 //! Threads: the plant (a simulated ODrive on the simulated screen, serviced every
 //! 1 ms on absolute deadlines), the control loop (the same [`Controller`] and
 //! [`run_loop`] as `vscreen run`, on the monotonic clock), the logger, a progress
 //! line on stderr, and with `--capture` a thread writing every frame on the bus in
 //! `candump -L` format. The default profile is a speed-hold at 3 Hz: ramp up over
 //! 3 s, hold, then a stop ramps down to rest and idles the axis.
+//!
+//! With `--simulated` one thread runs the same [`Controller`] through the same
+//! [`run_loop`] on a [`SimClock`]: before each tick the plant is advanced to the
+//! tick's time (as [`crate::daemon::sim::SimRig`] does), so a simulated day takes
+//! as long as the CPU needs for it, and the run is deterministic. The summary is
+//! the same, plus `wall_s` and `real_time_factor`; jitter and tick execution time
+//! are zero there (simulated time does not pass during a tick).
 
 use crate::can::candump::CaptureWriter;
 use crate::can::vbus::{VbusConfig, VirtualBus};
-use crate::can::{CanBus, Clock, MonotonicClock, Rx};
+use crate::can::{CanBus, Clock, MonotonicClock, Rx, SimClock};
 use crate::control::core::Command;
+use crate::control::dynamics::ModelDynamics;
 use crate::control::fault::FaultRecord;
 use crate::control::histogram::Percentiles;
 use crate::control::profile::{ProfileLimits, TorqueProfile};
 use crate::control::safety::SafetyState;
-use crate::daemon::controller::{Controller, Links};
+use crate::daemon::config::DaemonConfig;
+use crate::daemon::controller::{Controller, Links, TickReport};
 use crate::daemon::events::Logger;
 use crate::daemon::rt;
-use crate::daemon::runner::{install_signal_handlers, run_loop, StopControl};
+use crate::daemon::runner::{
+    install_signal_handlers, run_loop, run_loop_with, LoopExit, StopControl,
+};
 use crate::daemon::sim::{daemon_config_for_sim, drive_link, model_for, plant_config_for_daemon};
 use crate::daemon::status::StatusCell;
 use anyhow::Context;
@@ -28,7 +41,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
-use vscreen_plant::Plant;
+use vscreen_plant::{Plant, PlantConfig};
 
 /// Command-line arguments.
 #[derive(clap::Args, Debug, Clone)]
@@ -58,6 +71,10 @@ pub struct Args {
     /// (49) threads ask for it, and the summary says whether it was granted.
     #[arg(long)]
     pub no_rt: bool,
+    /// Run in lock-step simulated time, as fast as the CPU allows (one thread, no
+    /// sleeping, deterministic); the summary adds wall_s and real_time_factor.
+    #[arg(long)]
+    pub simulated: bool,
 }
 
 impl Default for Args {
@@ -71,6 +88,7 @@ impl Default for Args {
             target_hz: 3.0,
             quiet: true,
             no_rt: false,
+            simulated: false,
         }
     }
 }
@@ -126,6 +144,13 @@ pub struct DemoSummary {
     pub rt: Vec<String>,
     /// The plant's counters.
     pub plant_ticks: u64,
+    /// The clock the run used: "monotonic" (real time) or "simulated".
+    pub clock: &'static str,
+    /// Wall-clock time the run took, s (the loop and its shutdown).
+    pub wall_s: f64,
+    /// Simulated (or real) seconds run per wall-clock second: about 1 in real
+    /// time, as much as the CPU allows with `--simulated`.
+    pub real_time_factor: f64,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -147,8 +172,100 @@ fn f64_cell(v: f64) -> AtomicU64 {
     AtomicU64::new(v.to_bits())
 }
 
-/// Run the demo; returns the summary (the CLI prints it).
-pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
+/// Most samples kept for the plots: 100 Hz for ~33 min, coarser beyond (a
+/// simulated day at 100 Hz would be 8.6 M samples, ~760 MB).
+const MAX_SAMPLES: usize = 200_000;
+
+/// What the demo measures on every tick (both clocks): torque range, peak
+/// acceleration, speed tracking over the hold, and the plot samples.
+struct Recorder {
+    t0_ns: u64,
+    target_rad_s: f64,
+    hold_from_s: f64,
+    stop_at_s: f64,
+    decim: u64,
+    n: u64,
+    torque_min_nm: f64,
+    torque_max_nm: f64,
+    peak_acc_g: f64,
+    sq_sum: f64,
+    count: u64,
+    err_max_rad_s: f64,
+    samples: Vec<Sample>,
+}
+
+impl Recorder {
+    fn new(args: &Args, t0_ns: u64, ramp_s: f64, stop_at_s: f64) -> Recorder {
+        let seconds_total = args.seconds + 6.0;
+        let at_100hz = (seconds_total * 100.0) as u64 + 16;
+        let keep = at_100hz.min(MAX_SAMPLES as u64);
+        // Record at 100 Hz, or coarser so that the whole run fits in MAX_SAMPLES.
+        let decim = ((args.rate_hz / 100).max(1) as u64) * at_100hz.div_ceil(keep);
+        Recorder {
+            t0_ns,
+            target_rad_s: args.target_hz * core::f64::consts::TAU,
+            hold_from_s: ramp_s + 1.0,
+            stop_at_s,
+            decim,
+            n: 0,
+            torque_min_nm: f64::INFINITY,
+            torque_max_nm: f64::NEG_INFINITY,
+            peak_acc_g: 0.0,
+            sq_sum: 0.0,
+            count: 0,
+            err_max_rad_s: 0.0,
+            samples: Vec::with_capacity(keep as usize),
+        }
+    }
+
+    /// One tick: `qd_plant` is the plant's true crank speed at the tick's time.
+    fn on_tick(&mut self, rep: &TickReport, t_ns: u64, qd_plant: f64) {
+        self.n += 1;
+        let s = &rep.step;
+        if s.state == SafetyState::Running || s.state == SafetyState::Stopping {
+            self.torque_min_nm = self.torque_min_nm.min(s.torque_nm);
+            self.torque_max_nm = self.torque_max_nm.max(s.torque_nm);
+        }
+        self.peak_acc_g = self.peak_acc_g.max(s.platform.acc_g);
+        let t_s = t_ns.saturating_sub(self.t0_ns) as f64 * 1e-9;
+        if self.in_hold(s.state, t_s) {
+            let e = qd_plant - self.target_rad_s;
+            self.sq_sum += e * e;
+            self.count += 1;
+            self.err_max_rad_s = self.err_max_rad_s.max(e.abs());
+        }
+        if self.n % self.decim == 0 && self.samples.len() < self.samples.capacity() {
+            self.samples.push(Sample {
+                t_s,
+                speed_ref: s.speed_ref_rad_s,
+                speed_est: s.crank.qd_rad_s,
+                speed_plant: qd_plant,
+                torque: s.torque_nm,
+                z_mm: s.platform.z_m * 1e3,
+                alpha_deg: s.platform.alpha_rad.to_degrees(),
+                beta_deg: s.platform.beta_rad.to_degrees(),
+                qdd_pred: s.qdd_pred_rad_s2,
+                residual: s.residual_rad_s,
+                acc_g: s.platform.acc_g,
+            });
+        }
+    }
+
+    /// The hold phase: after the ramp has settled, before the stop.
+    fn in_hold(&self, state: SafetyState, t_s: f64) -> bool {
+        state == SafetyState::Running && t_s >= self.hold_from_s && t_s < self.stop_at_s
+    }
+
+    fn rms_rad_s(&self) -> f64 {
+        if self.count > 0 {
+            (self.sq_sum / self.count as f64).sqrt()
+        } else {
+            f64::NAN
+        }
+    }
+}
+
+fn validate_args(args: &Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.seconds.is_finite() && args.seconds >= 3.0,
         "--seconds {}: expected at least 3 s",
@@ -164,6 +281,120 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         "--target-hz {}: expected 0 < f <= 6 Hz (the drive's torque limit holds ~6 Hz)",
         args.target_hz
     );
+    Ok(())
+}
+
+/// The prototype as built differs from the model on purpose: a platform 5 %
+/// heavier than drawn, and bearing friction the model does not know.
+fn demo_plant_config() -> PlantConfig {
+    let mut plant_cfg = plant_config_for_daemon();
+    plant_cfg.model.masses_kg[3] *= 1.05;
+    plant_cfg.model.friction.coulomb_nm = 0.003;
+    plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
+    plant_cfg
+}
+
+/// The controller with the demo's speed-hold profile applied; returns it with the ramp time, s.
+fn demo_controller(
+    args: &Args,
+    cfg: &DaemonConfig,
+    links: Links,
+) -> anyhow::Result<(Controller<ModelDynamics>, f64)> {
+    let mut ctl = Controller::new(
+        cfg.control_params(),
+        model_for(cfg)?,
+        drive_link(cfg),
+        cfg.loop_.telemetry_hz,
+        cfg.loop_.status_hz,
+        links,
+    );
+    let limits = ProfileLimits {
+        torque_nm: cfg.limits.torque_nm,
+        speed_rad_s: cfg.limits.speed_rad_s,
+    };
+    let ramp_s = 3.0f64.min(args.seconds / 4.0);
+    let profile = TorqueProfile::speed_hold("demo speed-hold", args.target_hz, ramp_s, limits);
+    ctl.core_mut()
+        .apply_profile(profile, 0)
+        .map_err(|e| anyhow::anyhow!("demo profile: {e}"))?;
+    Ok((ctl, ramp_s))
+}
+
+/// When the demo's stop is requested, s after the start: late enough that the
+/// ramp down to rest fits in `--seconds`.
+fn demo_stop_at_s(args: &Args, cfg: &DaemonConfig, ramp_s: f64) -> f64 {
+    let stop_ramp_s = args.target_hz * core::f64::consts::TAU / cfg.stop.decel_rad_s2;
+    (args.seconds - stop_ramp_s - 0.7).max(ramp_s + 0.5)
+}
+
+/// Everything the summary is made from, whichever the clock.
+struct RunOutcome<'a> {
+    args: &'a Args,
+    ctl: &'a Controller<ModelDynamics>,
+    vbus: &'a VirtualBus,
+    rec: &'a Recorder,
+    exit: LoopExit,
+    duration_s: f64,
+    wall_s: f64,
+    clock: &'static str,
+    captured: u64,
+    rt_lines: Vec<String>,
+    plant_ticks: u64,
+}
+
+fn summarize(o: RunOutcome<'_>) -> DemoSummary {
+    let frames = o.ctl.frames();
+    let rms = o.rec.rms_rad_s();
+    DemoSummary {
+        duration_s: o.duration_s,
+        rate_hz: o.args.rate_hz,
+        ticks: o.exit.ticks,
+        expected_ticks: (o.duration_s * 1e9) as u64 / o.ctl.period_ns(),
+        overruns: o.exit.overruns,
+        target_hz: o.args.target_hz,
+        tracking_rms_percent: rms / o.rec.target_rad_s * 100.0,
+        tracking_rms_rad_s: rms,
+        tracking_max_rad_s: o.rec.err_max_rad_s,
+        torque_min_nm: if o.rec.torque_min_nm.is_finite() {
+            o.rec.torque_min_nm
+        } else {
+            0.0
+        },
+        torque_max_nm: if o.rec.torque_max_nm.is_finite() {
+            o.rec.torque_max_nm
+        } else {
+            0.0
+        },
+        peak_acc_g: o.rec.peak_acc_g,
+        jitter: o.ctl.jitter().percentiles(),
+        exec: o.ctl.exec().percentiles(),
+        faults: o.ctl.core().history().iter().collect(),
+        final_state: o.exit.state,
+        frames_tx: frames.tx,
+        frames_rx: frames.rx,
+        frames_rejected: frames.rx_unknown + frames.rx_malformed + frames.rx_wrong_node,
+        bus_load_percent: o.vbus.load().total_percent,
+        captured_frames: o.captured,
+        rss_kib: rt::vm_rss_kib().unwrap_or(0),
+        rt: o.rt_lines,
+        plant_ticks: o.plant_ticks,
+        clock: o.clock,
+        wall_s: o.wall_s,
+        real_time_factor: if o.wall_s > 0.0 {
+            o.duration_s / o.wall_s
+        } else {
+            f64::INFINITY
+        },
+    }
+}
+
+/// Run the demo; returns the summary (the CLI prints it).
+pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
+    validate_args(args)?;
+    if args.simulated {
+        return run_demo_simulated(args);
+    }
+    let wall_start = std::time::Instant::now();
     let mut rt_lines = Vec::new();
     if !args.no_rt {
         let r = rt::apply(&crate::daemon::config::RtConfig {
@@ -194,13 +425,8 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     vcfg.rx_queue_len = 8192;
     let vbus = VirtualBus::new(vcfg, clock);
     let mut ctl_bus = vbus.endpoint("vscreen");
-    // The prototype as built differs from the model on purpose: a platform 5 %
-    // heavier than drawn, and bearing friction the model does not know.
-    let mut plant_cfg = plant_config_for_daemon();
-    plant_cfg.model.masses_kg[3] *= 1.05;
-    plant_cfg.model.friction.coulomb_nm = 0.003;
-    plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
-    let mut plant = Plant::new(plant_cfg, vbus.endpoint("plant")).context("virtual prototype")?;
+    let mut plant =
+        Plant::new(demo_plant_config(), vbus.endpoint("plant")).context("virtual prototype")?;
     plant.attach_vbus(vbus.clone());
 
     let (logger, sink) = Logger::spawn().context("logger thread")?;
@@ -211,23 +437,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         status: Some(status.clone()),
         events: Some(sink),
     };
-    let mut ctl = Controller::new(
-        cfg.control_params(),
-        model_for(&cfg)?,
-        drive_link(&cfg),
-        cfg.loop_.telemetry_hz,
-        cfg.loop_.status_hz,
-        links,
-    );
-    let limits = ProfileLimits {
-        torque_nm: cfg.limits.torque_nm,
-        speed_rad_s: cfg.limits.speed_rad_s,
-    };
-    let ramp_s = 3.0f64.min(args.seconds / 4.0);
-    let profile = TorqueProfile::speed_hold("demo speed-hold", args.target_hz, ramp_s, limits);
-    ctl.core_mut()
-        .apply_profile(profile, 0)
-        .map_err(|e| anyhow::anyhow!("demo profile: {e}"))?;
+    let (mut ctl, ramp_s) = demo_controller(args, &cfg, links)?;
 
     let stop_all = Arc::new(AtomicBool::new(false));
     let plant_q = Arc::new(f64_cell(0.0));
@@ -339,57 +549,14 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     // The loop, on this thread.
     install_signal_handlers();
     let t0 = clock.now_ns();
-    let stop_ramp_s = args.target_hz * core::f64::consts::TAU / cfg.stop.decel_rad_s2;
-    let stop_at_s = (args.seconds - stop_ramp_s - 0.7).max(ramp_s + 0.5);
-    let stop = StopControl {
-        stop: Arc::new(AtomicBool::new(false)),
-        watch_signals: true,
-        stop_at_ns: Some(t0 + (stop_at_s * 1e9) as u64),
-        hard_deadline_ns: Some(t0 + ((args.seconds + 5.0) * 1e9) as u64),
-    };
-    let decim = (args.rate_hz / 100).max(1) as u64; // record at 100 Hz
-    let mut samples: Vec<Sample> = Vec::with_capacity(((args.seconds + 6.0) * 100.0) as usize + 16);
-    let (mut tmin, mut tmax, mut peak_acc) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
-    let mut n = 0u64;
-    let target = args.target_hz * core::f64::consts::TAU;
-    let hold_from_s = ramp_s + 1.0;
-    let (mut sq, mut cnt, mut emax) = (0.0f64, 0u64, 0.0f64);
+    let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
+    let stop = demo_stop_control(args, t0, stop_at_s);
+    let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
     // Start at the first tick: Arming waits for the drive's heartbeat to confirm.
     ctl.inject_command(Command::Start);
-    let exit = {
-        run_loop(&clock, &mut ctl_bus, &mut ctl, &stop, |rep, t_ns| {
-            n += 1;
-            let s = &rep.step;
-            if s.state == SafetyState::Running || s.state == SafetyState::Stopping {
-                tmin = tmin.min(s.torque_nm);
-                tmax = tmax.max(s.torque_nm);
-            }
-            peak_acc = peak_acc.max(s.platform.acc_g);
-            let t_s = (t_ns - t0) as f64 * 1e-9;
-            let qd_plant = f64::from_bits(plant_qd.load(Ordering::Relaxed));
-            if s.state == SafetyState::Running && t_s >= hold_from_s && t_s < stop_at_s {
-                let e = qd_plant - target;
-                sq += e * e;
-                cnt += 1;
-                emax = emax.max(e.abs());
-            }
-            if n % decim == 0 && samples.len() < samples.capacity() {
-                samples.push(Sample {
-                    t_s,
-                    speed_ref: s.speed_ref_rad_s,
-                    speed_est: s.crank.qd_rad_s,
-                    speed_plant: qd_plant,
-                    torque: s.torque_nm,
-                    z_mm: s.platform.z_m * 1e3,
-                    alpha_deg: s.platform.alpha_rad.to_degrees(),
-                    beta_deg: s.platform.beta_rad.to_degrees(),
-                    qdd_pred: s.qdd_pred_rad_s2,
-                    residual: s.residual_rad_s,
-                    acc_g: s.platform.acc_g,
-                });
-            }
-        })
-    };
+    let exit = run_loop(&clock, &mut ctl_bus, &mut ctl, &stop, |rep, t_ns| {
+        rec.on_tick(rep, t_ns, f64::from_bits(plant_qd.load(Ordering::Relaxed)))
+    });
     let t_end = clock.now_ns();
     stop_all.store(true, Ordering::Relaxed);
     let (plant_stats, plant_rt) = plant_thread
@@ -413,49 +580,208 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         let _ = h.join();
     }
 
-    let duration_s = (t_end - t0) as f64 * 1e-9;
-    let frames = ctl.frames();
-    let load = vbus.load();
-    let summary = DemoSummary {
-        duration_s,
-        rate_hz: args.rate_hz,
-        ticks: exit.ticks,
-        expected_ticks: ((t_end - t0) / ctl.period_ns()),
-        overruns: exit.overruns,
-        target_hz: args.target_hz,
-        tracking_rms_percent: if cnt > 0 {
-            (sq / cnt as f64).sqrt() / target * 100.0
-        } else {
-            f64::NAN
-        },
-        tracking_rms_rad_s: if cnt > 0 {
-            (sq / cnt as f64).sqrt()
-        } else {
-            f64::NAN
-        },
-        tracking_max_rad_s: emax,
-        torque_min_nm: if tmin.is_finite() { tmin } else { 0.0 },
-        torque_max_nm: if tmax.is_finite() { tmax } else { 0.0 },
-        peak_acc_g: peak_acc,
-        jitter: ctl.jitter().percentiles(),
-        exec: ctl.exec().percentiles(),
-        faults: ctl.core().history().iter().collect(),
-        final_state: exit.state,
-        frames_tx: frames.tx,
-        frames_rx: frames.rx,
-        frames_rejected: frames.rx_unknown + frames.rx_malformed + frames.rx_wrong_node,
-        bus_load_percent: load.total_percent,
-        captured_frames: captured,
-        rss_kib: rt::vm_rss_kib().unwrap_or(0),
-        rt: rt_lines,
+    let summary = summarize(RunOutcome {
+        args,
+        ctl: &ctl,
+        vbus: &vbus,
+        rec: &rec,
+        exit,
+        duration_s: (t_end - t0) as f64 * 1e-9,
+        wall_s: wall_start.elapsed().as_secs_f64(),
+        clock: "monotonic",
+        captured,
+        rt_lines,
         plant_ticks: plant_stats.ticks,
-    };
+    });
     drop(ctl);
     logger.join();
     if let Some(dir) = &args.plot {
-        write_plots(dir, &samples, target).with_context(|| format!("--plot {}", dir.display()))?;
+        write_plots(dir, &rec.samples, rec.target_rad_s)
+            .with_context(|| format!("--plot {}", dir.display()))?;
     }
     Ok(summary)
+}
+
+fn demo_stop_control(args: &Args, t0_ns: u64, stop_at_s: f64) -> StopControl {
+    StopControl {
+        stop: Arc::new(AtomicBool::new(false)),
+        watch_signals: true,
+        stop_at_ns: Some(t0_ns + (stop_at_s * 1e9) as u64),
+        hard_deadline_ns: Some(t0_ns + ((args.seconds + 5.0) * 1e9) as u64),
+    }
+}
+
+/// `vscreen demo --simulated`: the same controller, loop and plant as in real
+/// time, on one thread and a [`SimClock`]. The loop's sleep jumps the clock to
+/// the next deadline; just before each tick the plant is serviced up to it, so
+/// the controller reads what the drive broadcast in the period that ended, as on
+/// the real bus. The plant keeps its own 1 ms service ticks and RK4 substeps.
+fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
+    let wall_start = std::time::Instant::now();
+    // Simulated time has no preemption: the daemon's own encoder-silence
+    // tolerance (5 encoder periods) applies unchanged.
+    let cfg = daemon_config_for_sim(args.rate_hz);
+    let clock = SimClock::new();
+    let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
+    vcfg.rx_queue_len = 8192;
+    let vbus = VirtualBus::new(vcfg, clock.clone());
+    let mut ctl_bus = vbus.endpoint("vscreen");
+    let mut plant =
+        Plant::new(demo_plant_config(), vbus.endpoint("plant")).context("virtual prototype")?;
+    plant.attach_vbus(vbus.clone());
+    let mut capture = match &args.capture {
+        Some(path) => Some((
+            CaptureWriter::create(path).with_context(|| format!("--capture {}", path.display()))?,
+            vbus.tap("capture"),
+        )),
+        None => None,
+    };
+    // candump -L stamps are wall-clock seconds: the simulated run is dated from its start.
+    let wall0_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_nanos() as u64;
+
+    let (logger, sink) = Logger::spawn().context("logger thread")?;
+    let status = Arc::new(StatusCell::new());
+    let links = Links {
+        requests: None,
+        replies: None,
+        status: Some(status.clone()),
+        events: Some(sink),
+    };
+    let (mut ctl, ramp_s) = demo_controller(args, &cfg, links)?;
+
+    install_signal_handlers();
+    let t0 = clock.now_ns();
+    let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
+    let stop = demo_stop_control(args, t0, stop_at_s);
+    let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
+    let plant_qd = std::cell::Cell::new(0.0f64);
+    let mut capture_err: Option<std::io::Error> = None;
+    let mut progress = Progress::new(args.quiet);
+    ctl.inject_command(Command::Start);
+    let exit = run_loop_with(
+        &clock,
+        &mut ctl_bus,
+        &mut ctl,
+        &stop,
+        |t_ns| {
+            plant.advance_to(t_ns);
+            plant_qd.set(plant.mechanism().qd_rad_s());
+            if let Some((w, tap)) = capture.as_mut() {
+                if let Err(e) = drain_capture(w, tap, wall0_ns) {
+                    capture_err.get_or_insert(e);
+                }
+            }
+        },
+        |rep, t_ns| {
+            rec.on_tick(rep, t_ns, plant_qd.get());
+            progress.tick(t_ns, &status);
+        },
+    );
+    progress.finish();
+    let t_end = clock.now_ns();
+    let captured = match capture.as_mut() {
+        Some((w, tap)) => {
+            // The shutdown's last frames are still on the wire (the bus model
+            // delivers a frame at its end of frame): let 5 ms of bus time pass,
+            // the plant serviced as before, so the capture holds them.
+            for _ in 0..5 {
+                clock.advance_ns(1_000_000);
+                plant.advance_to(clock.now_ns());
+                drain_capture(w, tap, wall0_ns)?;
+            }
+            if let Some(e) = capture_err {
+                return Err(anyhow::Error::new(e).context("writing the capture"));
+            }
+            w.flush().context("writing the capture")?;
+            w.frames()
+        }
+        None => 0,
+    };
+    let summary = summarize(RunOutcome {
+        args,
+        ctl: &ctl,
+        vbus: &vbus,
+        rec: &rec,
+        exit,
+        duration_s: (t_end - t0) as f64 * 1e-9,
+        wall_s: wall_start.elapsed().as_secs_f64(),
+        clock: "simulated",
+        captured,
+        rt_lines: vec!["simulated time: no real-time scheduling asked for".into()],
+        plant_ticks: plant.stats().ticks,
+    });
+    drop(ctl);
+    logger.join();
+    if let Some(dir) = &args.plot {
+        write_plots(dir, &rec.samples, rec.target_rad_s)
+            .with_context(|| format!("--plot {}", dir.display()))?;
+    }
+    Ok(summary)
+}
+
+fn drain_capture(
+    w: &mut CaptureWriter<std::fs::File>,
+    tap: &mut crate::can::vbus::VbusEndpoint,
+    wall0_ns: u64,
+) -> std::io::Result<()> {
+    while let Ok(Some(item)) = tap.try_recv() {
+        if let Rx::Frame(r) = item {
+            w.write(wall0_ns + r.timestamp_ns, "vcan0", &r.frame)?;
+        }
+    }
+    Ok(())
+}
+
+/// The simulated run's progress line on stderr, at most five times per wall second.
+struct Progress {
+    enabled: bool,
+    wall0: std::time::Instant,
+    last_s: f64,
+}
+
+impl Progress {
+    fn new(quiet: bool) -> Progress {
+        Progress {
+            enabled: !quiet,
+            wall0: std::time::Instant::now(),
+            last_s: 0.0,
+        }
+    }
+
+    fn tick(&mut self, t_ns: u64, status: &StatusCell) {
+        // Look at the wall clock only every 1024 ticks: it is the loop's hot path.
+        if !self.enabled || (t_ns / 1_000_000) % 1024 != 0 {
+            return;
+        }
+        let wall_s = self.wall0.elapsed().as_secs_f64();
+        if wall_s - self.last_s < 0.2 {
+            return;
+        }
+        self.last_s = wall_s;
+        let s = status.read();
+        let t_s = t_ns as f64 * 1e-9;
+        use std::io::Write;
+        let mut e = std::io::stderr().lock();
+        let _ = write!(
+            e,
+            "\r sim t {:9.1} s | x{:7.1} real time | crank {:5.2} Hz | screen {:5.2} g | {:<8}",
+            t_s,
+            t_s / wall_s.max(1e-9),
+            s.crank_hz,
+            s.peak_acc_g,
+            s.state.name()
+        );
+        let _ = e.flush();
+    }
+
+    fn finish(&self) {
+        if self.enabled && self.last_s > 0.0 {
+            eprintln!();
+        }
+    }
 }
 
 fn write_plots(dir: &std::path::Path, s: &[Sample], target: f64) -> anyhow::Result<()> {
@@ -622,6 +948,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!(
         "vscreen demo: {:.1} s at {} Hz, speed-hold {} Hz on the virtual prototype",
         s.duration_s, s.rate_hz, s.target_hz
+    );
+    println!(
+        "  clock         {}: {:.1} s of it in {:.2} s of wall time (x{:.1} real time)",
+        s.clock, s.duration_s, s.wall_s, s.real_time_factor
     );
     println!(
         "  tracking      RMS {:.3} % of target ({:.3} rad/s), max {:.3} rad/s during the hold",

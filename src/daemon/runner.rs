@@ -82,12 +82,33 @@ pub fn run_loop<C, B, D, F>(
     bus: &mut B,
     ctl: &mut Controller<D>,
     stop: &StopControl,
+    on_tick: F,
+) -> LoopExit
+where
+    C: Clock,
+    B: CanBus,
+    D: CrankDynamics,
+    F: FnMut(&TickReport, u64),
+{
+    run_loop_with(clock, bus, ctl, stop, |_| {}, on_tick)
+}
+
+/// As [`run_loop`], with `before_tick` called with each wake-up time just before
+/// the tick: in lock-step simulated time (`vscreen demo --simulated`) it advances
+/// the plant to the tick's time, as [`crate::daemon::sim::SimRig::step`] does.
+pub fn run_loop_with<C, B, D, P, F>(
+    clock: &C,
+    bus: &mut B,
+    ctl: &mut Controller<D>,
+    stop: &StopControl,
+    mut before_tick: P,
     mut on_tick: F,
 ) -> LoopExit
 where
     C: Clock,
     B: CanBus,
     D: CrankDynamics,
+    P: FnMut(u64),
     F: FnMut(&TickReport, u64),
 {
     let period = ctl.period_ns();
@@ -116,6 +137,7 @@ where
             stopping_since = Some(wake);
             ctl.inject_command(Command::Stop);
         }
+        before_tick(wake);
         let report = ctl.tick(wake, bus);
         let end = clock.now_ns();
         ctl.account(late, end.saturating_sub(wake));
