@@ -9,14 +9,19 @@
 //! - [`model`] (crate `vscreen-model`): the mechanism's kinematics and dynamics, no I/O.
 //! - [`can`] (crate `vscreen-can`): CANSimple codec, telemetry frames, the bus and clock traits.
 //! - [`control`]: the control step, a pure function of state, measurement and profile.
+//! - [`config`]: the daemon's configuration file (read by daemon, operator and app).
 //! - [`daemon`]: the real-time loop and its threads (the edges: bus, clock, logger).
 //! - [`operator`]: profile files, the control socket, systemd integration.
 //! - [`tools`]: the engineering commands (simulate, efficiency, optimize) and plots.
+//! - [`app`]: the composition roots (`vscreen run`, `vscreen demo`, the start-up
+//!   sequence): the only module that wires daemon, operator and tools together.
 #![deny(missing_docs)]
 
 pub use vscreen_can as can;
 pub use vscreen_model as model;
 
+pub mod app;
+pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod operator;

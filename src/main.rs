@@ -1,6 +1,6 @@
 //! `vscreen`: the daemon, the operator's client and the engineering tools, one binary.
 use clap::{Parser, Subcommand};
-use vscreen::{daemon, operator, tools};
+use vscreen::{app, operator, tools};
 
 #[derive(Parser)]
 #[command(
@@ -22,9 +22,9 @@ enum Command {
     /// Optimize the link masses by differential evolution (paper section 5).
     Optimize(tools::optimize::Args),
     /// Run the control daemon (the real-time loop) on a CAN bus.
-    Run(daemon::run::Args),
+    Run(app::run::Args),
     /// Daemon and virtual prototype together on the in-process bus, in real time.
-    Demo(daemon::demo::Args),
+    Demo(app::demo::Args),
     #[command(flatten)]
     Operator(operator::cli::Command),
 }
@@ -35,8 +35,8 @@ fn main() -> std::process::ExitCode {
         Command::Simulate(a) => tools::simulate::run(a),
         Command::Efficiency(a) => tools::efficiency::run(a),
         Command::Optimize(a) => tools::optimize::run(a),
-        Command::Run(a) => daemon::run::run(a),
-        Command::Demo(a) => daemon::demo::run(a),
+        Command::Run(a) => app::run::run(a),
+        Command::Demo(a) => app::demo::run(a),
         Command::Operator(c) => operator::cli::run(c),
     };
     match result {

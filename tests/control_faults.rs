@@ -6,11 +6,11 @@
 
 use vscreen::can::cansimple::{self, AxisState, CmdId, Message, ProtocolVersion};
 use vscreen::can::{BusError, BusStats, CanBus, Clock, Frame, Rx};
+use vscreen::config::DaemonConfig;
 use vscreen::control::core::Command;
 use vscreen::control::fault::FaultCode;
 use vscreen::control::profile::{ProfileLimits, ProfileMode, TorqueProfile};
 use vscreen::control::safety::SafetyState;
-use vscreen::daemon::config::DaemonConfig;
 use vscreen::daemon::controller::Links;
 use vscreen::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon, SimRig};
 use vscreen_plant::{Fault, FaultKind, FaultPlan};

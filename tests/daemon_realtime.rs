@@ -5,8 +5,8 @@
 //! (jitter figures are reported, not asserted: they belong to the benchmark and
 //! the demo's summary).
 
+use vscreen::app::demo::{run_demo, Args};
 use vscreen::control::safety::SafetyState;
-use vscreen::daemon::demo::{run_demo, Args};
 
 #[test]
 fn demo_runs_in_real_time_without_fault() {

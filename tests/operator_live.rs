@@ -15,11 +15,11 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::bounded;
 use serde_json::{json, Value};
+use vscreen::app::startup::attach;
 use vscreen::daemon::controller::Links;
 use vscreen::daemon::handoff::{LoopReply, LoopRequest};
 use vscreen::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon, SimRig};
 use vscreen::daemon::status::StatusCell;
-use vscreen::operator::attach::attach;
 use vscreen::operator::profile_file::content_hash;
 
 fn profile(name: &str) -> String {
@@ -73,7 +73,7 @@ fn held(s: &Value, target_hz: f64, tol_hz: f64) -> bool {
 /// The rig on its own thread, published through `status`, answering on the
 /// hand-off channels; stepped until `quit`.
 fn start_rig(
-    cfg: &vscreen::daemon::config::DaemonConfig,
+    cfg: &vscreen::config::DaemonConfig,
     quit: &Arc<AtomicBool>,
 ) -> (std::thread::JoinHandle<()>, LoopParts) {
     let (req_tx, req_rx) = bounded::<LoopRequest>(4);
@@ -131,7 +131,7 @@ fn operator_drives_the_real_controller_through_the_socket() {
 
     let quit = Arc::new(AtomicBool::new(false));
     let (rig, parts) = start_rig(&cfg, &quit);
-    // what `vscreen run` calls once its loop runs (no NOTIFY_SOCKET here: READY is a no-op)
+    // the start-up sequence `vscreen run` uses once its loop runs (no NOTIFY_SOCKET here: READY is a no-op)
     let side = attach(&cfg, parts.requests, parts.replies, parts.status).unwrap();
     assert!(side.watchdog.is_none(), "no WATCHDOG_USEC, no feeder");
 

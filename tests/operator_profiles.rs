@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use vscreen::daemon::config::Limits;
+use vscreen::config::Limits;
 use vscreen::operator::model_adapter::reference_model;
 use vscreen::operator::persist::{self, PersistError};
 use vscreen::operator::profile_file::parse_profile;

@@ -11,15 +11,16 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::bounded;
 use serde_json::{json, Value};
+use vscreen::config::Limits;
 use vscreen::control::profile::TorqueProfile;
 use vscreen::control::safety::SafetyState;
-use vscreen::daemon::config::Limits;
+use vscreen::daemon::handoff::StatusSource;
 use vscreen::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
 use vscreen::daemon::status::StatusSnapshot;
 use vscreen::operator::auth::AccessPolicy;
 use vscreen::operator::model_adapter::reference_model;
 use vscreen::operator::persist;
-use vscreen::operator::server::{spawn, LoopHandle, ServerConfig, ServerHandle, StatusSource};
+use vscreen::operator::server::{spawn, LoopHandle, ServerConfig, ServerHandle};
 
 static DIR_COUNTER: AtomicUsize = AtomicUsize::new(0);
 
@@ -756,7 +757,7 @@ fn the_default_profile_applies_only_when_nothing_was_saved() {
 
 #[test]
 fn server_config_from_the_daemon_config_resolves_groups() {
-    use vscreen::daemon::config::DaemonConfig;
+    use vscreen::config::DaemonConfig;
     let text =
         "[operator]\nsocket_path = \"/tmp/x.sock\"\nstatus_group = \"root\"\nautostart = true\n";
     let d = DaemonConfig::from_toml_str("vscreen.toml", text).unwrap();

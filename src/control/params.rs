@@ -1,6 +1,6 @@
 //! The control step's parameters: limits, encoder mapping, fault thresholds,
 //! stopping behaviour. These are sections of the daemon's configuration file
-//! (`crate::daemon::config`), deserialized with serde (unknown fields refused)
+//! (`crate::config`), deserialized with serde (unknown fields refused)
 //! and checked by [`ControlParams::validate`], whose errors name the field.
 
 use serde::{Deserialize, Serialize};

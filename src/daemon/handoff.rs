@@ -44,3 +44,12 @@ pub struct LoopReply {
     /// What the loop did, or why it refused (static text: the loop does not format).
     pub message: &'static str,
 }
+
+/// Where the loop's status comes from, for the threads that report it (the
+/// control socket server; a fake in tests). Implemented by
+/// [`crate::daemon::status::StatusCell`]. Called on those threads only, never
+/// on the loop's, so it may allocate.
+pub trait StatusSource: Send + Sync {
+    /// The loop's current status as a JSON object.
+    fn status_json(&self) -> serde_json::Value;
+}

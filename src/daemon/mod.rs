@@ -7,16 +7,17 @@
 //! - [`events`]: fixed-size log events and the logger thread;
 //! - [`handoff`]: what crosses between the loop and the other threads;
 //! - [`rt`]: SCHED_FIFO, CPU affinity, mlockall;
-//! - [`config`]: the daemon's configuration file;
-//! - [`sim`]: controller and virtual prototype in lock step on simulated time;
-//! - [`run`] (`vscreen run`) and [`demo`] (`vscreen demo`).
-pub mod config;
+//! - [`sim`]: controller and virtual prototype in lock step on simulated time.
+//!
+//! The configuration these read is [`crate::config`]; what puts them together
+//! with the control socket and systemd is [`crate::app`]. This module imports
+//! neither [`crate::operator`] nor [`crate::tools`] nor [`crate::app`]
+//! (`tests/structure.rs` checks it): its threads talk to the outside only
+//! through [`handoff`].
 pub mod controller;
-pub mod demo;
 pub mod events;
 pub mod handoff;
 pub mod rt;
-pub mod run;
 pub mod runner;
 pub mod sim;
 pub mod status;

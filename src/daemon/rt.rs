@@ -5,7 +5,7 @@
 //! Under systemd the unit grants the scheduling (CPUSchedulingPolicy=fifo,
 //! CPUSchedulingPriority, LimitMEMLOCK), so the daemon needs no root for it.
 
-use crate::daemon::config::RtConfig;
+use crate::config::RtConfig;
 
 /// What the setup achieved; each item `Ok` or the OS error text.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]

@@ -11,14 +11,14 @@
 use crate::can::cansimple::{NodeId, ProtocolVersion};
 use crate::can::vbus::{VbusConfig, VbusEndpoint, VirtualBus};
 use crate::can::{CanBus, Clock, SimClock};
+use crate::config::{DaemonConfig, Protocol};
 use crate::control::dynamics::ModelDynamics;
 use crate::control::params::ControlParams;
-use crate::daemon::config::{DaemonConfig, Protocol};
 use crate::daemon::controller::{Controller, DriveLink, Links, TickReport};
 use vscreen_plant::{FaultPlan, Plant, PlantConfig};
 
 /// The drive settings the daemon needs on the virtual prototype, as on a real
-/// ODrive (see `crate::daemon::run`): encoder estimates every 1 ms, heartbeat
+/// ODrive (see `crate::app::run`): encoder estimates every 1 ms, heartbeat
 /// every 10 ms, watchdog on at 50 ms. Everything else is the plant's default
 /// (torque mode's velocity limit stays at ODrive's default until the daemon's
 /// Set_Limits raises it).

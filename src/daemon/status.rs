@@ -215,7 +215,7 @@ impl StatusCell {
     }
 }
 
-impl crate::operator::server::StatusSource for StatusCell {
+impl crate::daemon::handoff::StatusSource for StatusCell {
     fn status_json(&self) -> serde_json::Value {
         serde_json::to_value(self.read()).unwrap_or(serde_json::Value::Null)
     }

@@ -14,7 +14,7 @@ use serde_json::{json, Value};
 
 use super::client::{self, DEFAULT_SOCKET};
 use super::profile_file::{parse_profile, InverseDynamics};
-use crate::daemon::config::{DaemonConfig, Limits};
+use crate::config::{DaemonConfig, Limits};
 
 /// How the client reaches the daemon.
 #[derive(clap::Args, Debug, Clone)]

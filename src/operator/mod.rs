@@ -16,14 +16,14 @@
 //! - [`client`]: the CLI's side of the socket.
 //! - [`notify`]: sd_notify READY/WATCHDOG/STOPPING, the watchdog fed only
 //!   while the loop ticks; [`journal`]: a `log` backend with journald priorities.
-//! - [`attach`]: what `vscreen run` calls once its loop runs: socket,
-//!   restore, READY=1, watchdog; and STOPPING=1 at shutdown.
 //! - [`cli`]: `vscreen status|start|stop|fault-reset|profile ...`.
+//!
+//! The order in which the daemon starts these (socket and restore once the
+//! loop ticks, then READY=1) is `crate::app::startup`'s.
 //!
 //! Data flows one way into the loop: a client's request is parsed, authorized
 //! and validated here, then handed to the loop over a bounded channel with a
 //! timeout; the loop never waits on anything in this module.
-pub mod attach;
 pub mod auth;
 pub mod cli;
 pub mod client;

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use anyhow::Context;
 
 use super::profile_file::InverseDynamics;
-use crate::daemon::config::DaemonConfig;
+use crate::config::DaemonConfig;
 use crate::model::{Model, Params};
 
 impl InverseDynamics for Model {

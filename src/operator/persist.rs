@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use super::profile_file::{
     content_hash, parse_profile, CheckedProfile, InverseDynamics, ProfileErrors,
 };
-use crate::daemon::config::Limits;
+use crate::config::Limits;
 
 /// File name of the active profile under the state directory.
 pub const ACTIVE_PROFILE_FILE: &str = "active-profile.toml";

@@ -37,8 +37,8 @@ use std::ops::Range;
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::config::Limits;
 use crate::control::profile::{ProfileLimits, ProfileMode, TorqueProfile, MAX_TABLE_POINTS};
-use crate::daemon::config::Limits;
 
 /// Longest accepted ramp, s. Ten minutes is longer than any screen needs to
 /// come up to speed; a larger value is almost surely milliseconds typed as

@@ -43,8 +43,8 @@ use serde_json::{json, Value};
 use super::auth::{group_id, groups_of, peer_cred, Access, AccessPolicy, PeerCred};
 use super::persist;
 use super::profile_file::{parse_profile, InverseDynamics};
-use crate::daemon::config::{DaemonConfig, Limits};
-use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
+use crate::config::{DaemonConfig, Limits};
+use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest, StatusSource};
 
 /// Longest request line accepted, bytes (the 64 KiB; a 256-point
 /// table profile is about 4 KiB).
@@ -57,13 +57,6 @@ pub const MAX_LINE_BYTES: usize = 64 * 1024;
 /// (measured with the `deeply_nested_input_is_refused_not_a_crash` test: it
 /// overflows at 512 KiB, passes at 640 KiB); 1 MiB leaves a margin of 1.6.
 pub const CLIENT_STACK_BYTES: usize = 1024 * 1024;
-
-/// Where the loop's status comes from (the daemon's status cell; a fake in
-/// tests). Called on server threads only, so it may allocate.
-pub trait StatusSource: Send + Sync {
-    /// The loop's current status as a JSON object.
-    fn status_json(&self) -> Value;
-}
 
 /// The server's side of the hand-off to the real-time loop.
 pub struct LoopHandle {

@@ -422,7 +422,7 @@ def params_from(env: dict, daemon: dict, plant: dict) -> Params:
     )
 
 
-# Where the daemon's config keeps the checked values (src/daemon/config.rs).
+# Where the daemon's config keeps the checked values (src/config.rs).
 DAEMON_KEYS = {"loop_hz": "loop.rate_hz", "torque_limit_nm": "limits.torque_nm"}
 # src/control/params.rs FaultThresholds::default().encoder_silent_periods
 DEFAULT_ENCODER_SILENT_PERIODS = 5

@@ -166,7 +166,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     );
     let mut rt_lines = Vec::new();
     if !args.no_rt {
-        let r = rt::apply(&crate::daemon::config::RtConfig {
+        let r = rt::apply(&crate::config::RtConfig {
             sched_fifo_priority: 50,
             cpu_affinity: vec![],
             mlockall: false,
@@ -242,7 +242,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
             .name("vscreen-plant".into())
             .spawn(move || {
                 let rt_report = want_rt.then(|| {
-                    rt::apply(&crate::daemon::config::RtConfig {
+                    rt::apply(&crate::config::RtConfig {
                         sched_fifo_priority: 49,
                         cpu_affinity: vec![],
                         mlockall: false,

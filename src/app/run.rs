@@ -2,11 +2,13 @@
 //!
 //! Opens the CAN interface from the config (`bus.iface`, or `--iface`), starts
 //! the real-time loop on its own thread (with the config's SCHED_FIFO, affinity
-//! and mlockall, each reported when refused), then the control socket server
-//! (`crate::operator::server`, which restores the last acknowledged profile and
-//! honours `autostart`), tells systemd READY once the loop ticks and feeds the
-//! watchdog only while it keeps ticking. SIGTERM: Stopping (ramp to rest, axis
-//! idle), then exit; the last frame on the bus is zero torque.
+//! and mlockall, each reported when refused), then the operators' side in the
+//! one start-up order of [`crate::app::startup`]: once the loop ticks, the
+//! control socket server (`crate::operator::server`, which restores the last
+//! acknowledged profile and honours `autostart`), then READY=1 to systemd and
+//! the watchdog, fed only while the loop keeps ticking. If that fails the loop
+//! is stopped and the daemon exits non-zero without READY. SIGTERM: Stopping
+//! (ramp to rest, axis idle), then exit; the last frame on the bus is zero torque.
 //!
 //! With `bus.iface = "virtual"` the daemon runs on the in-process bus against the
 //! virtual prototype (for tests of the whole daemon without CAN).
@@ -30,10 +32,11 @@
 //! - the motor and encoder calibrated (`pre_calibrated = True`) so that
 //!   CLOSED_LOOP_CONTROL is entered at once when the daemon arms.
 
+use crate::app::startup::attach;
 use crate::can::socketcan_bus::SocketCanBus;
 use crate::can::vbus::{VbusConfig, VirtualBus};
 use crate::can::{CanBus, MonotonicClock};
-use crate::daemon::config::DaemonConfig;
+use crate::config::DaemonConfig;
 use crate::daemon::controller::{Controller, Links};
 use crate::daemon::events::Logger;
 use crate::daemon::handoff::{LoopReply, LoopRequest};
@@ -45,7 +48,6 @@ use anyhow::Context;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
 
 /// Command-line arguments.
 #[derive(clap::Args, Debug)]
@@ -77,7 +79,6 @@ fn run_on<B: CanBus + 'static>(
         status: Some(status.clone()),
         events: Some(sink),
     };
-    let server_model = model.model().clone();
     let mut ctl = Controller::new(
         cfg.control_params(),
         model,
@@ -88,59 +89,45 @@ fn run_on<B: CanBus + 'static>(
     );
     install_signal_handlers();
     let rt_cfg = cfg.rt.clone();
+    let loop_stop = Arc::new(AtomicBool::new(false));
+    let stop = StopControl {
+        stop: Arc::clone(&loop_stop),
+        watch_signals: true,
+        ..StopControl::default()
+    };
     let mut bus = bus;
     let loop_thread = std::thread::Builder::new()
         .name("vscreen-loop".into())
         .spawn(move || {
             rt::apply(&rt_cfg).log();
-            let stop = StopControl {
-                watch_signals: true,
-                ..StopControl::default()
-            };
             let exit = run_loop(&MonotonicClock, &mut bus, &mut ctl, &stop, |_, _| {});
             drop(ctl); // closes the event sink: the logger drains and ends
             exit
         })?;
 
-    // READY once the loop ticks; the watchdog is fed only while it keeps ticking.
-    let ticks = {
-        let s = status.clone();
-        move || s.ticks()
-    };
-    if let Err(e) = crate::operator::notify::ready_when_ticking(&ticks, Duration::from_secs(2)) {
-        log::error!("loop did not start ticking: {e}");
-    }
-    let watchdog = crate::operator::notify::spawn_watchdog(ticks).context("watchdog thread")?;
-
-    let scfg = crate::operator::server::ServerConfig::from_daemon(&cfg, Arc::new(server_model))
-        .context("control socket configuration")?;
-    let server = crate::operator::server::spawn(
-        scfg,
-        crate::operator::server::LoopHandle {
-            requests: req_tx,
-            replies: rep_rx,
-            status: status.clone(),
-        },
-    );
-    let server = match server {
-        Ok(s) => Some(s),
+    // The one start-up sequence (`app::startup`): the loop ticks, then the
+    // socket and the restore, then READY=1 and the watchdog.
+    let side = match attach(&cfg, req_tx, rep_rx, Arc::clone(&status)) {
+        Ok(side) => side,
         Err(e) => {
-            // The loop keeps the screen safe without the socket; say so loudly.
-            log::error!(
-                "control socket unavailable: {e}; the daemon runs without operator control"
-            );
-            None
+            // No READY: stop the loop (ramp to rest, zero torque) and exit
+            // non-zero, so systemd reports the failure and restarts the service.
+            log::error!("start-up failed: {e:#}; stopping the loop");
+            loop_stop.store(true, Ordering::Relaxed);
+            let _ = loop_thread.join();
+            if let Some(p) = &plant_stop {
+                p.store(true, Ordering::Relaxed);
+            }
+            logger.join();
+            return Err(e.context("daemon start-up"));
         }
     };
 
     let exit = loop_thread
         .join()
         .map_err(|_| anyhow::anyhow!("loop thread panicked"))?;
-    let _ = crate::operator::notify::stopping();
-    if let Some(s) = server {
-        s.shutdown();
-    }
-    drop(watchdog);
+    // STOPPING=1, then the socket and the watchdog feeder go
+    side.shutdown();
     if let Some(p) = plant_stop {
         p.store(true, Ordering::Relaxed);
     }

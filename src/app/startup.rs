@@ -1,5 +1,7 @@
-//! Everything the daemon (`vscreen run`) starts on the operators' side, in
-//! the right order, in one call.
+//! The one start-up sequence: everything the daemon (`vscreen run`) starts
+//! on the operators' side once its loop runs, in the right order, in one call.
+//! `tests/operator_live.rs` calls the same function, so the integration tests
+//! exercise the production order.
 //!
 //! The loop must already be running (its thread started, the bus open): the
 //! server restores the saved profile by asking the loop to apply it, and
@@ -21,11 +23,12 @@ use std::time::Duration;
 use anyhow::Context;
 use crossbeam_channel::{Receiver, Sender};
 
-use super::notify::{self, Watchdog};
-use super::server::{spawn, LoopHandle, ServerConfig, ServerHandle};
-use crate::daemon::config::DaemonConfig;
+use crate::config::DaemonConfig;
 use crate::daemon::handoff::{LoopReply, LoopRequest};
 use crate::daemon::status::StatusCell;
+use crate::operator::model_adapter::model_from_config;
+use crate::operator::notify::{self, Watchdog};
+use crate::operator::server::{spawn, LoopHandle, ServerConfig, ServerHandle};
 
 /// How long the loop may take to tick once after its thread starts (5 s: the
 /// bus is open by then; anything longer is a loop that will not run).
@@ -72,7 +75,7 @@ pub fn attach(
         );
         std::thread::sleep(Duration::from_millis(1));
     }
-    let model = super::model_adapter::model_from_config(cfg)?;
+    let model = model_from_config(cfg)?;
     let scfg = ServerConfig::from_daemon(cfg, model)?;
     let server = spawn(
         scfg,
