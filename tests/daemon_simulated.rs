@@ -3,8 +3,8 @@
 //! the assertions are exact where real time can only bound them: every deadline
 //! ticked, none overrun, the same result twice.
 
+use vscreen::app::demo::{run_demo, Args};
 use vscreen::control::safety::SafetyState;
-use vscreen::daemon::demo::{run_demo, Args};
 
 fn simulated(seconds: f64) -> Args {
     Args {

@@ -20,13 +20,13 @@
 use crate::can::candump::CaptureWriter;
 use crate::can::vbus::{VbusConfig, VirtualBus};
 use crate::can::{CanBus, Clock, MonotonicClock, Rx, SimClock};
+use crate::config::DaemonConfig;
 use crate::control::core::Command;
 use crate::control::dynamics::ModelDynamics;
 use crate::control::fault::FaultRecord;
 use crate::control::histogram::Percentiles;
 use crate::control::profile::{ProfileLimits, TorqueProfile};
 use crate::control::safety::SafetyState;
-use crate::daemon::config::DaemonConfig;
 use crate::daemon::controller::{Controller, Links, TickReport};
 use crate::daemon::events::Logger;
 use crate::daemon::rt;
