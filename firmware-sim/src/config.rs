@@ -155,6 +155,15 @@ pub struct DriveConfig {
     pub enable_watchdog: bool,
     /// Watchdog timeout, s (must be > 0 when the watchdog is enabled). Default 0.1.
     pub watchdog_timeout_s: f64,
+    /// Check the watchdog in every axis state, IDLE included, not only in closed loop.
+    /// fw-v0.5.6 does (`Firmware/MotorControl/main.cpp:416` calls `watchdog_check()`
+    /// for every axis on every control loop, `axis.cpp:171-181` latches
+    /// WATCHDOG_TIMER_EXPIRED when it has counted down; `axis.cpp:80` feeds it once at
+    /// boot), so a 0.5.x drive that no master talks to for `watchdog_timeout_s` after
+    /// boot sits in IDLE with the error latched. Unset: the firmware's behaviour
+    /// (0.5.x: true, and false is refused; 0.6.x: false, unverified as the 0.6
+    /// firmware is closed, so settable).
+    pub watchdog_checked_in_every_state: Option<bool>,
     /// Time a Reboot takes before the node is back (IDLE, errors cleared), s. Default 0.5:
     /// an ODrive S1 is back on the bus in roughly half a second.
     pub reboot_time_s: f64,
@@ -180,6 +189,7 @@ impl Default for DriveConfig {
             input_mode: InputModeConfig::Passthrough,
             enable_watchdog: false,
             watchdog_timeout_s: 0.1,
+            watchdog_checked_in_every_state: None,
             reboot_time_s: 0.5,
             bus_voltage_v: 24.0,
             phase_resistance_ohm: 0.04,
@@ -392,6 +402,13 @@ impl PlantConfig {
                 "drive.watchdog_timeout_s",
                 d.watchdog_timeout_s,
                 "> 0 s when drive.enable_watchdog is true",
+            ));
+        }
+        if c.protocol == Protocol::V05 && d.watchdog_checked_in_every_state == Some(false) {
+            return Err(PlantConfigError::invalid(
+                "drive.watchdog_checked_in_every_state",
+                false,
+                "true or unset with can.protocol = \"0.5\" (fw-v0.5.6 main.cpp:416 checks the watchdog in every state)",
             ));
         }
         finite_in(

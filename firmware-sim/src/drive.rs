@@ -23,8 +23,12 @@
 //! - **Overspeed** (`enable_overspeed_error`): |vel| > `vel_limit_tolerance · vel_limit`
 //!   raises VELOCITY_LIMIT_VIOLATION.
 //! - **Watchdog** (`enable_watchdog`, `watchdog_timeout`): every frame addressed to the node
-//!   feeds it; it is fed on entering closed loop; if it starves for longer than the timeout
-//!   while in closed loop, WATCHDOG_TIMER_EXPIRED is raised and the axis disarms.
+//!   feeds it (fw-v0.5.6 `can_simple.cpp:60`), as do boot and a reboot (`axis.cpp:80`)
+//!   and entering closed loop (`axis.cpp:577`); if it starves for longer than the
+//!   timeout, WATCHDOG_TIMER_EXPIRED is latched and the axis disarms. Where it is checked
+//!   is [`DriveConfig::watchdog_checked_in_every_state`]: 0.5.x checks it in every state
+//!   (`main.cpp:416`), so a drive nobody talked to since boot sits in IDLE with the
+//!   error latched; otherwise only in closed loop.
 //! - **Estop** raises ESTOP_REQUESTED (disarms); **Clear_Errors** clears the latched errors
 //!   (not the under-voltage condition if the bus is still low: it re-trips);
 //!   **Reboot** takes the node off the bus for `reboot_time_s`, after which it is back in
@@ -516,17 +520,23 @@ impl Drive {
             self.state = AxisState::Idle;
             self.procedure_result = ProcedureResult::Success;
         }
-        if self.state != AxisState::ClosedLoopControl {
-            self.torque_output_nm = 0.0;
-            return 0.0;
-        }
-        if self.cfg.enable_watchdog {
+        let closed_loop = self.state == AxisState::ClosedLoopControl;
+        if self.cfg.enable_watchdog
+            && (closed_loop || self.cfg.watchdog_checked_in_every_state == Some(true))
+        {
             let timeout_ns = (self.cfg.watchdog_timeout_s * 1e9) as u64;
             if now_ns.saturating_sub(self.last_feed_ns) > timeout_ns {
-                self.counters.watchdog_expiries += 1;
+                // The firmware sets the bit on every loop while starved; count expiries.
+                if !self.errors.contains(DriveErrors::WATCHDOG_TIMER_EXPIRED) {
+                    self.counters.watchdog_expiries += 1;
+                }
                 self.disarm(DriveErrors::WATCHDOG_TIMER_EXPIRED);
                 return 0.0;
             }
+        }
+        if !closed_loop {
+            self.torque_output_nm = 0.0;
+            return 0.0;
         }
         let vel = sensors.vel_estimate_turn_s;
         if self.cfg.enable_overspeed_error

@@ -16,7 +16,7 @@
 //! 5. send the cyclic messages that are due (heartbeat, encoder estimates, ...), on an
 //!    absolute schedule (`next += period`), so the rates do not drift.
 
-use crate::config::{PlantConfig, Protocol};
+use crate::config::{DriveConfig, PlantConfig, Protocol};
 use crate::drive::{AxisState, Command, Drive, DriveErrors, Sensors};
 use crate::encoder::Encoder;
 use crate::fault::{FaultKind, FaultPlan, JAM_RAMP_S};
@@ -243,7 +243,15 @@ impl<B: CanBus> Plant<B> {
             node,
             version,
             bus,
-            drive: Drive::new(cfg.drive),
+            drive: Drive::new(DriveConfig {
+                // The firmware line decides where the watchdog is checked (see the field).
+                watchdog_checked_in_every_state: Some(
+                    cfg.drive
+                        .watchdog_checked_in_every_state
+                        .unwrap_or(cfg.can.protocol == Protocol::V05),
+                ),
+                ..cfg.drive
+            }),
             mech,
             encoder,
             faults,

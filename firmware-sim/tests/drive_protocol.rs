@@ -404,3 +404,75 @@ fn malformed_frames_for_the_node_are_counted_not_fatal() {
     assert_eq!(h.plant.stats().rx_decode_errors, 2);
     assert_eq!(h.last_heartbeat().axis_state, AxisState::Idle);
 }
+
+fn hb05(h: &Harness) -> vscreen_can::cansimple::HeartbeatV05 {
+    match h.last(CmdId::Heartbeat) {
+        Some(Message::HeartbeatV05(hb)) => hb,
+        other => panic!("{other:?}"),
+    }
+}
+
+/// fw-v0.5.6 feeds the watchdog once at boot (`Firmware/MotorControl/axis.cpp:80`,
+/// `apply_config`) and checks it on every control loop in every state
+/// (`main.cpp:416`, `axis.cpp:171-181`): with `enable_watchdog` on and no master
+/// talking, IDLE shows WATCHDOG_TIMER_EXPIRED (0x800) one timeout after boot.
+/// Clear_Errors (itself a frame that feeds it, `can_simple.cpp:60`) clears it.
+#[test]
+fn protocol_0_5_latches_the_watchdog_in_idle_after_boot() {
+    use vscreen_can::cansimple::axis_error_v0_5 as e05;
+    let mut cfg = quiet();
+    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    cfg.can.heartbeat_msg_rate_ms = 10;
+    cfg.drive.enable_watchdog = true;
+    cfg.drive.watchdog_timeout_s = 0.05;
+    let mut h = Harness::new(cfg);
+    h.run_ms(40);
+    assert_eq!(hb05(&h).axis_error.bits(), 0, "fed at boot");
+    h.run_ms(30);
+    let hb = hb05(&h);
+    assert_eq!(hb.axis_state, AxisState::Idle);
+    assert_eq!(hb.axis_error, e05::WATCHDOG_TIMER_EXPIRED);
+    assert_eq!(h.plant.drive().counters().watchdog_expiries, 1);
+    // Latched, not re-counted, while it stays starved.
+    h.run_ms(200);
+    assert_eq!(h.plant.drive().counters().watchdog_expiries, 1);
+    h.send(Message::ClearErrors { identify: false });
+    h.run_ms(11);
+    assert_eq!(hb05(&h).axis_error.bits(), 0);
+    // A master that keeps talking keeps it fed, in IDLE too.
+    h.run_ms_with(300, |h| h.send(Message::SetInputTorque { torque_nm: 0.0 }));
+    assert_eq!(hb05(&h).axis_error.bits(), 0);
+    // After a reboot it is fed once more, then starves again.
+    h.send(Message::Reboot(RebootAction::Reboot));
+    h.run_ms(500 + 40);
+    assert_eq!(hb05(&h).axis_error.bits(), 0);
+    h.run_ms(30);
+    assert_eq!(hb05(&h).axis_error, e05::WATCHDOG_TIMER_EXPIRED);
+}
+
+/// 0.6.x (closed firmware, unverified): the watchdog is checked only in closed loop
+/// unless `drive.watchdog_checked_in_every_state` says otherwise.
+#[test]
+fn protocol_0_6_watchdog_in_idle_is_a_setting() {
+    let mut cfg = quiet();
+    cfg.can.heartbeat_msg_rate_ms = 10;
+    cfg.drive.enable_watchdog = true;
+    cfg.drive.watchdog_timeout_s = 0.05;
+    let mut h = Harness::new(cfg.clone());
+    h.run_ms(300);
+    assert_eq!(h.last_heartbeat().axis_error.bits(), 0);
+    cfg.drive.watchdog_checked_in_every_state = Some(true);
+    let mut h = Harness::new(cfg.clone());
+    h.run_ms(300);
+    assert_eq!(
+        h.last_heartbeat().axis_error,
+        e06::WATCHDOG_TIMER_EXPIRED,
+        "{:?}",
+        h.last_heartbeat()
+    );
+    // 0.5.x cannot be told otherwise.
+    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    cfg.drive.watchdog_checked_in_every_state = Some(false);
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("drive.watchdog_checked_in_every_state"), "{e}");
+}

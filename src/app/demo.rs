@@ -75,6 +75,11 @@ pub struct Args {
     /// sleeping, deterministic); the summary adds wall_s and real_time_factor.
     #[arg(long)]
     pub simulated: bool,
+    /// The CANSimple dialect of the whole stack: the daemon speaks it and the virtual
+    /// drive behaves as that firmware line does (0.5: fw-v0.5.6, watchdog checked in
+    /// every state; 0.6: 0.6.x).
+    #[arg(long, default_value = "0.6", value_parser = ["0.5", "0.6"])]
+    pub protocol: String,
 }
 
 impl Default for Args {
@@ -89,6 +94,7 @@ impl Default for Args {
             quiet: true,
             no_rt: false,
             simulated: false,
+            protocol: "0.6".into(),
         }
     }
 }
@@ -144,6 +150,13 @@ pub struct DemoSummary {
     pub rt: Vec<String>,
     /// The plant's counters.
     pub plant_ticks: u64,
+    /// The CANSimple dialect, "0.5" or "0.6".
+    pub protocol: String,
+    /// Clear_Errors the daemon sent for the drive's watchdog error alone before
+    /// arming (the drive had been up, unattended, before the daemon started).
+    pub drive_watchdog_clears: u64,
+    /// The drive's own count of watchdog expiries.
+    pub drive_watchdog_expiries: u64,
     /// The clock the run used: "monotonic" (real time) or "simulated".
     pub clock: &'static str,
     /// Wall-clock time the run took, s (the loop and its shutdown).
@@ -284,10 +297,29 @@ fn validate_args(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How long the virtual drive has been powered, unattended, when the daemon
+/// starts, s: more than its watchdog timeout (0.05 s), as on a machine whose drive
+/// booted before the controller (a 0.5.x drive then shows WATCHDOG_TIMER_EXPIRED).
+pub const DRIVE_UP_BEFORE_DAEMON_S: f64 = 0.5;
+
+/// The daemon's configuration for the demo (protocol from `--protocol`).
+fn demo_daemon_config(args: &Args) -> DaemonConfig {
+    let mut cfg = daemon_config_for_sim(args.rate_hz);
+    cfg.drive.protocol = match args.protocol.as_str() {
+        "0.5" => crate::config::Protocol::V05,
+        _ => crate::config::Protocol::V06,
+    };
+    cfg
+}
+
 /// The prototype as built differs from the model on purpose: a platform 5 %
 /// heavier than drawn, and bearing friction the model does not know.
-fn demo_plant_config() -> PlantConfig {
+fn demo_plant_config(args: &Args) -> PlantConfig {
     let mut plant_cfg = plant_config_for_daemon();
+    plant_cfg.can.protocol = match args.protocol.as_str() {
+        "0.5" => vscreen_plant::config::Protocol::V05,
+        _ => vscreen_plant::config::Protocol::V06,
+    };
     plant_cfg.model.masses_kg[3] *= 1.05;
     plant_cfg.model.friction.coulomb_nm = 0.003;
     plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
@@ -340,6 +372,7 @@ struct RunOutcome<'a> {
     captured: u64,
     rt_lines: Vec<String>,
     plant_ticks: u64,
+    drive_watchdog_expiries: u64,
 }
 
 fn summarize(o: RunOutcome<'_>) -> DemoSummary {
@@ -378,6 +411,9 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
         rss_kib: rt::vm_rss_kib().unwrap_or(0),
         rt: o.rt_lines,
         plant_ticks: o.plant_ticks,
+        protocol: o.args.protocol.clone(),
+        drive_watchdog_clears: o.ctl.core().watchdog_clears(),
+        drive_watchdog_expiries: o.drive_watchdog_expiries,
         clock: o.clock,
         wall_s: o.wall_s,
         real_time_factor: if o.wall_s > 0.0 {
@@ -411,7 +447,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         }
     }
     let rt_granted = rt_lines.iter().any(|l| l.contains("SCHED_FIFO priority"));
-    let mut cfg = daemon_config_for_sim(args.rate_hz);
+    let mut cfg = demo_daemon_config(args);
     // The demo runs on whatever machine it is given, often a shared one: a plant
     // thread preempted for 10-20 ms happens there even with SCHED_FIFO (a VM's
     // host steals CPU), and far more without it. Tolerate 25 ms of encoder
@@ -426,7 +462,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let vbus = VirtualBus::new(vcfg, clock);
     let mut ctl_bus = vbus.endpoint("vscreen");
     let mut plant =
-        Plant::new(demo_plant_config(), vbus.endpoint("plant")).context("virtual prototype")?;
+        Plant::new(demo_plant_config(args), vbus.endpoint("plant")).context("virtual prototype")?;
     plant.attach_vbus(vbus.clone());
 
     let (logger, sink) = Logger::spawn().context("logger thread")?;
@@ -470,7 +506,11 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
                     pqd.store(plant.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
                     k = (now - start) / period + 1;
                 }
-                (plant.stats(), rt_report)
+                (
+                    plant.stats(),
+                    plant.drive().counters().watchdog_expiries,
+                    rt_report,
+                )
             })?
     };
 
@@ -546,7 +586,9 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         })?)
     };
 
-    // The loop, on this thread.
+    // The loop, on this thread, once the drive has been up for a while.
+    std::thread::sleep(Duration::from_secs_f64(DRIVE_UP_BEFORE_DAEMON_S));
+    discard_backlog(&mut ctl_bus);
     install_signal_handlers();
     let t0 = clock.now_ns();
     let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
@@ -559,7 +601,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     });
     let t_end = clock.now_ns();
     stop_all.store(true, Ordering::Relaxed);
-    let (plant_stats, plant_rt) = plant_thread
+    let (plant_stats, drive_watchdog_expiries, plant_rt) = plant_thread
         .join()
         .map_err(|_| anyhow::anyhow!("plant thread panicked"))?;
     match plant_rt.and_then(|r| r.sched_fifo) {
@@ -592,6 +634,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         captured,
         rt_lines,
         plant_ticks: plant_stats.ticks,
+        drive_watchdog_expiries,
     });
     drop(ctl);
     logger.join();
@@ -620,14 +663,14 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     let wall_start = std::time::Instant::now();
     // Simulated time has no preemption: the daemon's own encoder-silence
     // tolerance (5 encoder periods) applies unchanged.
-    let cfg = daemon_config_for_sim(args.rate_hz);
+    let cfg = demo_daemon_config(args);
     let clock = SimClock::new();
     let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
     vcfg.rx_queue_len = 8192;
     let vbus = VirtualBus::new(vcfg, clock.clone());
     let mut ctl_bus = vbus.endpoint("vscreen");
     let mut plant =
-        Plant::new(demo_plant_config(), vbus.endpoint("plant")).context("virtual prototype")?;
+        Plant::new(demo_plant_config(args), vbus.endpoint("plant")).context("virtual prototype")?;
     plant.attach_vbus(vbus.clone());
     let mut capture = match &args.capture {
         Some(path) => Some((
@@ -652,6 +695,12 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     };
     let (mut ctl, ramp_s) = demo_controller(args, &cfg, links)?;
 
+    // The drive has been up for a while when the daemon starts.
+    while clock.now_ns() < (DRIVE_UP_BEFORE_DAEMON_S * 1e9) as u64 {
+        clock.advance_ns(plant.tick_ns());
+        plant.advance_to(clock.now_ns());
+    }
+    discard_backlog(&mut ctl_bus);
     install_signal_handlers();
     let t0 = clock.now_ns();
     let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
@@ -712,6 +761,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
         captured,
         rt_lines: vec!["simulated time: no real-time scheduling asked for".into()],
         plant_ticks: plant.stats().ticks,
+        drive_watchdog_expiries: plant.drive().counters().watchdog_expiries,
     });
     drop(ctl);
     logger.join();
@@ -720,6 +770,12 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
             .with_context(|| format!("--plot {}", dir.display()))?;
     }
     Ok(summary)
+}
+
+/// The daemon opens its socket when it starts: what the drive sent before that is
+/// not queued for it (the demo's endpoint exists from the start, so drop it).
+fn discard_backlog(bus: &mut crate::can::vbus::VbusEndpoint) {
+    while let Ok(Some(_)) = bus.try_recv() {}
 }
 
 fn drain_capture(

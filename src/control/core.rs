@@ -54,6 +54,11 @@ pub struct Heartbeat {
     pub state: DriveState,
     /// Axis error bits (0: none).
     pub axis_error: u32,
+    /// True if `axis_error` is the watchdog's bit alone (WATCHDOG_TIMER_EXPIRED:
+    /// 0x800 on 0.5.x, 0x100_0000 on 0.6.x): what a drive shows when no master was
+    /// talking to it, e.g. after its boot or a daemon restart. See [`ControlCore::step`]'s
+    /// pre-arm policy.
+    pub watchdog_only: bool,
     /// When it arrived, loop clock ns.
     pub rx_ns: u64,
 }
@@ -97,6 +102,8 @@ pub struct StepOutput {
     pub residual_rad_s: f64,
     /// Load torque the model does not know, as the observer estimates it, N*m.
     pub load_nm: f64,
+    /// The drive's watchdog-only error was cleared this step (pre-arm policy): its bits.
+    pub watchdog_cleared: Option<u32>,
     /// Speed reference, rad/s (NaN when not in a speed mode).
     pub speed_ref_rad_s: f64,
     /// Feedforward torque (speed modes), N*m.
@@ -121,6 +128,7 @@ pub struct ControlCore<D> {
     reset_ns: Option<u64>,
     last_step_ns: Option<u64>,
     last_idle_request_ns: u64,
+    watchdog_clears: u64,
     prev_torque_nm: f64,
     prev_qdd_pred_rad_s2: f64,
     last_crank: Option<CrankState>,
@@ -169,6 +177,7 @@ impl<D: CrankDynamics> ControlCore<D> {
             reset_ns: None,
             last_step_ns: None,
             last_idle_request_ns: 0,
+            watchdog_clears: 0,
             prev_torque_nm: 0.0,
             prev_qdd_pred_rad_s2: 0.0,
             last_crank: None,
@@ -199,6 +208,11 @@ impl<D: CrankDynamics> ControlCore<D> {
     /// The active (or stored) profile.
     pub fn profile(&self) -> Option<&TorqueProfile> {
         self.law.profile()
+    }
+    /// Clear_Errors sent under the pre-arm policy (the drive's watchdog error alone,
+    /// while Idle or Arming).
+    pub fn watchdog_clears(&self) -> u64 {
+        self.watchdog_clears
     }
     /// The newest heartbeat.
     pub fn heartbeat(&self) -> Option<Heartbeat> {
@@ -366,7 +380,7 @@ impl<D: CrankDynamics> ControlCore<D> {
         if let Some(hb) = self.heartbeat {
             let grace_ns = (f.clear_errors_grace_s * 1e9) as u64;
             let fresh = self.reset_ns.is_none_or(|r| hb.rx_ns > r + grace_ns);
-            if hb.axis_error != 0 && fresh {
+            if hb.axis_error != 0 && fresh && !self.watchdog_clearable(hb) {
                 return Some(FaultCode::AxisError(hb.axis_error));
             }
             // While driving torque, a heartbeat sent after Running began must say closed loop.
@@ -383,6 +397,20 @@ impl<D: CrankDynamics> ControlCore<D> {
             _ => {}
         }
         None
+    }
+
+    /// The pre-arm policy. A drive nobody talked to for its watchdog timeout latches
+    /// WATCHDOG_TIMER_EXPIRED: fw-v0.5.6 checks the watchdog in every state
+    /// (`Firmware/MotorControl/main.cpp:416`, `axis.cpp:171-181`), so a 0.5.x drive
+    /// shows it after every boot and every daemon restart, before our first frame.
+    /// That error alone, while we are Idle or Arming and the drive is not in closed
+    /// loop, is cleared with Clear_Errors (logged and counted), not latched as a
+    /// fault. Any other error, the watchdog's with another, or any error while
+    /// Running or Stopping still latches.
+    fn watchdog_clearable(&self, hb: Heartbeat) -> bool {
+        hb.watchdog_only
+            && matches!(self.state, SafetyState::Idle | SafetyState::Arming)
+            && hb.state != DriveState::ClosedLoop
     }
 
     fn latch(&mut self, f: FaultCode, now_ns: u64, out: &mut StepOutput) {
@@ -420,6 +448,7 @@ impl<D: CrankDynamics> ControlCore<D> {
             platform: PlatformMotion::default(),
             residual_rad_s: 0.0,
             load_nm: 0.0,
+            watchdog_cleared: None,
             speed_ref_rad_s: f64::NAN,
             feedforward_nm: 0.0,
         };
@@ -435,6 +464,26 @@ impl<D: CrankDynamics> ControlCore<D> {
         // 2. Operator command.
         if let Some(c) = cmd {
             self.handle_command(c, now_ns, crank, &mut out);
+        }
+
+        // 2b. Pre-arm policy: the drive's watchdog error alone is cleared, not latched
+        // (see `watchdog_clearable`); once per grace period, as the heartbeats sent
+        // before the drive saw Clear_Errors still carry it.
+        if let Some(hb) = self.heartbeat {
+            let grace_ns = (self.params.faults.clear_errors_grace_s * 1e9) as u64;
+            let fresh = self.reset_ns.is_none_or(|r| hb.rx_ns > r + grace_ns);
+            if hb.axis_error != 0 && fresh && self.watchdog_clearable(hb) {
+                out.actions.clear_errors = true;
+                out.watchdog_cleared = Some(hb.axis_error);
+                self.reset_ns = Some(now_ns);
+                self.watchdog_clears += 1;
+                if self.state == SafetyState::Arming {
+                    // The drive refused (or dropped) closed loop while the error was
+                    // latched: ask again, after the Clear_Errors of this tick.
+                    out.actions.configure = true;
+                    out.actions.closed_loop = true;
+                }
+            }
         }
 
         // 3. Torque.
@@ -594,6 +643,8 @@ mod tests {
         load_nm: 0.0,
     };
     const MS: u64 = 1_000_000;
+    /// fw-v0.5.6 `Axis::ERROR_WATCHDOG_TIMER_EXPIRED` (odrive-interface.yaml, Axis.Error).
+    const WATCHDOG_V05: u32 = 0x800;
 
     /// A drive that follows requests at once, on a crank with inertia J and friction.
     struct Rig {
@@ -643,6 +694,7 @@ mod tests {
                 self.core.on_heartbeat(Heartbeat {
                     state: self.drive,
                     axis_error: self.axis_error,
+                    watchdog_only: self.axis_error == WATCHDOG_V05,
                     rx_ns: self.t_ns,
                 });
             }
@@ -784,6 +836,52 @@ mod tests {
         assert_eq!(o.torque_nm, 0.0);
     }
 
+    /// A 0.5.x drive comes up with its watchdog error latched (nobody talked to it
+    /// since boot): cleared before arming, counted, never a fault; then it runs.
+    #[test]
+    fn watchdog_error_alone_is_cleared_before_arming() {
+        let mut r = Rig::new();
+        r.axis_error = WATCHDOG_V05;
+        let mut cleared = 0;
+        for _ in 0..30 {
+            let o = r.tick(None);
+            cleared += o.actions.clear_errors as u32;
+            assert_eq!(o.new_fault, None);
+        }
+        assert_eq!(cleared, 1, "one Clear_Errors for one latched error");
+        assert_eq!(r.core.watchdog_clears(), 1);
+        assert_eq!(r.core.state(), SafetyState::Idle);
+        // It comes back (the daemon restarted, say) while Arming: cleared, closed loop asked again.
+        r.axis_error = WATCHDOG_V05;
+        r.tick(Some(Command::Start));
+        r.run(100);
+        assert_eq!(r.core.fault(), None);
+        assert_eq!(r.core.state(), SafetyState::Running);
+        assert_eq!(r.core.watchdog_clears(), 2);
+    }
+
+    #[test]
+    fn watchdog_error_with_another_or_while_running_latches() {
+        let mut r = Rig::new();
+        r.axis_error = WATCHDOG_V05 | 0x40; // + MOTOR_FAILED
+        r.run(30);
+        assert_eq!(
+            r.core.fault(),
+            Some(FaultCode::AxisError(WATCHDOG_V05 | 0x40))
+        );
+        assert_eq!(r.core.watchdog_clears(), 0);
+
+        let mut r = Rig::new();
+        r.tick(Some(Command::Start));
+        r.run(100);
+        assert_eq!(r.core.state(), SafetyState::Running);
+        r.axis_error = WATCHDOG_V05;
+        r.drive = DriveState::Idle; // the drive disarmed on it
+        r.run(30);
+        assert_eq!(r.core.fault(), Some(FaultCode::AxisError(WATCHDOG_V05)));
+        assert_eq!(r.core.watchdog_clears(), 0);
+    }
+
     #[test]
     fn arming_times_out_when_drive_refuses() {
         let mut r = Rig::new();
@@ -802,6 +900,7 @@ mod tests {
             r.core.on_heartbeat(Heartbeat {
                 state: DriveState::Idle,
                 axis_error: 0,
+                watchdog_only: false,
                 rx_ns: r.t_ns,
             });
             r.t_ns += MS;

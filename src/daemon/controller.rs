@@ -349,6 +349,8 @@ impl<D: CrankDynamics> Controller<D> {
                         self.core.on_heartbeat(Heartbeat {
                             state: axis_state(h.axis_state),
                             axis_error: h.axis_error.bits(),
+                            watchdog_only: h.axis_error
+                                == cansimple::axis_error_v0_6::WATCHDOG_TIMER_EXPIRED,
                             rx_ns,
                         });
                     }
@@ -357,6 +359,8 @@ impl<D: CrankDynamics> Controller<D> {
                         self.core.on_heartbeat(Heartbeat {
                             state: axis_state(h.axis_state),
                             axis_error: h.axis_error.bits(),
+                            watchdog_only: h.axis_error
+                                == cansimple::axis_error_v0_5::WATCHDOG_TIMER_EXPIRED,
                             rx_ns,
                         });
                     }
@@ -575,6 +579,13 @@ impl<D: CrankDynamics> Controller<D> {
             self.emit(LogEvent::Fault {
                 t_ns: now_ns,
                 fault: f,
+            });
+        }
+        if let Some(bits) = step.watchdog_cleared {
+            self.emit(LogEvent::DriveWatchdogCleared {
+                t_ns: now_ns,
+                axis_error: bits,
+                count: self.core.watchdog_clears(),
             });
         }
         self.retry_reclaim();

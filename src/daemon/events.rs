@@ -75,6 +75,16 @@ pub enum LogEvent {
         /// The event.
         event: BusEvent,
     },
+    /// The drive's watchdog error alone was cleared before arming (the pre-arm
+    /// policy of [`crate::control::core::ControlCore::step`]).
+    DriveWatchdogCleared {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// The drive's axis error bits that were cleared.
+        axis_error: u32,
+        /// Such clears since start.
+        count: u64,
+    },
     /// A send failed.
     TxError {
         /// Loop time, ns.
@@ -137,6 +147,10 @@ fn write(e: &LogEvent) {
             late_ns as f64 * 1e-3
         ),
         LogEvent::Bus { t_ns, event } => log::warn!("t={:.3}s bus event {event:?}", s(t_ns)),
+        LogEvent::DriveWatchdogCleared { t_ns, axis_error, count } => log::warn!(
+            "t={:.3}s drive shows its watchdog error alone ({axis_error:#x}: no master talked to it, e.g. since its boot): Clear_Errors sent before arming ({count} so far)",
+            s(t_ns)
+        ),
         LogEvent::TxError { t_ns, what } => log::warn!("t={:.3}s send failed: {what}", s(t_ns)),
     }
 }
