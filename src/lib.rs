@@ -11,6 +11,7 @@
 //! - [`control`]: the control step, a pure function of state, measurement and profile.
 //! - [`daemon`]: the real-time loop and its threads (the edges: bus, clock, logger).
 //! - [`operator`]: profile files, the control socket, systemd integration.
+//! - [`protocol`]: the control socket's typed, versioned requests and replies (every client's).
 //! - [`tools`]: the engineering commands (simulate, efficiency, optimize) and plots.
 #![deny(missing_docs)]
 
@@ -20,4 +21,5 @@ pub use vscreen_model as model;
 pub mod control;
 pub mod daemon;
 pub mod operator;
+pub mod protocol;
 pub mod tools;

@@ -34,10 +34,22 @@ fn profile(name: &str) -> String {
 fn ask(sock: &Path, req: &Value) -> Value {
     let mut s = UnixStream::connect(sock).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let req = json!({"version": vscreen::protocol::PROTOCOL_VERSION, "request": req});
     s.write_all(format!("{req}\n").as_bytes()).unwrap();
     let mut line = String::new();
     BufReader::new(s).read_line(&mut line).unwrap();
-    serde_json::from_str(&line).unwrap()
+    vscreen::protocol::decode_reply(line.trim_end()).expect("a typed reply");
+    let v: Value = serde_json::from_str(&line).unwrap();
+    v["reply"].clone()
+}
+
+/// True for an answer that is not a refusal.
+fn ok(r: &Value) -> bool {
+    r["kind"].is_string() && r["kind"] != "refused"
+}
+
+fn hex(h: u64) -> String {
+    format!("{h:016x}")
 }
 
 /// Polls `status` until `pred` holds (a wall-clock bound for a loaded machine;
@@ -141,17 +153,17 @@ fn operator_drives_the_real_controller_through_the_socket() {
         &sock,
         &json!({"cmd": "profile-apply", "toml": hold, "file": "speed-hold.toml"}),
     );
-    assert_eq!(r["ok"], true, "{r}");
+    assert!(ok(&r), "{r}");
     assert!(r["message"].as_str().unwrap().contains("next start"), "{r}");
     let r = ask(&sock, &json!({"cmd": "start"}));
-    assert_eq!(r["ok"], true, "{r}");
+    assert!(ok(&r), "{r}");
 
     // the loop reports the profile's content hash as the server computed it
     let running = wait_status(&sock, "4 Hz held", |s| held(s, 4.0, 0.04));
     assert_eq!(running["status"]["profile_name"], "speed-hold-4hz");
     assert_eq!(
         running["status"]["profile_hash"],
-        content_hash(hold.as_bytes())
+        hex(content_hash(hold.as_bytes()))
     );
     assert_eq!(running["active_profile"]["name"], "speed-hold-4hz");
     // what an operator sees: `vscreen status`, human form
@@ -193,28 +205,31 @@ fn operator_drives_the_real_controller_through_the_socket() {
     // a live switch to 5 Hz, bumpless, without leaving Running
     let fast = profile("speed-5hz.toml");
     let r = ask(&sock, &json!({"cmd": "profile-apply", "toml": fast}));
-    assert_eq!(r["ok"], true, "{r}");
+    assert!(ok(&r), "{r}");
     assert!(r["message"].as_str().unwrap().contains("bumplessly"), "{r}");
     wait_status(&sock, "5 Hz held", |s| held(s, 5.0, 0.05));
 
     // a profile above the daemon's limits is refused; 5 Hz keeps running
     let wide = fast.replace("torque_nm = 0.45", "torque_nm = 5.0");
     let r = ask(&sock, &json!({"cmd": "profile-apply", "toml": wide}));
-    assert_eq!(r["ok"], false);
+    assert!(!ok(&r));
     assert!(
-        r["error"]
+        r["message"]
             .as_str()
             .unwrap()
             .contains("above the daemon's limit"),
         "{r}"
     );
     let s = ask(&sock, &json!({"cmd": "status"}));
-    assert_eq!(s["status"]["profile_hash"], content_hash(fast.as_bytes()));
+    assert_eq!(
+        s["status"]["profile_hash"],
+        hex(content_hash(fast.as_bytes()))
+    );
     assert_eq!(s["status"]["state"], "running");
     assert_eq!(s["status"]["fault"], Value::Null);
 
     // stop: ramps to rest and idles
-    assert_eq!(ask(&sock, &json!({"cmd": "stop"}))["ok"], true);
+    assert!(ok(&ask(&sock, &json!({"cmd": "stop"}))));
     wait_status(&sock, "idle at rest", |s| s["state"] == "idle");
     assert_eq!(
         ask(&sock, &json!({"cmd": "profile-show"}))["profile"]["toml"],
@@ -232,7 +247,10 @@ fn operator_drives_the_real_controller_through_the_socket() {
         s["profile_name"] == "speed-hold-5hz"
     });
     assert_eq!(s["status"]["state"], "idle", "no autostart configured");
-    assert_eq!(s["status"]["profile_hash"], content_hash(fast.as_bytes()));
+    assert_eq!(
+        s["status"]["profile_hash"],
+        hex(content_hash(fast.as_bytes()))
+    );
     assert_eq!(s["active_profile"]["applied_by_uid"], Value::Null);
 
     side.shutdown();

@@ -20,6 +20,7 @@ use vscreen::operator::auth::AccessPolicy;
 use vscreen::operator::model_adapter::reference_model;
 use vscreen::operator::persist;
 use vscreen::operator::server::{spawn, LoopHandle, ServerConfig, ServerHandle, StatusSource};
+use vscreen::protocol;
 
 static DIR_COUNTER: AtomicUsize = AtomicUsize::new(0);
 
@@ -48,13 +49,12 @@ struct FakeLoopState {
 /// The loop's real status type, as the daemon's status cell would give it.
 struct FakeStatus;
 impl StatusSource for FakeStatus {
-    fn status_json(&self) -> Value {
-        let snap = StatusSnapshot {
+    fn snapshot(&self) -> StatusSnapshot {
+        StatusSnapshot {
             state: SafetyState::Running,
             crank_hz: 4.01,
             ..StatusSnapshot::default()
-        };
-        serde_json::to_value(snap).unwrap()
+        }
     }
 }
 
@@ -167,15 +167,24 @@ impl Conn {
     fn send_raw(&mut self, line: &str) {
         self.w.write_all(line.as_bytes()).unwrap();
     }
+    /// The next reply's `reply` object, checked to be a typed reply of our
+    /// protocol version.
     fn read(&mut self) -> Option<Value> {
         let mut s = String::new();
         match self.r.read_line(&mut s) {
             Ok(0) | Err(_) => None,
-            Ok(_) => Some(serde_json::from_str(&s).expect("reply is JSON")),
+            Ok(_) => {
+                let typed = protocol::decode_reply(s.trim_end());
+                assert!(typed.is_ok(), "not a typed reply: {s}: {typed:?}");
+                let v: Value = serde_json::from_str(&s).expect("reply is JSON");
+                assert_eq!(v["version"], protocol::PROTOCOL_VERSION, "{s}");
+                Some(v["reply"].clone())
+            }
         }
     }
+    /// Sends `req` (`{"cmd":..}`) in the versioned envelope, as every client does.
     fn ask(&mut self, req: &Value) -> Value {
-        self.send_raw(&format!("{req}\n"));
+        self.send_raw(&format!("{}\n", envelope(req)));
         self.read().expect("an answer")
     }
     /// True if the server closed the connection (EOF on read).
@@ -183,6 +192,15 @@ impl Conn {
         let mut buf = [0u8; 1];
         matches!(self.r.read(&mut buf), Ok(0))
     }
+}
+
+fn envelope(req: &Value) -> Value {
+    json!({"version": protocol::PROTOCOL_VERSION, "request": req})
+}
+
+/// True for an answer that is not a refusal.
+fn ok(r: &Value) -> bool {
+    r["kind"].is_string() && r["kind"] != "refused"
 }
 
 fn profile_text(name: &str) -> String {
@@ -212,12 +230,12 @@ fn status_and_show_answer_on_one_connection() {
     let f = start("status", |_| {});
     let mut c = Conn::open(&f.socket());
     let r = c.ask(&json!({"cmd": "status"}));
-    assert_eq!(r["ok"], true);
+    assert!(ok(&r));
     assert_eq!(r["status"]["state"], "running");
     assert_eq!(r["status"]["crank_hz"], 4.01);
     assert!(r["active_profile"].is_null());
     let r = c.ask(&json!({"cmd": "profile-show"}));
-    assert_eq!(r, json!({"ok": true, "profile": null}));
+    assert_eq!(r, json!({"kind": "profile", "profile": null}));
 }
 
 #[test]
@@ -226,7 +244,7 @@ fn apply_persists_logs_and_shows_the_profile() {
     let text = profile_text("speed-hold.toml");
     let mut c = Conn::open(&f.socket());
     let r = c.ask(&apply_req(&text));
-    assert_eq!(r["ok"], true, "{r}");
+    assert!(ok(&r), "{r}");
     assert_eq!(r["persisted"], true);
     assert_eq!(r["message"], "switching at the next tick");
     let hash = format!(
@@ -264,14 +282,14 @@ fn refused_profile_leaves_the_running_one_untouched() {
     let f = start("refuse", |_| {});
     let good = profile_text("speed-hold.toml");
     let mut c = Conn::open(&f.socket());
-    assert_eq!(c.ask(&apply_req(&good))["ok"], true);
+    assert!(ok(&c.ask(&apply_req(&good))));
     let saved = std::fs::read(f.dir.join(persist::ACTIVE_PROFILE_FILE)).unwrap();
 
     // refused by the server's validation: file, line and field in the error
     let bad = good.replace("target_hz = 4.0", "target_hz = nan");
     let r = c.ask(&apply_req(&bad));
-    assert_eq!(r["ok"], false);
-    let err = r["error"].as_str().unwrap();
+    assert!(!ok(&r));
+    let err = r["message"].as_str().unwrap();
     assert!(
         err.contains("test.toml:12:") && err.contains("speed.target_hz"),
         "{err}"
@@ -280,8 +298,11 @@ fn refused_profile_leaves_the_running_one_untouched() {
     // refused by the loop itself
     let loop_refuses = good.replace("name = \"speed-hold-4hz\"", "name = \"refuse-me\"");
     let r = c.ask(&apply_req(&loop_refuses));
-    assert_eq!(r["ok"], false);
-    assert!(r["error"].as_str().unwrap().contains("loop refused"), "{r}");
+    assert!(!ok(&r));
+    assert!(
+        r["message"].as_str().unwrap().contains("loop refused"),
+        "{r}"
+    );
 
     // the running profile, the saved file and the loop's profile are unchanged
     assert_eq!(f.state.applied.lock().unwrap().len(), 1);
@@ -306,15 +327,9 @@ fn refused_profile_leaves_the_running_one_untouched() {
 fn live_switch_between_two_speed_profiles() {
     let f = start("switch", |_| {});
     let mut c = Conn::open(&f.socket());
-    assert_eq!(
-        c.ask(&apply_req(&profile_text("speed-hold.toml")))["ok"],
-        true
-    );
+    assert!(ok(&c.ask(&apply_req(&profile_text("speed-hold.toml")))));
     assert_eq!(c.ask(&json!({"cmd": "start"}))["message"], "arming");
-    assert_eq!(
-        c.ask(&apply_req(&profile_text("speed-5hz.toml")))["ok"],
-        true
-    );
+    assert!(ok(&c.ask(&apply_req(&profile_text("speed-5hz.toml")))));
     let names: Vec<String> = f
         .state
         .applied
@@ -335,33 +350,57 @@ fn bad_requests_get_clear_errors_and_the_connection_lives_on() {
     let f = start("bad", |_| {});
     let mut c = Conn::open(&f.socket());
     let cases = [
-        ("{not json", "malformed JSON"),
-        ("[1,2]", "expected a JSON object"),
-        ("{\"command\":\"status\"}", "missing string field \"cmd\""),
-        ("{\"cmd\":\"reboot\"}", "unknown command \"reboot\""),
-        ("{\"cmd\":\"status\",\"x\":1}", "unknown field \"x\""),
+        ("{not json", "malformed request"),
+        ("[1,2]", "malformed request"),
         (
-            "{\"cmd\":\"profile-apply\"}",
-            "needs a string field \"toml\"",
+            "{\"version\":1,\"request\":{\"command\":\"status\"}}",
+            "missing field `cmd`",
         ),
         (
-            "{\"cmd\":\"profile-apply\",\"toml\":\"mode = 3\"}",
+            "{\"version\":1,\"request\":{\"cmd\":\"reboot\"}}",
+            "unknown variant `reboot`",
+        ),
+        (
+            "{\"version\":1,\"request\":{\"cmd\":\"status\",\"x\":1}}",
+            "unknown field `x`",
+        ),
+        (
+            "{\"version\":1,\"request\":{\"cmd\":\"profile-apply\"}}",
+            "missing field `toml`",
+        ),
+        (
+            "{\"version\":1,\"request\":{\"cmd\":\"profile-apply\",\"toml\":\"mode = 3\"}}",
             "profile refused",
+        ),
+        // issue 10 item 13: the second "cmd" used to win and run start
+        (
+            "{\"version\":1,\"request\":{\"cmd\":\"status\",\"cmd\":\"start\"}}",
+            "duplicate field `cmd`",
+        ),
+        // the CLI from before protocol versions is told so
+        ("{\"cmd\":\"stop\"}", "unversioned protocol"),
+        (
+            "{\"version\":2,\"request\":{\"cmd\":\"stop\"}}",
+            "the client speaks protocol version 2",
         ),
     ];
     for (line, want) in cases {
         c.send_raw(&format!("{line}\n"));
         let r = c.read().expect("answered");
-        assert_eq!(r["ok"], false, "{line}");
-        assert!(r["error"].as_str().unwrap().contains(want), "{line}: {r}");
+        assert!(!ok(&r), "{line}");
+        assert!(r["message"].as_str().unwrap().contains(want), "{line}: {r}");
     }
+    assert!(
+        f.state.commands.lock().unwrap().is_empty(),
+        "a refused request reached the loop"
+    );
     // invalid UTF-8 is answered too
     c.w.write_all(b"\xff\xfe\n").unwrap();
-    assert!(c.read().unwrap()["error"]
+    assert!(c.read().unwrap()["message"]
         .as_str()
         .unwrap()
         .contains("UTF-8"));
-    assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
+    assert!(ok(&c.ask(&json!({"cmd": "status"}))));
 }
 
 #[test]
@@ -369,23 +408,26 @@ fn a_line_over_64_kib_is_refused_and_the_connection_closed() {
     let f = start("long", |_| {});
     let mut c = Conn::open(&f.socket());
     let big = format!(
-        "{{\"cmd\":\"profile-apply\",\"toml\":\"{}\"}}\n",
+        "{{\"version\":1,\"request\":{{\"cmd\":\"profile-apply\",\"toml\":\"{}\"}}}}\n",
         "x".repeat(70 * 1024)
     );
     // the server may close before reading it all; a broken pipe here is fine
     let _ = c.w.write_all(big.as_bytes());
     let r = c.read().expect("a refusal before closing");
     assert!(
-        r["error"].as_str().unwrap().contains("over 65536 bytes"),
+        r["message"].as_str().unwrap().contains("over 65536 bytes"),
         "{r}"
     );
     assert!(c.closed());
     // exactly 64 KiB of line is still served (here: refused as a profile, but answered)
     let mut c = Conn::open(&f.socket());
-    let pad = 64 * 1024 - "{\"cmd\":\"status\",\"\":\"\"}".len();
-    let line = format!("{{\"cmd\":\"status\",\"{}\":\"\"}}\n", "k".repeat(pad));
+    let pad = 64 * 1024 - "{\"version\":1,\"request\":{\"cmd\":\"status\",\"\":\"\"}}".len();
+    let line = format!(
+        "{{\"version\":1,\"request\":{{\"cmd\":\"status\",\"{}\":\"\"}}}}\n",
+        "k".repeat(pad)
+    );
     c.send_raw(&line);
-    assert!(c.read().unwrap()["error"]
+    assert!(c.read().unwrap()["message"]
         .as_str()
         .unwrap()
         .contains("unknown field"));
@@ -397,7 +439,10 @@ fn idle_and_trickling_clients_are_dropped() {
     let mut idle = Conn::open(&f.socket());
     let r = idle.read().expect("a timeout notice");
     assert!(
-        r["error"].as_str().unwrap().contains("no complete request"),
+        r["message"]
+            .as_str()
+            .unwrap()
+            .contains("no complete request"),
         "{r}"
     );
     assert!(idle.closed());
@@ -411,7 +456,10 @@ fn idle_and_trickling_clients_are_dropped() {
     }
     let r = slow.read().expect("a timeout notice");
     assert!(
-        r["error"].as_str().unwrap().contains("no complete request"),
+        r["message"]
+            .as_str()
+            .unwrap()
+            .contains("no complete request"),
         "{r}"
     );
     wait_until("both clients released", || f.server().clients() == 0);
@@ -423,7 +471,7 @@ fn a_client_that_never_reads_is_dropped() {
     let w = UnixStream::connect(f.socket()).unwrap();
     w.set_write_timeout(Some(Duration::from_secs(5))).unwrap();
     // requests whose replies fill the socket buffers; we never read them
-    let req = "{\"cmd\":\"status\"}\n".repeat(512);
+    let req = "{\"version\":1,\"request\":{\"cmd\":\"status\"}}\n".repeat(512);
     for _ in 0..200 {
         if (&w).write_all(req.as_bytes()).is_err() {
             break; // the server gave up on us and closed
@@ -436,10 +484,7 @@ fn a_client_that_never_reads_is_dropped() {
         f.server().clients() == 0
     });
     // the server still serves others
-    assert_eq!(
-        Conn::open(&f.socket()).ask(&json!({"cmd": "status"}))["ok"],
-        true
-    );
+    assert!(ok(&Conn::open(&f.socket()).ask(&json!({"cmd": "status"}))));
 }
 
 #[test]
@@ -447,12 +492,12 @@ fn extra_clients_over_the_limit_get_an_error() {
     let f = start("many", |c| c.io_timeout = Duration::from_secs(5));
     let mut held: Vec<Conn> = (0..4).map(|_| Conn::open(&f.socket())).collect();
     for c in &mut held {
-        assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
+        assert!(ok(&c.ask(&json!({"cmd": "status"}))));
     }
     let mut extra = Conn::open(&f.socket());
     let r = extra.read().expect("a refusal");
     assert!(
-        r["error"]
+        r["message"]
             .as_str()
             .unwrap()
             .contains("too many clients (limit 4)"),
@@ -461,10 +506,7 @@ fn extra_clients_over_the_limit_get_an_error() {
     assert!(extra.closed());
     drop(held.pop());
     wait_until("a slot freed", || f.server().clients() == 3);
-    assert_eq!(
-        Conn::open(&f.socket()).ask(&json!({"cmd": "status"}))["ok"],
-        true
-    );
+    assert!(ok(&Conn::open(&f.socket()).ask(&json!({"cmd": "status"}))));
 }
 
 #[test]
@@ -473,18 +515,18 @@ fn a_stalled_loop_gets_a_timeout_answer_not_a_hang() {
     f.state.stalled.store(true, Ordering::SeqCst);
     let mut c = Conn::open(&f.socket());
     let r = c.ask(&json!({"cmd": "start"}));
-    assert_eq!(r["ok"], false);
+    assert!(!ok(&r));
     assert!(
-        r["error"].as_str().unwrap().contains("did not answer"),
+        r["message"].as_str().unwrap().contains("did not answer"),
         "{r}"
     );
     // status does not need the loop's answer: still served
-    assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
+    assert!(ok(&c.ask(&json!({"cmd": "status"}))));
     // a reply that arrives late is not mistaken for the next request's
     f.state.stalled.store(false, Ordering::SeqCst);
     std::thread::sleep(Duration::from_millis(50));
     let r = c.ask(&json!({"cmd": "fault-reset"}));
-    assert_eq!(r["error"], "no fault latched", "{r}");
+    assert_eq!(r["message"], "no fault latched", "{r}");
 }
 
 #[test]
@@ -502,7 +544,7 @@ fn authorization_by_peer_credentials() {
     let mut c = Conn::open(&f.socket());
     let r = c.ask(&json!({"cmd": "status"}));
     assert!(
-        r["error"]
+        r["message"]
             .as_str()
             .unwrap()
             .contains(&format!("uid {uid} may not read status")),
@@ -510,7 +552,7 @@ fn authorization_by_peer_credentials() {
     );
     let r = c.ask(&apply_req(&profile_text("speed-hold.toml")));
     assert!(
-        r["error"].as_str().unwrap().contains("may not change"),
+        r["message"].as_str().unwrap().contains("may not change"),
         "{r}"
     );
     assert!(f.state.applied.lock().unwrap().is_empty());
@@ -533,12 +575,12 @@ fn authorization_by_peer_credentials() {
         }
     });
     let mut c = Conn::open(&f.socket());
-    assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
-    assert_eq!(c.ask(&json!({"cmd": "profile-show"}))["ok"], true);
+    assert!(ok(&c.ask(&json!({"cmd": "status"}))));
+    assert!(ok(&c.ask(&json!({"cmd": "profile-show"}))));
     for cmd in ["start", "stop", "fault-reset"] {
         let r = c.ask(&json!({"cmd": cmd}));
         assert!(
-            r["error"].as_str().unwrap().contains("may not change"),
+            r["message"].as_str().unwrap().contains("may not change"),
             "{cmd}: {r}"
         );
     }
@@ -556,8 +598,8 @@ fn authorization_by_peer_credentials() {
         }
     });
     let mut c = Conn::open(&f.socket());
-    assert_eq!(c.ask(&json!({"cmd": "start"}))["ok"], true);
-    assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
+    assert!(ok(&c.ask(&json!({"cmd": "start"}))));
+    assert!(ok(&c.ask(&json!({"cmd": "status"}))));
 }
 
 /// The real thing: a client process running as another user (nobody) is
@@ -706,7 +748,7 @@ fn a_stale_socket_is_replaced_and_a_live_one_is_not() {
     drop(std::os::unix::net::UnixListener::bind(&path).unwrap());
     let state = Arc::new(FakeLoopState::default());
     let server = spawn(config(&dir), fake_loop(Arc::clone(&state))).unwrap();
-    assert_eq!(Conn::open(&path).ask(&json!({"cmd": "status"}))["ok"], true);
+    assert!(ok(&Conn::open(&path).ask(&json!({"cmd": "status"}))));
     drop(Fixture {
         dir: dir.clone(),
         state,
@@ -788,12 +830,21 @@ fn deeply_nested_input_is_refused_not_a_crash() {
     let f = start("deep", |_| {});
     let mut c = Conn::open(&f.socket());
     let n = 30_000;
-    let json_bomb = format!("{}{}\n", "[".repeat(n), "]".repeat(n));
+    let json_bomb = format!(
+        // buffered whole before the tag is looked at: the deepest parse
+        "{{\"version\":1,\"request\":{{\"cmd\":\"status\",\"x\":{}{}}}}}\n",
+        "[".repeat(n),
+        "]".repeat(n)
+    );
     c.send_raw(&json_bomb);
-    assert!(c.read().unwrap()["error"]
-        .as_str()
-        .unwrap()
-        .contains("malformed JSON"));
+    let r = c.read().unwrap();
+    assert!(
+        r["message"]
+            .as_str()
+            .unwrap()
+            .contains("recursion limit exceeded"),
+        "{r}"
+    );
     for toml in [
         format!(
             "name = \"x\"\nmode = \"constant\"\nramp_s = 1\nx = {}{}\n",
@@ -803,11 +854,11 @@ fn deeply_nested_input_is_refused_not_a_crash() {
         format!("a = {}1{}\n", "{ b = ".repeat(5000), " }".repeat(5000)),
     ] {
         let r = c.ask(&json!({"cmd": "profile-apply", "toml": toml, "file": "deep\ntoml"}));
-        let err = r["error"].as_str().unwrap();
+        let err = r["message"].as_str().unwrap();
         assert!(err.contains("recurs"), "{err}");
         assert!(err.starts_with("profile refused:\ndeep?toml:"), "{err}");
     }
-    assert_eq!(c.ask(&json!({"cmd": "status"}))["ok"], true);
+    assert!(ok(&c.ask(&json!({"cmd": "status"}))));
 }
 
 #[test]
@@ -835,5 +886,5 @@ fn the_socket_directory_is_created_when_missing() {
     let sock = f.dir.join("run/vscreen/control.sock");
     let mut c = Conn::open(&sock);
     let r = c.ask(&json!({"cmd": "status"}));
-    assert_eq!(r["ok"], true, "{r}");
+    assert!(ok(&r), "{r}");
 }

@@ -216,8 +216,8 @@ impl StatusCell {
 }
 
 impl crate::operator::server::StatusSource for StatusCell {
-    fn status_json(&self) -> serde_json::Value {
-        serde_json::to_value(self.read()).unwrap_or(serde_json::Value::Null)
+    fn snapshot(&self) -> StatusSnapshot {
+        self.read()
     }
 }
 

@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
+use crate::protocol::{Command as Req, FaultInfo, Latency, Response, StatusReply};
 use anyhow::{bail, Context};
-use serde_json::{json, Value};
 
 use super::client::{self, DEFAULT_SOCKET};
 use super::profile_file::{parse_profile, InverseDynamics};
@@ -100,17 +100,20 @@ pub enum ProfileCommand {
 pub fn run(cmd: Command) -> anyhow::Result<()> {
     match cmd {
         Command::Status { json, conn } => {
-            let reply = ask(&conn, &json!({"cmd": "status"}))?;
+            let reply = ask(&conn, &Req::Status {})?;
+            let Response::Status(st) = reply else {
+                return unexpected("status", &reply);
+            };
             if json {
-                println!("{}", serde_json::to_string_pretty(&reply)?);
+                println!("{}", serde_json::to_string_pretty(&st)?);
             } else {
-                print!("{}", render_status(&reply));
+                print!("{}", render_status(&st));
             }
             Ok(())
         }
-        Command::Start { conn } => simple(&conn, "start"),
-        Command::Stop { conn } => simple(&conn, "stop"),
-        Command::FaultReset { conn } => simple(&conn, "fault-reset"),
+        Command::Start { conn } => simple(&conn, Req::Start {}),
+        Command::Stop { conn } => simple(&conn, Req::Stop {}),
+        Command::FaultReset { conn } => simple(&conn, Req::FaultReset {}),
         Command::Profile(ProfileCommand::Check { files, config }) => check(&files, &config),
         Command::Profile(ProfileCommand::Apply { file, conn }) => {
             let text = std::fs::read_to_string(&file)
@@ -118,42 +121,56 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
             let name = file.display().to_string();
             let reply = ask(
                 &conn,
-                &json!({"cmd": "profile-apply", "toml": text, "file": name}),
+                &Req::ProfileApply {
+                    toml: text,
+                    file: Some(name),
+                },
             )?;
-            let summary = reply["profile"]["summary"].as_str().unwrap_or("");
-            println!("applied {summary}");
-            if let Some(m) = reply["message"].as_str() {
-                println!("daemon: {m}");
-            }
-            if let Some(w) = reply["warning"].as_str() {
+            let Response::Applied {
+                message,
+                profile,
+                warning,
+                ..
+            } = reply
+            else {
+                return unexpected("profile-apply", &reply);
+            };
+            println!("applied {}", profile.summary);
+            println!("daemon: {message}");
+            if let Some(w) = warning {
                 eprintln!("warning: {w}");
             }
             Ok(())
         }
         Command::Profile(ProfileCommand::Show { json, conn }) => {
-            let reply = ask(&conn, &json!({"cmd": "profile-show"}))?;
-            let p = &reply["profile"];
+            let reply = ask(&conn, &Req::ProfileShow {})?;
+            let Response::Profile { profile } = reply else {
+                return unexpected("profile-show", &reply);
+            };
             if json {
-                println!("{}", serde_json::to_string_pretty(p)?);
-            } else if p.is_null() {
-                println!("no active profile");
-            } else {
-                let who = p["applied_by_uid"]
-                    .as_u64()
+                println!("{}", serde_json::to_string_pretty(&profile)?);
+            } else if let Some(p) = profile {
+                let who = p
+                    .applied_by_uid
                     .map_or("restored at start-up".into(), |u| format!("uid {u}"));
                 println!(
                     "# active: {} (hash {}, applied by {who})",
-                    p["summary"].as_str().unwrap_or("?"),
-                    p["hash"].as_str().unwrap_or("?")
+                    p.summary, p.hash
                 );
-                print!("{}", p["toml"].as_str().unwrap_or(""));
+                print!("{}", p.toml.as_deref().unwrap_or(""));
+            } else {
+                println!("no active profile");
             }
             Ok(())
         }
     }
 }
 
-fn ask(conn: &Conn, req: &Value) -> anyhow::Result<Value> {
+fn unexpected(what: &str, reply: &Response) -> anyhow::Result<()> {
+    bail!("the daemon answered {what} with an unexpected reply: {reply:?}")
+}
+
+fn ask(conn: &Conn, req: &Req) -> anyhow::Result<Response> {
     if !(conn.timeout_s.is_finite() && conn.timeout_s > 0.0 && conn.timeout_s <= 3600.0) {
         bail!(
             "--timeout-s {}: expected a number of seconds in (0, 3600]",
@@ -161,20 +178,18 @@ fn ask(conn: &Conn, req: &Value) -> anyhow::Result<Value> {
         );
     }
     let reply = client::request(&conn.socket, req, Duration::from_secs_f64(conn.timeout_s))?;
-    if reply["ok"].as_bool() != Some(true) {
-        bail!(
-            "{}",
-            reply["error"]
-                .as_str()
-                .unwrap_or("the daemon refused without saying why")
-        );
+    if let Response::Refused { message, .. } = reply {
+        bail!("{message}");
     }
     Ok(reply)
 }
 
-fn simple(conn: &Conn, cmd: &str) -> anyhow::Result<()> {
-    let reply = ask(conn, &json!({"cmd": cmd}))?;
-    println!("{}", reply["message"].as_str().unwrap_or("ok"));
+fn simple(conn: &Conn, req: Req) -> anyhow::Result<()> {
+    let reply = ask(conn, &req)?;
+    let Response::Done { message } = reply else {
+        return unexpected(req.name(), &reply);
+    };
+    println!("{message}");
     Ok(())
 }
 
@@ -231,39 +246,6 @@ fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Fields of the loop's status that [`render_status`] lays out itself; any
-/// other field is listed after them, so nothing the daemon reports is hidden.
-const KNOWN_STATUS_FIELDS: [&str; 24] = [
-    "t_ns",
-    "state",
-    "fault",
-    "fault_history",
-    "profile_name",
-    "profile_hash",
-    "crank_q_rad",
-    "crank_speed_rad_s",
-    "crank_hz",
-    "speed_ref_rad_s",
-    "torque_nm",
-    "platform",
-    "peak_acc_g",
-    "residual_rad_s",
-    "limits",
-    "ticks",
-    "overruns",
-    "jitter",
-    "exec",
-    "frames",
-    "drive_axis_state",
-    "drive_axis_error",
-    "log_events_dropped",
-    "clients",
-];
-
-fn num(v: &Value, key: &str) -> Option<f64> {
-    v.get(key).and_then(Value::as_f64)
-}
-
 fn fmt_opt(x: Option<f64>, scale: f64, digits: usize, unit: &str) -> String {
     x.map_or_else(
         || "-".into(),
@@ -271,174 +253,132 @@ fn fmt_opt(x: Option<f64>, scale: f64, digits: usize, unit: &str) -> String {
     )
 }
 
-fn us(p: &Value, key: &str) -> String {
-    fmt_opt(num(p, key), 1e-3, 1, "us")
+fn us(ns: u64) -> String {
+    format!("{:.1} us", ns as f64 * 1e-3)
+}
+
+fn fault_text(f: &FaultInfo) -> String {
+    match f.axis_error {
+        Some(bits) => format!(
+            "{} 0x{bits:x} ({})",
+            f.name,
+            if f.axis_error_names.is_empty() {
+                "no bits".to_string()
+            } else {
+                f.axis_error_names.join(" | ")
+            }
+        ),
+        None => f.name.clone(),
+    }
 }
 
 /// The human form of a status reply: the state, the active profile, the
 /// crank, the platform's predicted motion, faults, the loop's timing and the
 /// bus counters, one topic per line.
-pub fn render_status(reply: &Value) -> String {
+pub fn render_status(reply: &StatusReply) -> String {
     let mut out = String::new();
-    let st = &reply["status"];
-    let state = st["state"].as_str().unwrap_or("unknown");
-    let fault = match &st["fault"] {
-        Value::Null => "none".to_string(),
-        f => scalar(f),
-    };
-    out.push_str(&format!("state:     {state} (latched fault: {fault})\n"));
-    match reply["active_profile"].as_object() {
+    let st = &reply.status;
+    let fault = st.fault.as_ref().map_or("none".into(), fault_text);
+    out.push_str(&format!(
+        "state:     {} (latched fault: {fault})\n",
+        st.state
+    ));
+    match &reply.active_profile {
         Some(p) => {
             let who = p
-                .get("applied_by_uid")
-                .and_then(Value::as_u64)
+                .applied_by_uid
                 .map_or("restored at start".into(), |u| format!("uid {u}"));
-            out.push_str(&format!(
-                "profile:   {} (applied by {who})\n",
-                p.get("summary").and_then(Value::as_str).unwrap_or("?")
-            ));
+            out.push_str(&format!("profile:   {} (applied by {who})\n", p.summary));
         }
         None => out.push_str("profile:   none active\n"),
     }
-    if st.is_object() {
-        let target = num(st, "speed_ref_rad_s").map_or(String::new(), |w| {
-            format!(", target {:.3} Hz", w / std::f64::consts::TAU)
-        });
-        out.push_str(&format!(
-            "crank:     {}{target}, {}, angle {}, torque {}\n",
-            fmt_opt(num(st, "crank_hz"), 1.0, 3, "Hz"),
-            fmt_opt(num(st, "crank_speed_rad_s"), 1.0, 2, "rad/s"),
-            fmt_opt(
-                num(st, "crank_q_rad"),
-                180.0 / std::f64::consts::PI,
-                1,
-                "deg"
-            ),
-            fmt_opt(num(st, "torque_nm"), 1.0, 4, "N*m"),
-        ));
-        let pf = &st["platform"];
-        let deg = 180.0 / std::f64::consts::PI;
-        out.push_str(&format!(
-            "platform:  z {} ({}, {}), alpha {}, beta {}, acceleration {} (peak over the last turn {})\n",
-            fmt_opt(num(pf, "z_m"), 1e3, 2, "mm"),
-            fmt_opt(num(pf, "z_m_s"), 1e3, 1, "mm/s"),
-            fmt_opt(num(pf, "z_m_s2"), 1.0, 2, "m/s^2"),
-            fmt_opt(num(pf, "alpha_rad"), deg, 2, "deg"),
-            fmt_opt(num(pf, "beta_rad"), deg, 2, "deg"),
-            fmt_opt(num(pf, "acc_g"), 1.0, 3, "g"),
-            fmt_opt(num(st, "peak_acc_g"), 1.0, 3, "g"),
-        ));
-        out.push_str(&format!(
-            "model:     residual {} (measured - predicted crank speed)\n",
-            fmt_opt(num(st, "residual_rad_s"), 1.0, 3, "rad/s")
-        ));
-        match st["fault_history"].as_array() {
-            Some(h) if !h.is_empty() => {
-                let items: Vec<String> = h
-                    .iter()
-                    .map(|r| {
-                        let t = num(r, "t_ns").map_or("?".into(), |t| format!("{:.3}", t * 1e-9));
-                        format!("{} at {t} s", scalar(&r["fault"]))
-                    })
-                    .collect();
-                out.push_str(&format!("faults:    {}\n", items.join("; ")));
-            }
-            _ => out.push_str("faults:    none recorded\n"),
-        }
-        let (j, e) = (&st["jitter"], &st["exec"]);
-        out.push_str(&format!(
-            "loop:      {} ticks, {} overruns; jitter p50 {} p99 {} p99.9 {} max {}; tick work p99 {} max {}\n",
-            scalar(&st["ticks"]), scalar(&st["overruns"]),
-            us(j, "p50_ns"), us(j, "p99_ns"), us(j, "p999_ns"), us(j, "max_ns"),
-            us(e, "p99_ns"), us(e, "max_ns"),
-        ));
-        let f = &st["frames"];
-        if f.is_object() {
-            out.push_str(&format!(
-                "bus:       tx {} rx {} (unknown {}, malformed {}, wrong node {}), tx queue full {}, tx errors {}, bus events {}\n",
-                scalar(&f["tx"]), scalar(&f["rx"]), scalar(&f["rx_unknown"]), scalar(&f["rx_malformed"]),
-                scalar(&f["rx_wrong_node"]), scalar(&f["tx_queue_full"]), scalar(&f["tx_errors"]), scalar(&f["bus_events"]),
-            ));
-        }
-        if !st["drive_axis_state"].is_null() {
-            let err = st["drive_axis_error"]
-                .as_u64()
-                .map_or("-".into(), |e| format!("0x{e:x}"));
-            out.push_str(&format!(
-                "drive:     axis state {}, axis error {err}\n",
-                scalar(&st["drive_axis_state"])
-            ));
-        }
-        // whatever else the daemon reports
-        if let Some(m) = st.as_object() {
-            let rest: serde_json::Map<String, Value> = m
-                .iter()
-                .filter(|(k, _)| !KNOWN_STATUS_FIELDS.contains(&k.as_str()))
-                .map(|(k, v)| (k.clone(), v.clone()))
-                .collect();
-            if !rest.is_empty() {
-                out.push_str("other:\n");
-                render_value(&mut out, &Value::Object(rest), 1);
-            }
-        }
+    let target = st.speed_ref_rad_s.map_or(String::new(), |w| {
+        format!(", target {:.3} Hz", w / std::f64::consts::TAU)
+    });
+    let deg = 180.0 / std::f64::consts::PI;
+    out.push_str(&format!(
+        "crank:     {}{target}, {}, angle {}, torque {}\n",
+        fmt_opt(Some(st.crank_hz), 1.0, 3, "Hz"),
+        fmt_opt(Some(st.crank_speed_rad_s), 1.0, 2, "rad/s"),
+        fmt_opt(Some(st.crank_q_rad), deg, 1, "deg"),
+        fmt_opt(Some(st.torque_nm), 1.0, 4, "N*m"),
+    ));
+    let pf = &st.platform;
+    out.push_str(&format!(
+        "platform:  z {} ({}, {}), alpha {}, beta {}, acceleration {} (peak over the last turn {})\n",
+        fmt_opt(Some(pf.z_m), 1e3, 2, "mm"),
+        fmt_opt(Some(pf.z_m_s), 1e3, 1, "mm/s"),
+        fmt_opt(Some(pf.z_m_s2), 1.0, 2, "m/s^2"),
+        fmt_opt(Some(pf.alpha_rad), deg, 2, "deg"),
+        fmt_opt(Some(pf.beta_rad), deg, 2, "deg"),
+        fmt_opt(Some(pf.acc_g), 1.0, 3, "g"),
+        fmt_opt(Some(st.peak_acc_g), 1.0, 3, "g"),
+    ));
+    out.push_str(&format!(
+        "model:     residual {} (measured - predicted crank speed)\n",
+        fmt_opt(Some(st.residual_rad_s), 1.0, 3, "rad/s")
+    ));
+    if st.fault_history.is_empty() {
+        out.push_str("faults:    none recorded\n");
+    } else {
+        let items: Vec<String> = st
+            .fault_history
+            .iter()
+            .map(|r| format!("{} at {:.3} s", fault_text(&r.fault), r.t_ns as f64 * 1e-9))
+            .collect();
+        out.push_str(&format!("faults:    {}\n", items.join("; ")));
     }
+    let (j, e): (&Latency, &Latency) = (&st.jitter, &st.exec);
+    out.push_str(&format!(
+        "loop:      {} ticks, {} overruns; jitter p50 {} p99 {} p99.9 {} max {}; tick work p99 {} max {}\n",
+        st.ticks, st.overruns,
+        us(j.p50_ns), us(j.p99_ns), us(j.p999_ns), us(j.max_ns),
+        us(e.p99_ns), us(e.max_ns),
+    ));
+    let f = &st.frames;
+    out.push_str(&format!(
+        "bus:       tx {} rx {} (unknown {}, malformed {}, wrong node {}), tx queue full {}, tx errors {}, bus events {}\n",
+        f.tx, f.rx, f.rx_unknown, f.rx_malformed, f.rx_wrong_node, f.tx_queue_full, f.tx_errors, f.bus_events,
+    ));
+    if let Some(state) = st.drive_axis_state {
+        let names = if st.drive_axis_error_names.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", st.drive_axis_error_names.join(" | "))
+        };
+        out.push_str(&format!(
+            "drive:     axis state {state}, axis error 0x{:x}{names}\n",
+            st.drive_axis_error
+        ));
+    }
+    out.push_str(&format!(
+        "socket:    {} client(s) connected; log events dropped {}\n",
+        reply.clients, st.log_events_dropped
+    ));
     out
-}
-
-fn render_value(out: &mut String, v: &Value, indent: usize) {
-    let pad = "  ".repeat(indent);
-    match v {
-        Value::Object(m) => {
-            for (k, val) in m {
-                match val {
-                    Value::Object(_) => {
-                        out.push_str(&format!("{pad}{}:\n", k.replace('_', " ")));
-                        render_value(out, val, indent + 1);
-                    }
-                    Value::Array(a) if a.iter().any(|x| x.is_object()) => {
-                        out.push_str(&format!(
-                            "{pad}{}:{}\n",
-                            k.replace('_', " "),
-                            if a.is_empty() { " none" } else { "" }
-                        ));
-                        for item in a {
-                            out.push_str(&format!("{pad}  -\n"));
-                            render_value(out, item, indent + 2);
-                        }
-                    }
-                    _ => out.push_str(&format!("{pad}{}: {}\n", k.replace('_', " "), scalar(val))),
-                }
-            }
-        }
-        other => out.push_str(&format!("{pad}{}\n", scalar(other))),
-    }
-}
-
-fn scalar(v: &Value) -> String {
-    match v {
-        Value::Null => "-".into(),
-        Value::String(s) => s.clone(),
-        Value::Number(n) => match n.as_f64() {
-            Some(x) if n.is_f64() => format!("{}", (x * 1e6).round() / 1e6),
-            _ => n.to_string(),
-        },
-        Value::Array(a) if a.is_empty() => "none".into(),
-        Value::Array(a) => a.iter().map(scalar).collect::<Vec<_>>().join(", "),
-        other => other.to_string(),
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::can::cansimple::ProtocolVersion;
+    use crate::control::fault::FaultCode;
     use crate::daemon::status::{Name, StatusSnapshot};
+    use crate::protocol::{LoopStatus, ProfileInfo};
 
-    fn reply_with(snap: &StatusSnapshot) -> Value {
-        json!({
-            "ok": true,
-            "status": serde_json::to_value(snap).unwrap(),
-            "active_profile": {"summary": "\"speed-hold-4hz\": speed-hold 4 Hz", "applied_by_uid": 1000},
-        })
+    fn reply_with(snap: &StatusSnapshot) -> StatusReply {
+        StatusReply {
+            status: LoopStatus::from_snapshot(snap, ProtocolVersion::V0_6),
+            active_profile: Some(ProfileInfo {
+                name: "speed-hold-4hz".into(),
+                hash: "0".repeat(16),
+                applied_by_uid: Some(1000),
+                applied_at_unix_s: 0,
+                summary: "\"speed-hold-4hz\": speed-hold 4 Hz".into(),
+                toml: None,
+            }),
+            clients: 1,
+        }
     }
 
     #[test]
@@ -466,28 +406,32 @@ mod tests {
             "faults:    none recorded",
             "loop:      1234 ticks, 0 overruns; jitter p50 0.0 us p99 35.0 us",
             "bus:       tx 0 rx 0",
+            "socket:    1 client(s)",
         ] {
             assert!(text.contains(want), "missing {want:?} in:\n{text}");
         }
     }
 
+    /// Issue 10 item 13: a latched axis error was shown as
+    /// `{"axis_error":16777216}`; its bits are named now.
     #[test]
-    fn every_laid_out_field_exists_in_the_snapshot() {
-        // a renamed snapshot field would silently vanish from the human form
-        let v = serde_json::to_value(StatusSnapshot::default()).unwrap();
-        for k in KNOWN_STATUS_FIELDS.iter().filter(|k| **k != "clients") {
-            assert!(v.get(*k).is_some(), "status snapshot has no field {k}");
+    fn axis_errors_are_shown_with_their_bit_names() {
+        let mut snap = StatusSnapshot {
+            fault: Some(FaultCode::AxisError(0x100_0000)),
+            drive_axis_state: 8,
+            drive_axis_error: 0x100_0000,
+            ..StatusSnapshot::default()
+        };
+        snap.fault_history
+            .push(FaultCode::AxisError(0x100_0000), 2_500_000_000);
+        let text = render_status(&reply_with(&snap));
+        for want in [
+            "latched fault: axis_error 0x1000000 (WATCHDOG_TIMER_EXPIRED)",
+            "faults:    axis_error 0x1000000 (WATCHDOG_TIMER_EXPIRED) at 2.500 s",
+            "drive:     axis state 8, axis error 0x1000000 (WATCHDOG_TIMER_EXPIRED)",
+        ] {
+            assert!(text.contains(want), "missing {want:?} in:\n{text}");
         }
-    }
-
-    #[test]
-    fn unknown_fields_are_still_shown() {
-        let reply = json!({"ok": true, "status": {"state": "running", "new_thing": {"x_m": 1.5}}, "active_profile": null});
-        let text = render_status(&reply);
-        assert!(text.contains("profile:   none active"), "{text}");
-        assert!(
-            text.contains("other:") && text.contains("new thing:") && text.contains("x m: 1.5"),
-            "{text}"
-        );
+        assert!(!text.contains("16777216"), "{text}");
     }
 }

@@ -6,13 +6,15 @@ use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use serde_json::Value;
+use crate::protocol::{
+    decode_reply, encode_request, Command, ProtocolError, Response, MAX_LINE_BYTES,
+};
 
 /// The default socket path (systemd's RuntimeDirectory=vscreen).
 pub const DEFAULT_SOCKET: &str = "/run/vscreen/control.sock";
 
-/// Longest reply accepted, bytes (a status with full histograms is a few KiB).
-const MAX_REPLY_BYTES: u64 = 1024 * 1024;
+/// Longest reply accepted, bytes: the protocol's line limit and its newline.
+const MAX_REPLY_BYTES: u64 = MAX_LINE_BYTES as u64 + 1;
 
 /// What can go wrong talking to the daemon.
 #[derive(Debug, thiserror::Error)]
@@ -37,9 +39,14 @@ pub enum ClientError {
     /// The daemon closed the connection without answering.
     #[error("the daemon at {} closed the connection without an answer", .0.display())]
     NoReply(PathBuf),
-    /// The reply was not JSON.
-    #[error("the daemon's reply is not JSON: {0}")]
-    BadReply(String),
+    /// The reply was not this protocol's (or another version's).
+    #[error("the daemon at {}: {source}", path.display())]
+    BadReply {
+        /// The socket path.
+        path: PathBuf,
+        /// What was wrong.
+        source: ProtocolError,
+    },
 }
 
 fn hint(e: &io::Error) -> &'static str {
@@ -54,8 +61,9 @@ fn hint(e: &io::Error) -> &'static str {
     }
 }
 
-/// Sends one request and returns the daemon's reply object.
-pub fn request(socket: &Path, req: &Value, timeout: Duration) -> Result<Value, ClientError> {
+/// Sends one request and returns the daemon's typed reply (a refusal is a
+/// reply too: [`Response::Refused`]).
+pub fn request(socket: &Path, cmd: &Command, timeout: Duration) -> Result<Response, ClientError> {
     let connect = |source| ClientError::Connect {
         path: socket.to_path_buf(),
         source,
@@ -67,14 +75,17 @@ pub fn request(socket: &Path, req: &Value, timeout: Duration) -> Result<Value, C
     let mut stream = UnixStream::connect(socket).map_err(connect)?;
     stream.set_read_timeout(Some(timeout)).map_err(io_err)?;
     stream.set_write_timeout(Some(timeout)).map_err(io_err)?;
-    let mut line = req.to_string();
-    line.push('\n');
-    stream.write_all(line.as_bytes()).map_err(io_err)?;
+    stream
+        .write_all(encode_request(cmd).as_bytes())
+        .map_err(io_err)?;
     let mut reader = BufReader::new(stream.take(MAX_REPLY_BYTES));
     let mut reply = String::new();
     let n = reader.read_line(&mut reply).map_err(io_err)?;
     if n == 0 {
         return Err(ClientError::NoReply(socket.to_path_buf()));
     }
-    serde_json::from_str(&reply).map_err(|e| ClientError::BadReply(e.to_string()))
+    decode_reply(reply.trim_end_matches('\n')).map_err(|source| ClientError::BadReply {
+        path: socket.to_path_buf(),
+        source,
+    })
 }

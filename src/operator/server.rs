@@ -2,16 +2,9 @@
 //!
 //! A Unix stream socket in the runtime directory (`/run/vscreen/control.sock`
 //! by default). Each request is one JSON object on one line, and each gets
-//! exactly one JSON line back:
-//!
-//! | request | needs | reply |
-//! | --- | --- | --- |
-//! | `{"cmd":"status"}` | read | `{"ok":true,"status":{..},"active_profile":{..}}` |
-//! | `{"cmd":"profile-show"}` | read | `{"ok":true,"profile":{"name","hash","toml",..}}` (`null` if none) |
-//! | `{"cmd":"start"}`, `{"cmd":"stop"}`, `{"cmd":"fault-reset"}` | change | `{"ok":true,"message":".."}` |
-//! | `{"cmd":"profile-apply","toml":"..","file":"name.toml"}` | change | `{"ok":true,"message":"..","profile":{..},"persisted":true}` |
-//!
-//! Refusals are `{"ok":false,"error":".."}`, always answered and logged.
+//! exactly one JSON line back, as [`crate::protocol`] defines them (typed,
+//! versioned, unknown fields and duplicate keys refused). Refusals are
+//! answered too (a `refused` reply with a reason and a message).
 //!
 //! What keeps a bad client from hurting the daemon: a line over 64 KiB is
 //! refused and the connection closed; a client idle (or trickling bytes) past
@@ -38,17 +31,19 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, SendTimeoutError, Sender};
-use serde_json::{json, Value};
 
 use super::auth::{group_id, groups_of, peer_cred, Access, AccessPolicy, PeerCred};
 use super::persist;
 use super::profile_file::{parse_profile, InverseDynamics};
+use crate::can::cansimple::ProtocolVersion;
 use crate::daemon::config::{DaemonConfig, Limits};
 use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
+use crate::daemon::status::StatusSnapshot;
+use crate::protocol::{
+    decode_request, encode_reply, Command, LoopStatus, ProfileInfo, Refusal, Response, StatusReply,
+};
 
-/// Longest request line accepted, bytes (the 64 KiB; a 256-point
-/// table profile is about 4 KiB).
-pub const MAX_LINE_BYTES: usize = 64 * 1024;
+pub use crate::protocol::MAX_LINE_BYTES;
 
 /// Stack of a client thread. Under `mlockall` every thread's stack is locked
 /// in RAM, so the default 2 MiB each would cost 32 MiB at the client limit.
@@ -61,8 +56,8 @@ pub const CLIENT_STACK_BYTES: usize = 1024 * 1024;
 /// Where the loop's status comes from (the daemon's status cell; a fake in
 /// tests). Called on server threads only, so it may allocate.
 pub trait StatusSource: Send + Sync {
-    /// The loop's current status as a JSON object.
-    fn status_json(&self) -> Value;
+    /// The loop's current status.
+    fn snapshot(&self) -> StatusSnapshot;
 }
 
 /// The server's side of the hand-off to the real-time loop.
@@ -91,6 +86,9 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// The model that checks speed-hold targets.
     pub model: Arc<dyn InverseDynamics + Send + Sync>,
+    /// The drive's firmware generation, which names its axis error bits in
+    /// `status` (the config's `drive.protocol`).
+    pub firmware: ProtocolVersion,
     /// Most connections served at once (16: a handful of operators and
     /// monitoring scripts, far below what a thread each costs).
     pub max_clients: usize,
@@ -125,6 +123,7 @@ impl ServerConfig {
             access: AccessPolicy::default(),
             limits,
             model,
+            firmware: ProtocolVersion::V0_6,
             max_clients: 16,
             io_timeout: Duration::from_secs(10),
             loop_timeout: Duration::from_secs(1),
@@ -162,6 +161,10 @@ impl ServerConfig {
             privileged_uids: vec![0],
             status_gid: gid("operator.status_group", &op.status_group)?,
             operator_gid: gid("operator.operator_group", &op.operator_group)?,
+        };
+        s.firmware = match cfg.drive.protocol {
+            crate::daemon::config::Protocol::V06 => ProtocolVersion::V0_6,
+            crate::daemon::config::Protocol::V05 => ProtocolVersion::V0_5,
         };
         s.autostart = op.autostart;
         s.default_profile = op.default_profile.clone();
@@ -217,18 +220,16 @@ pub struct ActiveProfile {
 }
 
 impl ActiveProfile {
-    fn to_json(&self, with_toml: bool) -> Value {
-        let mut v = json!({
-            "name": self.name,
-            "hash": format!("{:016x}", self.content_hash),
-            "applied_by_uid": self.applied_by_uid,
-            "applied_at_unix_s": self.applied_at_unix_s,
-            "summary": self.summary,
-        });
-        if with_toml {
-            v["toml"] = Value::String(self.toml.clone());
+    /// Its wire form, with or without the TOML text.
+    pub fn info(&self, with_toml: bool) -> ProfileInfo {
+        ProfileInfo {
+            name: self.name.clone(),
+            hash: format!("{:016x}", self.content_hash),
+            applied_by_uid: self.applied_by_uid,
+            applied_at_unix_s: self.applied_at_unix_s,
+            summary: self.summary.clone(),
+            toml: with_toml.then(|| self.toml.clone()),
         }
-        v
     }
 }
 
@@ -556,7 +557,7 @@ fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
                 "too many clients (limit {}); try again later",
                 shared.cfg.max_clients
             );
-            let _ = write_reply(&stream, &refusal(&msg));
+            let _ = write_reply(&stream, &refusal(Refusal::TooManyClients, &msg));
             continue;
         }
         let s = Arc::clone(&shared);
@@ -584,14 +585,12 @@ impl Drop for ClientSlot {
     }
 }
 
-fn refusal(msg: &str) -> Value {
-    json!({"ok": false, "error": msg})
+fn refusal(reason: Refusal, msg: &str) -> Response {
+    Response::refused(reason, msg)
 }
 
-fn write_reply(mut stream: &UnixStream, v: &Value) -> io::Result<()> {
-    let mut line = v.to_string();
-    line.push('\n');
-    stream.write_all(line.as_bytes())?;
+fn write_reply(mut stream: &UnixStream, r: &Response) -> io::Result<()> {
+    stream.write_all(encode_reply(r).as_bytes())?;
     stream.flush()
 }
 
@@ -688,9 +687,10 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
                 );
                 let _ = write_reply(
                     &stream,
-                    &refusal(&format!(
-                        "request line over {MAX_LINE_BYTES} bytes; closing"
-                    )),
+                    &refusal(
+                        Refusal::LineTooLong,
+                        &format!("request line over {MAX_LINE_BYTES} bytes (the protocol's line limit); closing"),
+                    ),
                 );
                 return;
             }
@@ -702,14 +702,14 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
                 );
                 let _ = write_reply(
                     &stream,
-                    &refusal(&format!(
-                        "no complete request within {:?}; closing",
-                        cfg.io_timeout
-                    )),
+                    &refusal(
+                        Refusal::Timeout,
+                        &format!("no complete request within {:?}; closing", cfg.io_timeout),
+                    ),
                 );
                 return;
             }
-            Line::NotUtf8 => refusal("request is not UTF-8"),
+            Line::NotUtf8 => refusal(Refusal::BadRequest, "request is not UTF-8"),
             Line::Failed(e) => {
                 log::info!("control socket: uid {}: {e}; closing", cred.uid);
                 return;
@@ -729,107 +729,79 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
     }
 }
 
-/// Commands the socket knows, as spelled on the wire.
-pub const COMMANDS: [&str; 6] = [
-    "status",
-    "start",
-    "stop",
-    "fault-reset",
-    "profile-apply",
-    "profile-show",
-];
-
 /// Answers one request line (parsed, authorized, executed).
-fn handle_line(shared: &Shared, cred: &PeerCred, groups: &[u32], line: &str) -> Value {
-    let req: Value = match serde_json::from_str(line) {
-        Ok(v) => v,
-        Err(e) => return refusal(&format!("malformed JSON: {e}")),
+fn handle_line(shared: &Shared, cred: &PeerCred, groups: &[u32], line: &str) -> Response {
+    let cmd = match decode_request(line) {
+        Ok(c) => c,
+        Err(e) => return refusal(e.refusal(), &e.to_string()),
     };
-    let Some(obj) = req.as_object() else {
-        return refusal("expected a JSON object like {\"cmd\":\"status\"}");
-    };
-    let Some(cmd) = obj.get("cmd").and_then(Value::as_str) else {
-        return refusal("missing string field \"cmd\"");
-    };
-    if !COMMANDS.contains(&cmd) {
-        return refusal(&format!(
-            "unknown command \"{cmd}\": expected one of {}",
-            COMMANDS.join(", ")
-        ));
-    }
-    let allowed: &[&str] = match cmd {
-        "profile-apply" => &["cmd", "toml", "file"],
-        _ => &["cmd"],
-    };
-    if let Some(k) = obj.keys().find(|k| !allowed.contains(&k.as_str())) {
-        return refusal(&format!("unknown field \"{k}\" for command \"{cmd}\""));
-    }
-    let access = if matches!(cmd, "status" | "profile-show") {
-        Access::Read
-    } else {
+    let access = if cmd.changes_state() {
         Access::Change
+    } else {
+        Access::Read
     };
     if let Err(e) = shared.cfg.access.authorize(cred, groups, access) {
         log::warn!(
-            "control socket: refused \"{cmd}\" from uid {} pid {}: {e}",
+            "control socket: refused \"{}\" from uid {} pid {}: {e}",
+            cmd.name(),
             cred.uid,
             cred.pid
         );
         if access == Access::Change {
             // attempted changes are part of the audit trail, refused or not
-            let hash = obj
-                .get("toml")
-                .and_then(Value::as_str)
-                .map(|t| super::profile_file::content_hash(t.as_bytes()));
-            let rec = change_record(cred, cmd, false, &e.to_string(), hash);
+            let hash = match &cmd {
+                Command::ProfileApply { toml, .. } => {
+                    Some(super::profile_file::content_hash(toml.as_bytes()))
+                }
+                _ => None,
+            };
+            let rec = change_record(cred, cmd.name(), false, &e.to_string(), hash);
             if let Err(e) = persist::append_change(&shared.cfg.state_dir, &rec) {
                 log::warn!("{e}");
             }
         }
-        return refusal(&e.to_string());
+        return refusal(Refusal::NotAuthorized, &e.to_string());
     }
     match cmd {
-        "status" => status(shared),
-        "profile-show" => match lock(&shared.active).as_ref() {
-            Some(p) => json!({"ok": true, "profile": p.to_json(true)}),
-            None => json!({"ok": true, "profile": null}),
+        Command::Status {} => status(shared),
+        Command::ProfileShow {} => Response::Profile {
+            profile: lock(&shared.active).as_ref().map(|p| p.info(true)),
         },
-        "start" => simple(shared, cred, "start", LoopCommand::Start),
-        "stop" => simple(shared, cred, "stop", LoopCommand::Stop),
-        "fault-reset" => simple(shared, cred, "fault-reset", LoopCommand::FaultReset),
-        _ => {
-            let Some(toml) = obj.get("toml").and_then(Value::as_str) else {
-                return refusal(
-                    "profile-apply needs a string field \"toml\" with the profile file's text",
-                );
-            };
+        Command::Start {} => simple(shared, cred, "start", LoopCommand::Start),
+        Command::Stop {} => simple(shared, cred, "stop", LoopCommand::Stop),
+        Command::FaultReset {} => simple(shared, cred, "fault-reset", LoopCommand::FaultReset),
+        Command::ProfileApply { toml, file } => {
             // the client's file name only labels messages: no control
             // characters (they would forge log lines), bounded length
-            let file: String = obj
-                .get("file")
-                .and_then(Value::as_str)
+            let file: String = file
+                .as_deref()
                 .unwrap_or("<request>")
                 .chars()
                 .map(|c| if c.is_control() { '?' } else { c })
                 .take(256)
                 .collect();
-            apply(shared, cred, &file, toml)
+            apply(shared, cred, &file, &toml)
         }
     }
 }
 
-fn status(shared: &Shared) -> Value {
-    let active = lock(&shared.active).as_ref().map(|p| p.to_json(false));
-    json!({
-        "ok": true,
-        "status": shared.status.status_json(),
-        "active_profile": active,
-        "clients": shared.clients.load(Ordering::Relaxed),
-    })
+fn status(shared: &Shared) -> Response {
+    let snap = shared.status.snapshot();
+    Response::Status(Box::new(StatusReply {
+        status: LoopStatus::from_snapshot(&snap, shared.cfg.firmware),
+        active_profile: lock(&shared.active).as_ref().map(|p| p.info(false)),
+        clients: u32::try_from(shared.clients.load(Ordering::Relaxed)).unwrap_or(u32::MAX),
+    }))
 }
 
-fn change_record(cred: &PeerCred, what: &str, ok: bool, detail: &str, hash: Option<u64>) -> Value {
-    json!({
+fn change_record(
+    cred: &PeerCred,
+    what: &str,
+    ok: bool,
+    detail: &str,
+    hash: Option<u64>,
+) -> serde_json::Value {
+    serde_json::json!({
         "time_unix_s": now_unix_s(),
         "uid": cred.uid,
         "pid": cred.pid,
@@ -840,19 +812,19 @@ fn change_record(cred: &PeerCred, what: &str, ok: bool, detail: &str, hash: Opti
     })
 }
 
-fn log_change(shared: &Shared, record: &Value) {
+fn log_change(shared: &Shared, record: &serde_json::Value) {
     log::info!("change: {record}");
     if let Err(e) = persist::append_change(&shared.cfg.state_dir, record) {
         log::warn!("{e}");
     }
 }
 
-fn simple(shared: &Shared, cred: &PeerCred, what: &str, command: LoopCommand) -> Value {
+fn simple(shared: &Shared, cred: &PeerCred, what: &str, command: LoopCommand) -> Response {
     let reply = match ask_loop(shared, command) {
         Ok(r) => r,
         Err(e) => {
             log_change(shared, &change_record(cred, what, false, &e, None));
-            return refusal(&e);
+            return refusal(Refusal::LoopUnavailable, &e);
         }
     };
     log_change(
@@ -860,13 +832,15 @@ fn simple(shared: &Shared, cred: &PeerCred, what: &str, command: LoopCommand) ->
         &change_record(cred, what, reply.ok, reply.message, None),
     );
     if reply.ok {
-        json!({"ok": true, "message": reply.message})
+        Response::Done {
+            message: reply.message.to_string(),
+        }
     } else {
-        refusal(reply.message)
+        refusal(Refusal::LoopRefused, reply.message)
     }
 }
 
-fn apply(shared: &Shared, cred: &PeerCred, file: &str, text: &str) -> Value {
+fn apply(shared: &Shared, cred: &PeerCred, file: &str, text: &str) -> Response {
     let cfg = &shared.cfg;
     let hash = super::profile_file::content_hash(text.as_bytes());
     let checked = match parse_profile(file, text, &cfg.limits, cfg.model.as_ref()) {
@@ -877,14 +851,17 @@ fn apply(shared: &Shared, cred: &PeerCred, file: &str, text: &str) -> Value {
                 shared,
                 &change_record(cred, "profile-apply", false, &msg, Some(hash)),
             );
-            return refusal(&msg);
+            return refusal(Refusal::ProfileRefused, &msg);
         }
     };
     if text.contains(persist::TRAILER_MARKER) {
-        return refusal(&format!(
-            "profile refused: it contains the reserved line prefix \"{}\"",
-            persist::TRAILER_MARKER
-        ));
+        return refusal(
+            Refusal::ProfileRefused,
+            &format!(
+                "profile refused: it contains the reserved line prefix \"{}\"",
+                persist::TRAILER_MARKER
+            ),
+        );
     }
     let summary = checked.summary();
     let name = checked.profile.name.to_string();
@@ -902,7 +879,7 @@ fn apply(shared: &Shared, cred: &PeerCred, file: &str, text: &str) -> Value {
                 shared,
                 &change_record(cred, "profile-apply", false, &e, Some(hash)),
             );
-            return refusal(&e);
+            return refusal(Refusal::LoopUnavailable, &e);
         }
     };
     if !reply.ok {
@@ -911,34 +888,39 @@ fn apply(shared: &Shared, cred: &PeerCred, file: &str, text: &str) -> Value {
             shared,
             &change_record(cred, "profile-apply", false, &msg, Some(hash)),
         );
-        return refusal(&msg);
+        return refusal(Refusal::LoopRefused, &msg);
     }
     let persisted = persist::save_active(&cfg.state_dir, text);
-    *lock(&shared.active) = Some(ActiveProfile {
+    let active = ActiveProfile {
         name,
         content_hash: hash,
         toml: text.to_string(),
         applied_by_uid: Some(cred.uid),
         applied_at_unix_s: now_unix_s(),
         summary: summary.clone(),
-    });
+    };
+    let profile = active.info(false);
+    *lock(&shared.active) = Some(active);
     drop(port);
     let detail = format!("{summary}: {}", reply.message);
     log_change(
         shared,
         &change_record(cred, "profile-apply", true, &detail, Some(hash)),
     );
-    let profile = lock(&shared.active).as_ref().map(|p| p.to_json(false));
-    match persisted {
-        Ok(_) => {
-            json!({"ok": true, "message": reply.message, "profile": profile, "persisted": true})
-        }
+    let (persisted, warning) = match persisted {
+        Ok(_) => (true, None),
         Err(e) => {
             log::error!("profile applied but not saved: {e}");
-            json!({
-                "ok": true, "message": reply.message, "profile": profile, "persisted": false,
-                "warning": format!("applied, but not saved for the next restart: {e}"),
-            })
+            (
+                false,
+                Some(format!("applied, but not saved for the next restart: {e}")),
+            )
         }
+    };
+    Response::Applied {
+        message: reply.message.to_string(),
+        profile,
+        persisted,
+        warning,
     }
 }
