@@ -215,7 +215,7 @@ impl StatusCell {
     }
 }
 
-impl crate::operator::server::StatusSource for StatusCell {
+impl crate::daemon::handoff::StatusSource for StatusCell {
     fn snapshot(&self) -> StatusSnapshot {
         self.read()
     }

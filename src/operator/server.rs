@@ -36,9 +36,8 @@ use super::auth::{group_id, groups_of, peer_cred, Access, AccessPolicy, PeerCred
 use super::persist;
 use super::profile_file::{parse_profile, InverseDynamics};
 use crate::can::cansimple::ProtocolVersion;
-use crate::daemon::config::{DaemonConfig, Limits};
-use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
-use crate::daemon::status::StatusSnapshot;
+use crate::config::{DaemonConfig, Limits};
+use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest, StatusSource};
 use crate::protocol::{
     decode_request, encode_reply, Command, LoopStatus, ProfileInfo, Refusal, Response, StatusReply,
 };
@@ -52,13 +51,6 @@ pub use crate::protocol::MAX_LINE_BYTES;
 /// (measured with the `deeply_nested_input_is_refused_not_a_crash` test: it
 /// overflows at 512 KiB, passes at 640 KiB); 1 MiB leaves a margin of 1.6.
 pub const CLIENT_STACK_BYTES: usize = 1024 * 1024;
-
-/// Where the loop's status comes from (the daemon's status cell; a fake in
-/// tests). Called on server threads only, so it may allocate.
-pub trait StatusSource: Send + Sync {
-    /// The loop's current status.
-    fn snapshot(&self) -> StatusSnapshot;
-}
 
 /// The server's side of the hand-off to the real-time loop.
 pub struct LoopHandle {
@@ -163,8 +155,8 @@ impl ServerConfig {
             operator_gid: gid("operator.operator_group", &op.operator_group)?,
         };
         s.firmware = match cfg.drive.protocol {
-            crate::daemon::config::Protocol::V06 => ProtocolVersion::V0_6,
-            crate::daemon::config::Protocol::V05 => ProtocolVersion::V0_5,
+            crate::config::Protocol::V06 => ProtocolVersion::V0_6,
+            crate::config::Protocol::V05 => ProtocolVersion::V0_5,
         };
         s.autostart = op.autostart;
         s.default_profile = op.default_profile.clone();
