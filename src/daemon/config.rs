@@ -8,7 +8,9 @@
 //! ```toml
 //! [bus]
 //! iface = "can0"            # or "virtual" (in-process bus, for tests)
-//! bitrate_bps = 1000000     # for the bus-load figure only; the kernel sets the bitrate
+//! bitrate_bps = 1000000     # for the bus budget only; the kernel sets the bitrate
+//! encoder_msg_rate_ms = 1   # the drive's broadcast periods (set with odrivetool), for the
+//! heartbeat_msg_rate_ms = 10  # bus budget: worst-case load above 80 % is refused
 //! [drive]
 //! node_id = 0
 //! protocol = "0.6"          # "0.5" for ODrive v3.x boards
@@ -98,6 +100,18 @@ pub enum ConfigError {
         /// What was expected.
         expected: &'static str,
     },
+    /// The schedule's worst-case bus load is above [`crate::daemon::bus_budget::LOAD_LIMIT_PERCENT`].
+    #[error(
+        "config {file}: bus load too high for a real wire, above 80 %: {breakdown}; \
+         lower loop.rate_hz, loop.telemetry_hz or the drive's broadcast rates \
+         (bus.encoder_msg_rate_ms, bus.heartbeat_msg_rate_ms), or raise bus.bitrate_bps"
+    )]
+    BusLoad {
+        /// The file.
+        file: String,
+        /// Stream by stream, with the total.
+        breakdown: String,
+    },
 }
 
 /// Which CANSimple dialect the drive speaks.
@@ -118,9 +132,15 @@ pub enum Protocol {
 pub struct BusConfig {
     /// SocketCAN interface (`can0`, `vcan0`), or `virtual` for the in-process bus.
     pub iface: String,
-    /// Bus bitrate, bit/s (for the bus-load figure; the interface's bitrate is set by
+    /// Bus bitrate, bit/s (for the bus budget; the interface's bitrate is set by
     /// systemd-networkd or `ip link`).
     pub bitrate_bps: u32,
+    /// The drive's encoder broadcast period (`axis0.config.can.encoder_msg_rate_ms`), ms,
+    /// 1..=1000. For the bus budget ([`crate::daemon::bus_budget`]).
+    pub encoder_msg_rate_ms: u32,
+    /// The drive's heartbeat period (`axis0.config.can.heartbeat_msg_rate_ms`), ms,
+    /// 1..=1000. For the bus budget.
+    pub heartbeat_msg_rate_ms: u32,
 }
 
 impl Default for BusConfig {
@@ -128,6 +148,9 @@ impl Default for BusConfig {
         BusConfig {
             iface: "can0".into(),
             bitrate_bps: 1_000_000,
+            // The settings the README asks for on the drive.
+            encoder_msg_rate_ms: 1,
+            heartbeat_msg_rate_ms: 10,
         }
     }
 }
@@ -339,6 +362,14 @@ impl DaemonConfig {
                 "10000 ..= 1000000 bit/s",
             ));
         }
+        for (field, ms) in [
+            ("bus.encoder_msg_rate_ms", self.bus.encoder_msg_rate_ms),
+            ("bus.heartbeat_msg_rate_ms", self.bus.heartbeat_msg_rate_ms),
+        ] {
+            if !(1..=1000).contains(&ms) {
+                return Err(invalid(field, ms.to_string(), "1 ..= 1000 ms"));
+            }
+        }
         // 63 (0x3F) is CANSimple's broadcast id.
         if self.drive.node_id > 62 {
             return Err(invalid(
@@ -390,7 +421,12 @@ impl DaemonConfig {
             .map_err(|source| ConfigError::Param {
                 file: file.into(),
                 source,
-            })
+            })?;
+        crate::daemon::bus_budget::check(self).map_err(|breakdown| ConfigError::BusLoad {
+            file: file.into(),
+            breakdown,
+        })?;
+        Ok(())
     }
 }
 
@@ -445,5 +481,24 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("protocol"), "{e}");
+        let e = DaemonConfig::from_toml_str("t", "[bus]\nencoder_msg_rate_ms = 0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bus.encoder_msg_rate_ms = 0"), "{e}");
+    }
+
+    #[test]
+    fn a_schedule_the_wire_cannot_carry_is_refused() {
+        // 4 kHz fits at 1 Mbit/s (61.85 %), not at 500 kbit/s (123.7 %).
+        assert!(DaemonConfig::from_toml_str("t", "[loop]\nrate_hz = 4000\n").is_ok());
+        let e = DaemonConfig::from_toml_str(
+            "t",
+            "[bus]\nbitrate_bps = 500000\n[loop]\nrate_hz = 4000\n",
+        )
+        .unwrap_err();
+        assert!(matches!(e, ConfigError::BusLoad { .. }), "{e:?}");
+        let e = e.to_string();
+        assert!(e.contains("total 123.7 % of 500000 bit/s"), "{e}");
+        assert!(e.contains("lower loop.rate_hz"), "{e}");
     }
 }

@@ -8,8 +8,10 @@
 //! - [`handoff`]: what crosses between the loop and the other threads;
 //! - [`rt`]: SCHED_FIFO, CPU affinity, mlockall;
 //! - [`config`]: the daemon's configuration file;
+//! - [`bus_budget`]: the daemon's worst-case load on the CAN bus, refused above 80 %;
 //! - [`sim`]: controller and virtual prototype in lock step on simulated time;
 //! - [`run`] (`vscreen run`) and [`demo`] (`vscreen demo`).
+pub mod bus_budget;
 pub mod config;
 pub mod controller;
 pub mod demo;

@@ -9,6 +9,11 @@
 //!
 //! Both threads spin; on a loaded 2-core machine the tail is dominated by preemption, so
 //! the percentiles are printed with the sample count to judge them.
+//!
+//! The sleeping-receiver runs compare, in the same process and minute, the bus's own
+//! wake-up path (spin `rx_spin_ns`, then park on a futex), the park path alone
+//! (`rx_spin_ns = 0`), and the path the bus used before (crossbeam's blocking
+//! `recv_timeout` on a bare channel, which is what `VbusEndpoint::recv_timeout` called).
 
 use criterion::{criterion_group, Criterion};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -101,31 +106,59 @@ fn try_fifo(prio: i32) -> bool {
     unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
 }
 
-/// `blocking`: the receiver sleeps in `recv_timeout` and the sender sleeps to absolute
-/// deadlines (the daemon's shape: loop thread ticks, plant thread waits for commands).
-/// Otherwise both spin.
-fn one_way_percentiles(n: usize, period_ns: u64, blocking: bool, fifo: bool) {
+/// How the receiving thread waits for the next frame.
+#[derive(Clone, Copy, PartialEq)]
+enum Wait {
+    /// Busy-poll `try_recv`.
+    Spin,
+    /// `VbusEndpoint::recv_timeout` with the given `rx_spin_ns`.
+    Vbus(u64),
+    /// The previous implementation: crossbeam's blocking `recv_timeout` on a bare channel.
+    Crossbeam,
+}
+
+/// One-way latency of one frame every `period_ns`. With a sleeping `wait` the sender sleeps
+/// to absolute deadlines (the daemon's shape: the loop thread ticks, a plant thread waits
+/// for commands); with `Wait::Spin` both spin.
+fn one_way_percentiles(n: usize, period_ns: u64, wait: Wait, fifo: bool) {
     let clock = MonotonicClock;
-    let bus = VirtualBus::new(VbusConfig::default(), clock);
+    let spin_ns = match wait {
+        Wait::Vbus(s) => s,
+        _ => 0,
+    };
+    let bus = VirtualBus::new(
+        VbusConfig {
+            rx_spin_ns: spin_ns,
+            ..VbusConfig::default()
+        },
+        clock,
+    );
     let tx = bus.endpoint("loop");
     let mut rx = bus.endpoint("plant");
+    let (cb_tx, cb_rx) = crossbeam_channel::bounded::<u64>(1024);
     let done = Arc::new(AtomicBool::new(false));
     let done2 = done.clone();
     let receiver = std::thread::spawn(move || {
         let rt = fifo && try_fifo(50);
         let mut lat = Vec::with_capacity(n);
         loop {
-            let got = if blocking {
-                rx.recv_timeout(Duration::from_millis(50))
-            } else {
-                rx.try_recv()
+            let stamp = match wait {
+                Wait::Spin => match rx.try_recv() {
+                    Ok(Some(Rx::Frame(r))) => Some(r.timestamp_ns),
+                    _ => None,
+                },
+                Wait::Vbus(_) => match rx.recv_timeout(Duration::from_millis(50)) {
+                    Ok(Some(Rx::Frame(r))) => Some(r.timestamp_ns),
+                    _ => None,
+                },
+                Wait::Crossbeam => cb_rx.recv_timeout(Duration::from_millis(50)).ok(),
             };
-            match got {
-                Ok(Some(Rx::Frame(r))) => lat.push(clock.now_ns() - r.timestamp_ns),
+            match stamp {
+                Some(t) => lat.push(clock.now_ns() - t),
                 // Sender finished and the queue is drained: frames lost to a full queue
                 // (receiver preempted) are counted, not waited for.
-                _ if done2.load(Ordering::Acquire) => break,
-                _ => std::hint::spin_loop(),
+                None if done2.load(Ordering::Acquire) => break,
+                None => std::hint::spin_loop(),
             }
         }
         (lat, rx.stats().rx_dropped, rt)
@@ -137,14 +170,18 @@ fn one_way_percentiles(n: usize, period_ns: u64, blocking: bool, fifo: bool) {
         let t0 = clock.now_ns() + 1_000_000;
         for i in 0..n as u64 {
             let deadline = t0 + i * period_ns;
-            if blocking {
-                clock.sleep_until_ns(deadline);
-            } else {
+            if wait == Wait::Spin {
                 while clock.now_ns() < deadline {
                     std::hint::spin_loop();
                 }
+            } else {
+                clock.sleep_until_ns(deadline);
             }
-            tx.try_send(&f).unwrap();
+            if wait == Wait::Crossbeam {
+                let _ = cb_tx.try_send(clock.now_ns());
+            } else {
+                tx.try_send(&f).unwrap();
+            }
         }
         rt
     })
@@ -153,9 +190,14 @@ fn one_way_percentiles(n: usize, period_ns: u64, blocking: bool, fifo: bool) {
     std::thread::sleep(Duration::from_millis(10));
     done.store(true, Ordering::Release);
     let (lat, dropped, receiver_rt) = receiver.join().unwrap();
+    let how = match wait {
+        Wait::Spin => "spinning threads".to_string(),
+        Wait::Vbus(0) => "sleeping threads, vbus park only".to_string(),
+        Wait::Vbus(s) => format!("sleeping threads, vbus spin {} us then park", s / 1000),
+        Wait::Crossbeam => "sleeping threads, crossbeam recv_timeout (before)".to_string(),
+    };
     let what = format!(
-        "{} threads ({}), one frame every {} us",
-        if blocking { "sleeping" } else { "spinning" },
+        "{how} ({}), one frame every {} us",
         if sender_rt && receiver_rt {
             "SCHED_FIFO"
         } else {
@@ -177,11 +219,18 @@ fn main() {
     Criterion::default().configure_from_args().final_summary();
     // Skip the percentile run when cargo test builds/runs benches in test mode.
     if !std::env::args().any(|a| a == "--test" || a == "--list") {
-        one_way_percentiles(20_000, 100_000, true, false);
+        let spin = VbusConfig::default().rx_spin_ns;
         // The daemon's configuration: real-time priority, sleeping between ticks. (Spinning
         // threads are never made SCHED_FIFO here: on 2 shared cores they would starve the
-        // machine.)
-        one_way_percentiles(20_000, 100_000, true, true);
-        one_way_percentiles(200_000, 10_000, false, false);
+        // machine.) A frame every 100 us: longer than the spin, so each frame meets a
+        // parked receiver; every 40 us: within the spin.
+        for fifo in [true, false] {
+            for period_ns in [100_000, 40_000] {
+                for wait in [Wait::Crossbeam, Wait::Vbus(0), Wait::Vbus(spin)] {
+                    one_way_percentiles(20_000, period_ns, wait, fifo);
+                }
+            }
+        }
+        one_way_percentiles(200_000, 10_000, Wait::Spin, false);
     }
 }

@@ -11,6 +11,7 @@
 //! - [`telemetry`]: vscreen's own 29-bit telemetry frames.
 //! - [`bus`]: the [`bus::CanBus`] trait, implemented by [`vbus`] (in-process) and
 //!   [`socketcan_bus`] (Linux SocketCAN).
+//! - [`budget`]: worst-case bus load of a periodic schedule (does it fit on the wire?).
 //! - [`clock`]: the [`clock::Clock`] trait (monotonic and simulated time).
 //! - [`candump`]: capture and replay in can-utils' `candump -L` format.
 //! - [`scenarios`]: protocol scenarios written against [`CanBus`] only, run on the virtual
@@ -34,6 +35,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod budget;
 pub mod bus;
 pub mod candump;
 pub mod cansimple;

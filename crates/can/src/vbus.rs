@@ -33,13 +33,21 @@
 //! Hot path: `try_send` takes one mutex (the bus timeline, which also serializes delivery
 //! so every receiver sees frames in the same order, as on a wire) and pushes into bounded
 //! crossbeam array channels; `try_recv` is lock-free. Neither allocates.
+//!
+//! Blocking receive ([`VbusEndpoint::recv_timeout`]) spins, then parks. It first polls its
+//! queue for [`VbusConfig::rx_spin_ns`] (a frame due within that window is seen within
+//! ~100 ns, with no system call and no scheduler in the way); then it parks on a futex word
+//! of its own, and a sender that finds the word marked parked wakes it with one
+//! `FUTEX_WAKE`. A sender never makes a system call for a receiver that is not parked.
+//! Measured in `benches/vbus_latency.rs` (before: crossbeam's own blocking receive).
 
 use crate::bus::{BusError, BusEvent, BusStats, CanBus, Received, Rx};
 use crate::clock::Clock;
 use crate::frame::Frame;
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{fence, AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
 
 /// How the bitrate model counts a frame's bits.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -70,6 +78,12 @@ pub struct VbusConfig {
     pub max_tx_backlog_ns: u64,
     /// Window over which [`VirtualBus::load`] reports the recent bus load, ns. Default 100 ms.
     pub load_window_ns: u64,
+    /// How long [`VbusEndpoint::recv_timeout`] polls its queue before it parks the thread,
+    /// ns (wall time, whatever the bus clock). Default 50 us: the wake-up of a parked
+    /// thread on this project's VM costs 20-80 us at p99 under SCHED_FIFO (a halted vCPU
+    /// has to be re-entered), so a frame due within 50 us is cheaper caught by polling;
+    /// longer spins burn a core of a two-core machine for nothing. 0 parks at once.
+    pub rx_spin_ns: u64,
 }
 
 impl Default for VbusConfig {
@@ -81,6 +95,7 @@ impl Default for VbusConfig {
             stuffing: BitStuffing::WorstCase,
             max_tx_backlog_ns: 10_000_000,
             load_window_ns: 100_000_000,
+            rx_spin_ns: 50_000,
         }
     }
 }
@@ -178,12 +193,81 @@ struct Counters {
     events: AtomicU64,
 }
 
+/// A receiver's park/wake word (a Linux futex). [`Parker::IDLE`] while the receiver runs,
+/// [`Parker::PARKED`] from just before it sleeps until a sender or its timeout wakes it.
+#[derive(Default)]
+struct Parker {
+    word: AtomicU32,
+}
+
+impl Parker {
+    const IDLE: u32 = 0;
+    const PARKED: u32 = 1;
+
+    /// Sender side, after the item is in the queue: wake the receiver if it is parked.
+    /// The SeqCst fence pairs with the one in [`Parker::park`]: either the receiver sees
+    /// the item before it sleeps, or this load sees PARKED (no lost wake-up).
+    fn notify(&self) {
+        fence(Ordering::SeqCst);
+        if self.word.load(Ordering::Relaxed) == Parker::PARKED
+            && self.word.swap(Parker::IDLE, Ordering::SeqCst) == Parker::PARKED
+        {
+            futex_wake(&self.word);
+        }
+    }
+
+    /// Receiver side: sleep until notified or `timeout`, unless `ready()` already holds
+    /// once the word is marked parked.
+    fn park(&self, timeout: Duration, ready: impl Fn() -> bool) {
+        self.word.store(Parker::PARKED, Ordering::SeqCst);
+        fence(Ordering::SeqCst);
+        if !ready() {
+            futex_wait(&self.word, Parker::PARKED, timeout);
+        }
+        self.word.store(Parker::IDLE, Ordering::SeqCst);
+    }
+}
+
+/// Sleep while `*word == expected`, at most `timeout` (spurious returns are fine: callers
+/// re-check their condition).
+fn futex_wait(word: &AtomicU32, expected: u32, timeout: Duration) {
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: FUTEX_WAIT reads the aligned u32 behind `word` (alive for the call) and a
+    // valid relative timespec; no other pointer is used.
+    unsafe {
+        libc::syscall(
+            libc::SYS_futex,
+            word.as_ptr(),
+            libc::FUTEX_WAIT | libc::FUTEX_PRIVATE_FLAG,
+            expected,
+            &ts as *const libc::timespec,
+        );
+    }
+}
+
+/// Wake one thread sleeping on `word`.
+fn futex_wake(word: &AtomicU32) {
+    // SAFETY: FUTEX_WAKE only uses the address of `word` as a key.
+    unsafe {
+        libc::syscall(
+            libc::SYS_futex,
+            word.as_ptr(),
+            libc::FUTEX_WAKE | libc::FUTEX_PRIVATE_FLAG,
+            1i32,
+        );
+    }
+}
+
 struct Slot {
     id: u64,
     name: &'static str,
     tap: bool,
     tx: Sender<Item>,
     counters: Arc<Counters>,
+    parker: Arc<Parker>,
 }
 
 struct State {
@@ -285,6 +369,7 @@ impl VirtualBus {
         let cap = self.shared.config.rx_queue_len.max(1);
         let (tx, rx) = bounded(cap);
         let counters = Arc::new(Counters::default());
+        let parker = Arc::new(Parker::default());
         let mut st = self.shared.lock();
         let id = st.next_id;
         st.next_id += 1;
@@ -294,6 +379,7 @@ impl VirtualBus {
             tap,
             tx,
             counters: counters.clone(),
+            parker: parker.clone(),
         });
         drop(st);
         VbusEndpoint {
@@ -303,6 +389,7 @@ impl VirtualBus {
             rx,
             pending: None,
             counters,
+            parker,
         }
     }
 
@@ -364,7 +451,7 @@ impl VirtualBus {
 
 fn push_event(s: &Slot, event: BusEvent) {
     match s.tx.try_send(Item::Event(event)) {
-        Ok(()) => {}
+        Ok(()) => s.parker.notify(),
         Err(_) => {
             s.counters.rx_dropped.fetch_add(1, Ordering::Relaxed);
         }
@@ -391,6 +478,7 @@ pub struct VbusEndpoint {
     /// A frame taken from the queue whose delivery time has not come yet (bitrate model).
     pending: Option<Item>,
     counters: Arc<Counters>,
+    parker: Arc<Parker>,
 }
 
 impl core::fmt::Debug for VbusEndpoint {
@@ -409,23 +497,33 @@ impl VbusEndpoint {
     }
 
     /// Like [`CanBus::try_recv`] but, when nothing is queued, block the thread up to
-    /// `timeout` for the next item (a plant or capture thread that would otherwise spin).
+    /// `timeout` for the next item (a plant or capture thread that would otherwise spin):
+    /// poll for [`VbusConfig::rx_spin_ns`], then park until a sender wakes it (module docs).
     /// Not for the real-time loop, which must never block on the bus. With the bitrate model,
     /// a frame that is queued but not yet due is not waited for: the call returns `Ok(None)`
     /// and the caller waits on its clock.
-    pub fn recv_timeout(&mut self, timeout: std::time::Duration) -> Result<Option<Rx>, BusError> {
+    pub fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<Rx>, BusError> {
         if let Some(rx) = self.try_recv()? {
             return Ok(Some(rx));
         }
         if self.pending.is_some() {
             return Ok(None);
         }
-        match self.rx.recv_timeout(timeout) {
-            Ok(item) => {
-                self.pending = Some(item);
-                self.try_recv()
+        let start = Instant::now();
+        let spin = Duration::from_nanos(self.shared.config.rx_spin_ns).min(timeout);
+        while self.rx.is_empty() && start.elapsed() < spin {
+            std::hint::spin_loop();
+        }
+        loop {
+            if !self.rx.is_empty() {
+                return self.try_recv();
             }
-            Err(_) => Ok(None),
+            let left = timeout.saturating_sub(start.elapsed());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            let rx = &self.rx;
+            self.parker.park(left, || !rx.is_empty());
         }
     }
 }
@@ -465,7 +563,7 @@ impl CanBus for VbusEndpoint {
                 frame: *frame,
                 deliver_at_ns,
             }) {
-                Ok(()) => {}
+                Ok(()) => s.parker.notify(),
                 Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                     s.counters.rx_dropped.fetch_add(1, Ordering::Relaxed);
                 }
@@ -732,6 +830,68 @@ mod tests {
         std::thread::sleep(std::time::Duration::from_millis(5));
         a.try_send(&f(3, &[3])).unwrap();
         assert_eq!(h.join().unwrap(), Some(f(3, &[3])));
+    }
+
+    /// A parked receiver must be woken by the sender, never left to its timeout: with no
+    /// spin (straight to the futex) and a 20 s timeout, a lost wake-up shows as `None`.
+    /// 2000 frames from a sender that sleeps between some of them, so the receiver is
+    /// caught in every phase (running, marking itself parked, asleep).
+    #[test]
+    fn parked_receiver_is_woken_for_every_frame() {
+        for spin_ns in [0, 50_000] {
+            let cfg = VbusConfig {
+                rx_spin_ns: spin_ns,
+                ..VbusConfig::default()
+            };
+            let bus = VirtualBus::new(cfg, crate::MonotonicClock);
+            let mut a = bus.endpoint("a");
+            let mut b = bus.endpoint("b");
+            let n = 2000u16;
+            let h = std::thread::spawn(move || {
+                let mut got = 0u16;
+                while got < n {
+                    match b.recv_timeout(std::time::Duration::from_secs(20)).unwrap() {
+                        Some(Rx::Frame(r)) => {
+                            assert_eq!(r.frame.id(), CanId::Standard(got % 0x800));
+                            got += 1;
+                        }
+                        other => return Err(format!("after {got} frames: {other:?}")),
+                    }
+                }
+                Ok(got)
+            });
+            for i in 0..n {
+                if i % 3 == 0 {
+                    std::thread::sleep(std::time::Duration::from_micros(100));
+                }
+                a.try_send(&f(i % 0x800, &[])).unwrap();
+            }
+            assert_eq!(h.join().unwrap(), Ok(n), "spin {spin_ns} ns");
+        }
+    }
+
+    #[test]
+    fn recv_timeout_times_out_when_nothing_comes() {
+        let cfg = VbusConfig {
+            rx_spin_ns: 0,
+            ..VbusConfig::default()
+        };
+        let bus = VirtualBus::new(cfg, crate::MonotonicClock);
+        let _a = bus.endpoint("a");
+        let mut b = bus.endpoint("b");
+        let t = std::time::Instant::now();
+        assert_eq!(b.recv_timeout(Duration::from_millis(20)).unwrap(), None);
+        assert!(
+            t.elapsed() >= Duration::from_millis(20),
+            "{:?}",
+            t.elapsed()
+        );
+        // An event wakes a parked receiver too.
+        let bus2 = bus.clone();
+        let h = std::thread::spawn(move || b.recv_timeout(Duration::from_secs(20)).unwrap());
+        std::thread::sleep(Duration::from_millis(5));
+        bus2.inject_event(BusEvent::ErrorWarning);
+        assert_eq!(h.join().unwrap(), Some(Rx::Event(BusEvent::ErrorWarning)));
     }
 
     #[test]
