@@ -21,7 +21,7 @@ use crate::can::budget::{self, Stream};
 use crate::can::cansimple::{self, CmdId, Message, NodeId};
 use crate::can::telemetry::TelemetryKind;
 use crate::can::{CanId, Frame};
-use crate::daemon::config::DaemonConfig;
+use crate::config::DaemonConfig;
 
 pub use crate::can::budget::LOAD_LIMIT_PERCENT;
 

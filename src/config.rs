@@ -55,6 +55,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+pub mod bus_budget;
+
 pub use crate::control::params::Limits;
 
 /// Why a configuration was refused.
@@ -100,7 +102,7 @@ pub enum ConfigError {
         /// What was expected.
         expected: &'static str,
     },
-    /// The schedule's worst-case bus load is above [`crate::daemon::bus_budget::LOAD_LIMIT_PERCENT`].
+    /// The schedule's worst-case bus load is above [`crate::config::bus_budget::LOAD_LIMIT_PERCENT`].
     #[error(
         "config {file}: bus load too high for a real wire, above 80 %: {breakdown}; \
          lower loop.rate_hz, loop.telemetry_hz or the drive's broadcast rates \
@@ -136,7 +138,7 @@ pub struct BusConfig {
     /// systemd-networkd or `ip link`).
     pub bitrate_bps: u32,
     /// The drive's encoder broadcast period (`axis0.config.can.encoder_msg_rate_ms`), ms,
-    /// 1..=1000. For the bus budget ([`crate::daemon::bus_budget`]).
+    /// 1..=1000. For the bus budget ([`crate::config::bus_budget`]).
     pub encoder_msg_rate_ms: u32,
     /// The drive's heartbeat period (`axis0.config.can.heartbeat_msg_rate_ms`), ms,
     /// 1..=1000. For the bus budget.
@@ -422,7 +424,7 @@ impl DaemonConfig {
                 file: file.into(),
                 source,
             })?;
-        crate::daemon::bus_budget::check(self).map_err(|breakdown| ConfigError::BusLoad {
+        crate::config::bus_budget::check(self).map_err(|breakdown| ConfigError::BusLoad {
             file: file.into(),
             breakdown,
         })?;
