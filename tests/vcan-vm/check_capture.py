@@ -950,49 +950,115 @@ def check_replay(sdir: Path, vm: Path) -> Report:
                   f"offset from the recorded schedule p99 {1000 * percentile(dev, 99):.1f} ms, "
                   f"max {1000 * max(dev):.1f} ms (bound {1000 * bound:.0f} ms)")
     # 2. the plant, fed the recorded stream, does what it did under the daemon.
-    b = split_bus(got, P.node_id)
-    runs = state_runs(b.heartbeat)
-    seq = [s for s, _a, _z in runs]
-    rep.measured["axis_states"] = [state_name(s) for s in seq]
-    rep.check("plant axis states: IDLE -> CLOSED_LOOP_CONTROL -> IDLE",
-              seq == [IDLE, CLOSED_LOOP, IDLE], " -> ".join(state_name(s) for s in seq))
-    fed_axis = [struct.unpack_from("<I", f.data)[0] for f in fed
-                if (f.can_id & 0x1F) == CMD_SET_AXIS_STATE and len(f.data) >= 4]
-    if fed_axis and fed_axis[-1] == IDLE:
-        # The recorded daemon idled the axis itself inside the window (a fault):
-        # the plant must follow that command, not its watchdog.
-        t_idle = [f.t_s for f in sent if (f.can_id & 0x1F) == CMD_SET_AXIS_STATE][-1]
-        idle = next((f for f, _e, st in b.heartbeat if f.t_s > t_idle and st == IDLE), None)
-        rep.check("plant idles on the replayed IDLE request", idle is not None and idle.t_s - t_idle <= 2 * P.heartbeat_s + P.tcg_slack_s,
-                  "no IDLE heartbeat after it" if idle is None else f"IDLE {1000 * (idle.t_s - t_idle):.0f} ms after the request")
-    elif sent:
-        t_end = sent[-1].t_s
-        idle = next(((f, e) for f, e, st in b.heartbeat if f.t_s > t_end and st == IDLE), None)
-        bound = P.watchdog_s + P.heartbeat_s + P.tcg_slack_s
-        ok = idle is not None and idle[0].t_s - t_end <= bound and bool(idle[1] & WATCHDOG_TIMER_EXPIRED[P.protocol])
-        rep.check("watchdog idles the axis when the stream ends", ok,
-                  "no IDLE heartbeat after the stream" if idle is None else
-                  f"IDLE {1000 * (idle[0].t_s - t_end):.0f} ms after the last command (bound {1000 * bound:.0f}), "
-                  f"axis_error 0x{idle[1]:08X}")
-    ob = split_bus(orig, P.node_id)
-    t_prof = next((f.t_s for f, t in ob.markers if t == "PROF_B"), None)
-    if fed and sent and t_prof is not None:
-        # The same window relative to the first command: the last second under profile A.
-        w1, w0 = t_prof - fed[0].t_s, t_prof - fed[0].t_s - 1.0
-        vo = [v for f, _p, v in ob.encoder if w0 < f.t_s - fed[0].t_s <= w1]
-        vr = [v for f, _p, v in b.encoder if w0 < f.t_s - sent[0].t_s <= w1]
-        if vo and vr:
-            # Reported, not checked: an open-loop replay of a speed loop's torques
-            # drifts from the recording (the speed integrates every timing difference;
-            # seen: 2.99 recorded, 1.9..6.0 replayed).
-            rep.measured["replay_speed_turn_s"] = {"recorded": round(sum(vo) / len(vo), 4),
-                                                   "replayed": round(sum(vr) / len(vr), 4)}
-        p0 = [p for f, p, _v in b.encoder if f.t_s <= sent[0].t_s]
-        p1 = [p for f, p, _v in b.encoder if f.t_s <= sent[-1].t_s]
-        if p0 and p1:
-            rep.check("the replayed torques turn the crank over", p1[-1] - p0[-1] > 1.0,
-                      f"crank advanced {p1[-1] - p0[-1]:.2f} turn during the replay")
+    check_replay_plant(rep, P, read_env(vm / "scenario.env"), fed, sent, got, orig)
+    # What the guest gave the plant: its service ticks and simulated time (its own
+    # summary) and its CPU time, reported so a starved run can be told from a defect.
+    try:
+        summ = json.loads((sdir / "plant-summary.json").read_text())
+        rep.measured["plant_served"] = {"seconds": summ["seconds"], "ticks": summ["plant"]["ticks"],
+                                        "sim_time_s": summ["plant"]["sim_time_s"]} | \
+            {k: summ["realtime"][k] for k in ("periods", "overruns", "max_late_us")}
+    except (OSError, ValueError, TypeError, KeyError) as e:
+        rep.warn("plant summary", f"unreadable: {e}")
+    cpu = sdir / "cpu.txt"
+    if cpu.is_file():
+        kv = dict(line.split(None, 1) for line in cpu.read_text().splitlines() if " " in line)
+        try:
+            rep.measured["plant_cpu_s"] = float(kv["plant_cpu_ticks"]) / 100
+            rep.measured["elapsed_s"] = round(float(kv["elapsed_s"]), 2)
+        except (KeyError, ValueError):
+            pass
     return rep
+
+
+def encoder_at(b: Bus, t_s: float) -> float | None:
+    """The last encoder position estimate at or before t_s, turns."""
+    ps = [p for f, p, _v in b.encoder if f.t_s <= t_s]
+    return ps[-1] if ps else None
+
+
+def check_replay_plant(rep: Report, P: Params, env: dict, fed: list[Frame], sent: list[Frame],
+                       got: list[Frame], orig: list[Frame]) -> None:
+    """What the replayed plant did, against what the recording's plant did under the
+    same commands (issue 16: nothing here depends on how much CPU the guest got)."""
+    end_tq = float(env["REPLAY_END_TORQUE_NM"])
+    ratio = float(env["REPLAY_ADVANCE_RATIO"])
+    run_s = float(env["REPLAY_RUN_S"])
+    b = split_bus(got, P.node_id)
+    ob = split_bus(orig, P.node_id)
+    # The window (guest/replay.sh): it must end on a small torque, before profile B.
+    fed_tq = [(f, f32(f.data, 0)) for f in fed if (f.can_id & 0x1F) == CMD_SET_INPUT_TORQUE and len(f.data) >= 4]
+    t_prof = next((f.t_s for f, t in ob.markers if t == "PROF_B"), None)
+    if not fed_tq or t_prof is None:
+        rep.check("replay window ends on a small torque, before profile B", False,
+                  "no torques fed" if not fed_tq else "main capture has no PROF_B marker")
+        return
+    last_f, last_tq = fed_tq[-1]
+    rep.measured["replay_last_torque_nm"] = round(last_tq, 5)
+    rep.check("replay window ends on a small torque, before profile B",
+              abs(last_tq) <= end_tq and fed[-1].t_s < t_prof,
+              f"last torque {last_tq * 1000:.2f} mN*m (bound {end_tq * 1000:g}), "
+              f"{t_prof - fed[-1].t_s:.2f} s before PROF_B")
+    # The known state: both plants at rest until their first CLOSED_LOOP request.
+    def cl_request(frames: list[Frame]) -> Frame | None:
+        return next((f for f in frames if (f.can_id & 0x1F) == CMD_SET_AXIS_STATE and len(f.data) >= 4
+                     and struct.unpack_from("<I", f.data)[0] == CLOSED_LOOP), None)
+    cl_rec, cl_rep = cl_request(fed), cl_request(sent)
+    if cl_rec is None or cl_rep is None:
+        rep.check("the stream requests CLOSED_LOOP_CONTROL", False, "no Set_Axis_State CLOSED_LOOP fed/on the bus")
+        return
+    for what, bus, t_cl in (("recorded", ob, cl_rec.t_s), ("replayed", b, cl_rep.t_s)):
+        ps = [p for f, p, _v in bus.encoder if f.t_s <= t_cl]
+        spread = max(ps) - min(ps) if ps else float("nan")
+        rep.check(f"{what} plant at rest until the stream starts it", len(ps) > 10 and spread < 1e-3,
+                  f"{len(ps)} estimates before the CLOSED_LOOP request, position spread {spread:.6f} turn")
+    # Axis states and errors.
+    runs = state_runs(b.heartbeat)
+    seq = [st for st, _a, _z in runs]
+    rep.measured["axis_states"] = [state_name(st) for st in seq]
+    rep.check("plant axis states: IDLE -> CLOSED_LOOP_CONTROL -> IDLE",
+              seq == [IDLE, CLOSED_LOOP, IDLE], " -> ".join(state_name(st) for st in seq))
+    t_end = sent[-1].t_s
+    idle = next(((f, e) for f, e, st in b.heartbeat if f.t_s > t_end and st == IDLE), None)
+    bound = P.watchdog_s + P.heartbeat_s + P.tcg_slack_s
+    bit = WATCHDOG_TIMER_EXPIRED[P.protocol]
+    if idle is None:
+        rep.check("watchdog idles the axis when the stream ends", False, "no IDLE heartbeat after the stream")
+    else:
+        f, err = idle
+        rep.measured["watchdog_idle_after_s"] = round(f.t_s - t_end, 4)
+        rep.check("watchdog idles the axis when the stream ends", f.t_s - t_end <= bound,
+                  f"IDLE {1000 * (f.t_s - t_end):.0f} ms after the last command (bound {1000 * bound:.0f} ms)")
+        # Exactly the watchdog's bit: an overspeed (VELOCITY_LIMIT_VIOLATION) or any
+        # other error means the replay drove the plant somewhere the recording did not.
+        rep.check("axis_error is exactly WATCHDOG_TIMER_EXPIRED", err == bit,
+                  f"axis_error 0x{err:08X} at line {f.line_no} (expected 0x{bit:08X})")
+    early = [(f, e) for f, e, _st in b.heartbeat if e != 0 and (idle is None or f.t_s < idle[0].t_s)]
+    rep.check("no drive error while the stream runs", not early,
+              f"axis_error 0x{early[0][1]:08X} at line {early[0][0].line_no}" if early else
+              f"{len([1 for f, _e, _s in b.heartbeat if idle is None or f.t_s < idle[0].t_s])} heartbeats with axis_error 0")
+    # Speeds: reported (an open-loop replay of a speed loop's torques drifts).
+    vr = [abs(v) for f, _p, v in b.encoder if cl_rep.t_s <= f.t_s <= t_end + P.watchdog_s + P.heartbeat_s]
+    vo = [abs(v) for f, _p, v in ob.encoder if cl_rec.t_s <= f.t_s <= fed[-1].t_s]
+    if vr and vo:
+        rep.measured["replay_max_speed_turn_s"] = {"recorded": round(max(vo), 3), "replayed": round(max(vr), 3)}
+    # The crank advance under the same commands, from the same state, REPLAY_RUN_S
+    # after the CLOSED_LOOP request: the recording's plant is the reference, so a
+    # starved guest (commands applied late, in bursts) still passes and torques that
+    # never reach the plant (the crank stays at rest: advance 0) fail.
+    p0r, p1r = encoder_at(ob, cl_rec.t_s), encoder_at(ob, cl_rec.t_s + run_s)
+    p0p, p1p = encoder_at(b, cl_rep.t_s), encoder_at(b, cl_rep.t_s + run_s)
+    name = f"the replayed torques turn the crank as far as the recorded ones ({run_s:g} s)"
+    if None in (p0r, p1r, p0p, p1p):
+        rep.check(name, False, "no encoder estimates around the stream")
+        return
+    adv_rec, adv_rep = p1r - p0r, p1p - p0p
+    rep.measured["crank_advance_turn"] = {"recorded": round(adv_rec, 3), "replayed": round(adv_rep, 3),
+                                          "after_s": run_s}
+    rep.check("the recorded torques moved the crank", adv_rec >= 0.5,
+              f"recorded crank advance {adv_rec:.2f} turn {run_s:g} s after the CLOSED_LOOP request (at least 0.5)")
+    rep.check(name, adv_rec > 0 and ratio * adv_rec <= adv_rep <= adv_rec / ratio,
+              f"replayed {adv_rep:.3f} turn, recorded {adv_rec:.3f} turn (within a factor {1 / ratio:g})")
 
 
 # ----------------------------------------------------------------- driver

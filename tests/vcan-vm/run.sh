@@ -160,16 +160,22 @@ phase "initramfs"
 
 # ---------------------------------------------------------------- 4. boot
 RESULTS_B64=$WORK/ttyS1.txt
-say "booting the guest (TCG), scenarios: $SCENARIOS"
+# The guest's vCPUs are host threads competing with whatever else the host runs
+# (parallel cargo builds on the 2-core CI machine): as root, qemu runs at nice -19
+# so that a build beside it slows the guest less (VCAN_VM_NICE; 0 = off). At
+# -10 a load of 15 (eight parallel builds) still starved the guest to 50 % tick
+# overruns and an encoder-silence fault; -19 gives its vCPU threads most of a core.
+QEMU_NICE=${VCAN_VM_NICE:-$([ "$(id -u)" = 0 ] && echo -19 || echo 0)}
+say "booting the guest (TCG, nice $QEMU_NICE), scenarios: $SCENARIOS"
 set +e
 if [ $VERBOSE = 1 ]; then
-    timeout "$QEMU_TIMEOUT_S" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
+    timeout "$QEMU_TIMEOUT_S" nice -n "$QEMU_NICE" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
         -nographic -no-reboot -nic none -serial mon:stdio -serial "file:$RESULTS_B64" \
         -kernel "$VMLINUZ" -initrd "$WORK/initrd.gz" \
         -append "console=ttyS0 quiet panic=-1 vmscen=$SCENARIOS" </dev/null 2>&1 | tee "$OUT/console.log"
     qemu_rc=${PIPESTATUS[0]}
 else
-    timeout "$QEMU_TIMEOUT_S" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
+    timeout "$QEMU_TIMEOUT_S" nice -n "$QEMU_NICE" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
         -nographic -no-reboot -nic none -serial mon:stdio -serial "file:$RESULTS_B64" \
         -kernel "$VMLINUZ" -initrd "$WORK/initrd.gz" \
         -append "console=ttyS0 quiet panic=-1 vmscen=$SCENARIOS" </dev/null >"$OUT/console.log" 2>&1

@@ -3,15 +3,28 @@
 #
 # The daemon's own commands (Set_Axis_State, Set_Controller_Mode,
 # Set_Input_Torque, Clear_Errors, Set_Limits on the drive's node) are cut from
-# the main capture (DAEMON marker .. PROF_B + REPLAY_AFTER_PROF_B_S) and played
-# with canplayer, at their recorded times, into a fresh plant on vcan0 while
-# candump records. No daemon runs. The host checks (check_capture.py replay):
+# the main capture and played with canplayer, at their recorded times, into a
+# fresh plant on vcan0 while candump records. No daemon runs.
+#
+# The window is chosen so that what the host asserts does not depend on timing
+# (issue 16): it runs from the DAEMON marker to REPLAY_RUN_S after the daemon's
+# CLOSED_LOOP request (profile A's ramp from rest and the start of its hold), extended to the first
+# Set_Input_Torque of smallest magnitude in the next half second (the host checks
+# it is at most REPLAY_END_TORQUE_NM), so the torque the drive holds until its
+# watchdog expires is too small to matter. Both plants
+# start at rest at the crank's stable gravity equilibrium (vm/plant.toml q0_rad),
+# so the recorded stream meets the state it met in the recording, whenever the
+# plant's loop started. Replaying a speed loop's torques open loop for longer
+# (tried: to PROF_B + 1.5 s) drifts (1.9..6.0 turn/s replayed for 2.99 recorded)
+# and once reached the overspeed trip (VELOCITY_LIMIT_VIOLATION) instead of the
+# watchdog. The host checks (check_capture.py replay):
 #   - the log format round-trips: every replayed frame is on the bus, same id,
 #     data and order, with its recorded spacing (canplayer reads what candump -L
 #     wrote);
-#   - the plant follows a recorded command stream as it followed the live
-#     daemon: same axis states, crank speed close to the recorded one;
-#   - when the stream ends, the plant's watchdog idles the axis.
+#   - the plant is at rest until the stream starts it, follows the recorded axis
+#     states, and turns the crank as far as the recording did (within a factor);
+#   - when the stream ends, the plant's watchdog idles the axis with exactly
+#     WATCHDOG_TIMER_EXPIRED and no other error, ever.
 out=$1
 src=/out/main/capture.log
 . /vm/scenario.env
@@ -24,13 +37,35 @@ mt() { awk -v tag="$(printf '%s' "$1" | od -An -tx1 | tr -d ' \n' | tr a-f A-F)"
 t_plant=$(mt PLANT); t_from=$(mt DAEMON); t_prof=$(mt PROF_B)
 [ -n "$t_plant" ] && [ -n "$t_from" ] && [ -n "$t_prof" ] || { echo "main capture lacks markers"; exit 1; }
 node_hex=$(printf '%03X' $((NODE_ID << 5)))
-awk -v a="$t_from" -v z="$t_prof" -v extra="$REPLAY_AFTER_PROF_B_S" -v node="$NODE_ID" '
+# f32(hex): the magnitude of the little-endian IEEE 754 single in the first 8 hex digits of a
+# frame's data (Set_Input_Torque's torque), enough for a magnitude test.
+awk -v a="$t_from" -v run="$REPLAY_RUN_S" -v zmax="$t_prof" -v node="$NODE_ID" '
+    function hexv(h,   i, v) { v = 0; for (i = 1; i <= length(h); i++) v = v * 16 + index("0123456789ABCDEF", substr(h, i, 1)) - 1; return v }
+    function f32(d,   u, e, m) {
+        u = hexv(substr(d, 7, 2) substr(d, 5, 2) substr(d, 3, 2) substr(d, 1, 2))
+        e = int(u / 8388608) % 256; m = u % 8388608
+        if (e == 0) return 0
+        return (1 + m / 8388608) * p2(e - 127)   # magnitude only
+    }
+    # 2^k by multiplication: busybox awk here has no math library (no ^, no exp).
+    function p2(k,   r) { r = 1; while (k > 0) { r *= 2; k-- } while (k < 0) { r /= 2; k++ } return r }
     { ts = $1; gsub(/[()]/, "", ts); split($3, p, "#"); id = p[1] }
     length(id) != 3 { next }
-    { v = 0; for (i = 1; i <= 3; i++) v = v * 16 + index("0123456789ABCDEF", substr(id, i, 1)) - 1 }
+    { v = hexv(id) }
     int(v / 32) != node { next }
     { c = v % 32 }
-    (c == 2 || c == 7 || c == 11 || c == 14 || c == 15 || c == 24) && ts + 0 >= a + 0 && ts + 0 <= z + extra { print }
+    !(c == 2 || c == 7 || c == 11 || c == 14 || c == 15 || c == 24) || ts + 0 < a + 0 { next }
+    # Never into profile B (the host fails a window that had to be cut here).
+    ts + 0 > zmax + 0 { exit }
+    { n++; line[n] = $0 }
+    # The run starts at the recorded CLOSED_LOOP request (Set_Axis_State 8); it
+    # ends on the smallest torque in the half second after REPLAY_RUN_S.
+    c == 7 && substr(p[2], 1, 8) == "08000000" && t_cl == "" { t_cl = ts }
+    c == 14 && t_cl != "" && ts + 0 >= t_cl + run {
+        if (ts + 0 > t_cl + run + 0.5) exit
+        m = f32(p[2]); if (best == "" || m < best_m) { best = n; best_m = m }
+    }
+    END { if (best == "") best = n; for (i = 1; i <= best; i++) print line[i] }
 ' "$src" > "$out/replayed.log"
 n=$(wc -l < "$out/replayed.log")
 echo "replaying $n daemon commands (node $NODE_ID, id base 0x$node_hex)"
@@ -65,6 +100,11 @@ echo "canplayer exit $?"
 # Longer than the plant watchdog (0.1 s) plus a heartbeat period, under TCG.
 sleep 0.6
 cansend vcan0 "1FFFFFF0#$(printf '%s' END | od -An -tx1 | tr -d ' \n')"
+# What the guest gave the plant (reported in summary.json, never a bound).
+{
+    echo "elapsed_s $(awk -v t0="$T0" -v n="$(now)" 'BEGIN { print n - t0 }')"
+    echo "plant_cpu_ticks $(awk '{ print $14 + $15 }' /proc/$PLANT/stat)"
+} > "$out/cpu.txt"
 kill -INT $PLANT
 wait $PLANT
 echo "plant exit $?"
