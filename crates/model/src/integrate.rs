@@ -351,6 +351,12 @@ pub struct AdaptiveConfig {
     pub dt_max_s: f64,
     /// Smallest step before giving up, s.
     pub dt_min_s: f64,
+    /// Most trial steps (accepted + rejected) before giving up with
+    /// [`ModelError::StepLimit`]. A guard, not a tuning knob: a broken error estimate (or
+    /// dynamics far stiffer than expected) shrinks the step until the run would take
+    /// hours; this turns that into a prompt error. The paper's case at rtol 1e-13 takes
+    /// 199 steps; a smooth run at `dt_max_s` takes `duration / dt_max_s`.
+    pub max_steps: u64,
 }
 
 impl Default for AdaptiveConfig {
@@ -361,6 +367,8 @@ impl Default for AdaptiveConfig {
             dt0_s: 1e-4,
             dt_max_s: 1e-2,
             dt_min_s: 1e-12,
+            // ~3 s of work in a release build; 10 000 s of smooth motion at dt_max.
+            max_steps: 1_000_000,
         }
     }
 }
@@ -465,6 +473,14 @@ pub fn dopri45<D: Dynamics, F: FnMut(&State)>(
     let mut stats = AdaptiveStats::default();
     let mut h = cfg.dt0_s.min(cfg.dt_max_s);
     while state.t_s < t_end_s {
+        if stats.accepted + stats.rejected >= cfg.max_steps {
+            return Err(ModelError::StepLimit {
+                limit: cfg.max_steps,
+                t_s: state.t_s,
+                t_end_s,
+                dt_s: h,
+            });
+        }
         let remaining = t_end_s - state.t_s;
         let last = h >= remaining;
         if last {

@@ -136,6 +136,23 @@ pub enum ModelError {
         /// The value found.
         value: f64,
     },
+    /// The adaptive integrator used its whole step budget before reaching the end time
+    /// (see [`crate::integrate::AdaptiveConfig::max_steps`]).
+    #[error(
+        "dopri45 gave up after {limit} trial steps at t = {t_s} s of {t_end_s} s \
+         (step now {dt_s} s): the error estimate keeps the step tiny; raise max_steps or \
+         loosen rtol/atol if the dynamics are genuinely this stiff"
+    )]
+    StepLimit {
+        /// The budget, trial steps (accepted + rejected).
+        limit: u64,
+        /// Time reached, s.
+        t_s: f64,
+        /// End time asked for, s.
+        t_end_s: f64,
+        /// The step size at the moment it gave up, s.
+        dt_s: f64,
+    },
     /// An argument is out of its domain (e.g. `dt_s <= 0`).
     #[error("{what} = {value} is invalid: expected {expected}")]
     InvalidArgument {

@@ -63,6 +63,8 @@ fn adaptive_dopri_agrees_with_fine_rk4() {
     let cfg = AdaptiveConfig {
         rtol: 1e-11,
         atol: 1e-12,
+        // Bounded so a broken error estimate fails here instead of running for minutes.
+        max_steps: 10_000,
         ..AdaptiveConfig::default()
     };
     let mut last_t = 0.0;
@@ -179,4 +181,114 @@ fn method_parses_from_str() {
         "{e}"
     );
     assert_eq!(Method::Rk4.to_string(), "rk4");
+}
+
+/// The harmonic oscillator `q'' = -q` has the known solution `q = cos t`.
+struct Oscillator;
+impl integrate::Dynamics for Oscillator {
+    fn qdd_rad_s2(&self, _t: f64, q: f64, _qd: f64) -> Result<f64, vscreen_model::ModelError> {
+        Ok(-q)
+    }
+}
+
+/// DOPRI 5(4) on the oscillator over one period (2 pi s) at rtol = atol = 1e-8: the
+/// error at the end is below 1e-6 and it takes few steps. A wrong coefficient of the
+/// embedded 4th-order weights (e.g. the last, 1/40, written 1/30) makes the two solutions
+/// differ at first order in h, so the controller shrinks the step without end: the step
+/// guard then returns `StepLimit` within 5000 trial steps, and this test fails in
+/// milliseconds instead of hanging. Measured with the correct coefficients: 61 accepted
+/// steps, 0 rejected (2026-12-15).
+#[test]
+fn dopri_meets_a_known_solution_in_few_steps() {
+    let cfg = AdaptiveConfig {
+        rtol: 1e-8,
+        atol: 1e-8,
+        dt0_s: 1e-3,
+        dt_max_s: 1.0,
+        max_steps: 5000,
+        ..AdaptiveConfig::default()
+    };
+    let mut s = State {
+        t_s: 0.0,
+        q_rad: 1.0,
+        qd_rad_s: 0.0,
+    };
+    let t_end = core::f64::consts::TAU;
+    let stats = integrate::dopri45(&Oscillator, &mut s, t_end, &cfg, |_| {}).unwrap();
+    eprintln!("{stats:?}, q error {:e}", s.q_rad - 1.0);
+    assert_eq!(s.t_s, t_end);
+    assert!((s.q_rad - 1.0).abs() < 1e-6, "q(2 pi) = {}", s.q_rad);
+    assert!(s.qd_rad_s.abs() < 1e-6, "qd(2 pi) = {}", s.qd_rad_s);
+    assert!(stats.accepted + stats.rejected < 200, "{stats:?}");
+}
+
+/// Order of the method seen from outside: the global error of DOPRI 5(4) falls as
+/// ~tol (it is tolerance-proportional), and the step count grows as tol^(-1/5) (a
+/// 5th-order method): from rtol 1e-6 to 1e-11 the steps grow ~10x, not 1e5x.
+#[test]
+fn dopri_step_count_grows_as_the_fifth_root_of_the_tolerance() {
+    let steps = |tol: f64| {
+        let cfg = AdaptiveConfig {
+            rtol: tol,
+            atol: tol,
+            dt0_s: 1e-3,
+            dt_max_s: 1.0,
+            max_steps: 100_000,
+            ..AdaptiveConfig::default()
+        };
+        let mut s = State {
+            t_s: 0.0,
+            q_rad: 1.0,
+            qd_rad_s: 0.0,
+        };
+        let st = integrate::dopri45(&Oscillator, &mut s, 10.0, &cfg, |_| {}).unwrap();
+        (st.accepted, (s.q_rad - 10f64.cos()).abs())
+    };
+    let (n6, e6) = steps(1e-6);
+    let (n11, e11) = steps(1e-11);
+    eprintln!("rtol 1e-6: {n6} steps, error {e6:e}; rtol 1e-11: {n11} steps, error {e11:e}");
+    let growth = n11 as f64 / n6 as f64;
+    assert!(
+        (5.0..20.0).contains(&growth),
+        "step growth {growth} ({n6} -> {n11})"
+    );
+    assert!(e11 < 1e-8 && e6 < 1e-4, "errors {e6:e}, {e11:e}");
+}
+
+/// The step guard: a budget too small for the run ends it with `StepLimit`, naming the
+/// time reached, and leaves the state at the last accepted step.
+#[test]
+fn dopri_step_guard_returns_a_typed_error() {
+    let cfg = AdaptiveConfig {
+        rtol: 1e-12,
+        atol: 1e-12,
+        max_steps: 10,
+        ..AdaptiveConfig::default()
+    };
+    let mut s = State {
+        t_s: 0.0,
+        q_rad: 1.0,
+        qd_rad_s: 0.0,
+    };
+    let mut last = s;
+    let e = integrate::dopri45(&Oscillator, &mut s, 100.0, &cfg, |st| last = *st).unwrap_err();
+    match e {
+        vscreen_model::ModelError::StepLimit {
+            limit,
+            t_s,
+            t_end_s,
+            ..
+        } => {
+            assert_eq!(limit, 10);
+            assert_eq!(t_end_s, 100.0);
+            assert!(t_s > 0.0 && t_s < 1.0, "{t_s}");
+        }
+        other => panic!("expected StepLimit, got {other:?}"),
+    }
+    assert_eq!(s, last);
+    let msg = e.to_string();
+    assert!(
+        msg.contains("10 trial steps") && msg.contains("max_steps"),
+        "{msg}"
+    );
 }

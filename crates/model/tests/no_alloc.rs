@@ -87,7 +87,11 @@ fn per_tick_paths_do_not_allocate() {
             },
             &mut d,
             s.t_s + 0.01,
-            &integrate::AdaptiveConfig::default(),
+            // Bounded so a broken error estimate fails fast (default budget: 1e6 steps).
+            &integrate::AdaptiveConfig {
+                max_steps: 10_000,
+                ..integrate::AdaptiveConfig::default()
+            },
             |x| acc += x.q_rad,
         )
         .unwrap();
