@@ -5,13 +5,17 @@
 //! outside the counted region). The scenario covers the paths a running screen
 //! takes: speed-hold at 1 kHz with telemetry and status publication, operator
 //! requests arriving over the channel (a profile switch while running, whose box
-//! goes back to the logger thread), log events, and a fault with its reset.
+//! goes back to the logger thread), log events, and a fault with its reset: the drive
+//! falls silent for 100 ms (the plant's `silent`/`resume` faults), the controller
+//! latches the fault, the operator resets it and starts again.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::Arc;
 use vscreen::can::Clock;
+use vscreen::control::fault::FaultCode;
 use vscreen::control::profile::{ProfileLimits, TorqueProfile};
+use vscreen::control::safety::SafetyState;
 use vscreen::daemon::controller::Links;
 use vscreen::daemon::events::Logger;
 use vscreen::daemon::handoff::{LoopCommand, LoopRequest};
@@ -83,7 +87,19 @@ fn steady_state_ticks_allocate_nothing() {
     let mut r = SimRig::new(
         &daemon_config_for_sim(1000),
         plant_config_for_daemon(),
-        FaultPlan::none(),
+        // At 9.2 s (while running, after the stop/start below) the drive stops
+        // transmitting for 100 ms.
+        FaultPlan::new(vec![
+            vscreen_plant::Fault {
+                at_s: 9.2,
+                kind: vscreen_plant::FaultKind::Silent,
+            },
+            vscreen_plant::Fault {
+                at_s: 9.3,
+                kind: vscreen_plant::FaultKind::Resume,
+            },
+        ])
+        .unwrap(),
         links,
     )
     .unwrap();
@@ -164,9 +180,42 @@ fn steady_state_ticks_allocate_nothing() {
     for _ in 0..1000 {
         tick(&mut r);
     }
+    // The drive's silence (9.2 .. 9.3 s) latches a fault; reset it and start again.
+    for _ in 0..500 {
+        tick(&mut r);
+    }
+    let latched = r.ctl.core().fault();
+    assert!(
+        matches!(
+            latched,
+            Some(FaultCode::EncoderSilent) | Some(FaultCode::HeartbeatLost)
+        ),
+        "the drive's silence latched a fault: {latched:?}"
+    );
+    assert_eq!(r.ctl.core().state(), SafetyState::Fault);
+    req_tx
+        .send(LoopRequest {
+            id: 6,
+            command: LoopCommand::FaultReset,
+        })
+        .unwrap();
+    for _ in 0..200 {
+        tick(&mut r);
+    }
+    assert_eq!(r.ctl.core().fault(), None, "reset cleared the fault");
+    req_tx
+        .send(LoopRequest {
+            id: 7,
+            command: LoopCommand::Start,
+        })
+        .unwrap();
+    for _ in 0..1000 {
+        tick(&mut r);
+    }
+    assert_eq!(r.ctl.core().state(), SafetyState::Running);
     reader.join().unwrap();
     let replies: Vec<_> = rep_rx.try_iter().collect();
-    assert_eq!(replies.len(), 3, "{replies:?}");
+    assert_eq!(replies.len(), 5, "{replies:?}");
     assert!(replies.iter().all(|r| r.ok), "{replies:?}");
     assert_eq!(r.ctl.core().fault(), None);
     assert!(status.publications() > 50);

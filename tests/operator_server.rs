@@ -9,6 +9,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+mod support;
+
 use crossbeam_channel::bounded;
 use serde_json::{json, Value};
 use vscreen::control::profile::TorqueProfile;
@@ -564,8 +566,12 @@ fn authorization_by_peer_credentials() {
 /// refused changes, while root is allowed. Needs root to switch uid.
 #[test]
 fn another_user_is_refused_through_the_cli() {
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: needs root to run the client as another uid");
+    if support::require(
+        support::is_root(),
+        "needs root to run the client as another uid (.ci/run runs as root)",
+    )
+    .is_err()
+    {
         return;
     }
     let f = start("cli", |c| {
@@ -599,12 +605,17 @@ fn another_user_is_refused_through_the_cli() {
             .gid(65534)
             .output()
     };
-    match probe {
-        Ok(o) if o.status.success() => {}
-        other => {
-            eprintln!("skipped: uid 65534 cannot run {exe} here ({other:?}); the policy itself is covered by authorization_by_peer_credentials");
-            return;
-        }
+    let runnable = matches!(&probe, Ok(o) if o.status.success());
+    if support::require(
+        runnable,
+        &format!(
+            "uid 65534 cannot run {exe} here ({probe:?}): the checkout must be readable by \
+             others (the policy itself is covered by authorization_by_peer_credentials)"
+        ),
+    )
+    .is_err()
+    {
+        return;
     }
     let out = run_as(Some(65534), &["start"]);
     assert!(!out.status.success());

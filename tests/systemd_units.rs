@@ -1,11 +1,14 @@
 //! The systemd files: the unit verifies and scores an exposure of at most 2.0
 //! with `systemd-analyze security --offline=yes` (skipped, with the reason
-//! printed, where systemd-analyze is not installed); the unit, sysusers.d,
+//! printed, where systemd-analyze is not installed; a failure under `CI=true`,
+//! whose `.ci/run` installs it); the unit, sysusers.d,
 //! tmpfiles.d, the example config and the networkd files agree with each
 //! other and with the daemon's defaults.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+mod support;
 
 use vscreen::daemon::config::DaemonConfig;
 
@@ -59,8 +62,12 @@ fn unit_for_analysis() -> (PathBuf, PathBuf) {
 
 #[test]
 fn unit_verifies_cleanly() {
-    if !have("systemd-analyze") {
-        eprintln!("skipped: systemd-analyze is not installed (apt-get install systemd)");
+    if support::require(
+        have("systemd-analyze"),
+        "systemd-analyze is not installed (apt-get install systemd)",
+    )
+    .is_err()
+    {
         return;
     }
     let (dir, unit) = unit_for_analysis();
@@ -87,8 +94,12 @@ fn unit_verifies_cleanly() {
 
 #[test]
 fn security_exposure_is_at_most_2_0() {
-    if !have("systemd-analyze") {
-        eprintln!("skipped: systemd-analyze is not installed (apt-get install systemd)");
+    if support::require(
+        have("systemd-analyze"),
+        "systemd-analyze is not installed (apt-get install systemd)",
+    )
+    .is_err()
+    {
         return;
     }
     let (dir, unit) = unit_for_analysis();
@@ -248,7 +259,12 @@ fn sysusers_and_tmpfiles_apply_to_a_scratch_root() {
     let root = std::env::temp_dir().join(format!("vscreen-sysroot-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     std::fs::create_dir_all(root.join("etc")).unwrap();
-    if have("systemd-sysusers") {
+    if support::require(
+        have("systemd-sysusers"),
+        "sysusers: systemd-sysusers is not installed (apt-get install systemd)",
+    )
+    .is_ok()
+    {
         let out = Command::new("systemd-sysusers")
             .arg("--dry-run")
             .arg(format!("--root={}", root.display()))
@@ -271,10 +287,13 @@ fn sysusers_and_tmpfiles_apply_to_a_scratch_root() {
                 "sysusers would not create {want}:\n{text}"
             );
         }
-    } else {
-        eprintln!("skipped sysusers: systemd-sysusers is not installed");
     }
-    if have("systemd-tmpfiles") {
+    if support::require(
+        have("systemd-tmpfiles"),
+        "tmpfiles: systemd-tmpfiles is not installed (apt-get install systemd)",
+    )
+    .is_ok()
+    {
         let out = Command::new("systemd-tmpfiles")
             .arg(format!("--root={}", root.display()))
             .args(["--create", "--remove"])
@@ -287,8 +306,6 @@ fn sysusers_and_tmpfiles_apply_to_a_scratch_root() {
             String::from_utf8_lossy(&out.stderr)
         );
         assert!(root.join("etc/vscreen/profiles").is_dir());
-    } else {
-        eprintln!("skipped tmpfiles: systemd-tmpfiles is not installed");
     }
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -1251,6 +1251,20 @@ mod tests {
     }
 
     #[test]
+    fn set_limits_wire_carries_turns_per_s_and_amps() {
+        // ODrive's Set_Limits (0x0F): vel_limit f32 turns/s at byte 0, current_limit f32 A
+        // at byte 4. 3 turn/s given as 6 pi rad/s must be 3.0f32 = 0x40400000 on the wire
+        // (not 18.85, the rad/s number), 12.5 A = 0x41480000.
+        let l = Limits::from_si(3.0 * core::f64::consts::TAU, 12.5);
+        let f = encode(NODE1, &Message::SetLimits(l));
+        assert_eq!(f.id(), CanId::Standard((1 << 5) | 0x0F));
+        assert_eq!(f.data(), &[0x00, 0x00, 0x40, 0x40, 0x00, 0x00, 0x48, 0x41]);
+        let vel = f32::from_le_bytes(f.data()[0..4].try_into().unwrap());
+        assert_eq!(vel, 3.0, "vel_limit on the wire, turns/s");
+        assert!((l.vel_limit_rad_per_s() - 3.0 * core::f64::consts::TAU).abs() < 1e-5);
+    }
+
+    #[test]
     fn heartbeat_layouts_differ_by_version() {
         // Frame from ODrive's 0.5.x heartbeat: error 1, state 8 (closed loop), traj done.
         let f = Frame::new(

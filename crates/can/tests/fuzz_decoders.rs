@@ -28,12 +28,57 @@ fn check_cansimple(f: &Frame) -> bool {
     ok
 }
 
+/// Encode a decoded telemetry value again, as the controller would.
+fn reencode_telemetry(t: &telemetry::Telemetry) -> Frame {
+    use telemetry::Telemetry as T;
+    match *t {
+        T::PlatformPose {
+            z_m,
+            alpha_rad,
+            beta_rad,
+            peak_acc_g,
+        } => telemetry::encode_platform(&telemetry::PlatformMotion {
+            z_m,
+            alpha_rad,
+            beta_rad,
+            peak_acc_g,
+            ..Default::default()
+        })[0],
+        T::PlatformRates {
+            zd_m_per_s,
+            alphad_rad_per_s,
+            betad_rad_per_s,
+        } => telemetry::encode_platform(&telemetry::PlatformMotion {
+            zd_m_per_s,
+            alphad_rad_per_s,
+            betad_rad_per_s,
+            ..Default::default()
+        })[1],
+        T::CrankState(c) => telemetry::encode_crank(&c),
+        T::LoopState(s) => telemetry::encode_loop_state(&s),
+        T::LoopCounters(c) => telemetry::encode_loop_counters(&c),
+        T::Torque(t) => telemetry::encode_torque(&t),
+    }
+}
+
 fn check_telemetry(f: &Frame) -> bool {
     match telemetry::decode(f) {
-        Ok(_) => {
-            // Scaled values re-encode to the same bytes (quantization is idempotent).
+        Ok(t) => {
+            // Scaled values re-encode to the same bytes (quantization is idempotent, the
+            // invalid sentinels decode to NaN and encode back to the sentinel).
             let kind = telemetry::TelemetryKind::from_id(f.id()).expect("decoded => known id");
             assert_eq!(f.dlc(), kind.data_len());
+            let again = reencode_telemetry(&t);
+            assert_eq!(
+                again.id(),
+                f.id(),
+                "re-encode of {f:?} ({t:?}) changes the id"
+            );
+            assert_eq!(
+                again.data(),
+                f.data(),
+                "re-encode of {f:?} ({t:?}) changes the bytes"
+            );
             true
         }
         Err(_) => false,
