@@ -10,7 +10,7 @@ use std::process::Command;
 
 mod support;
 
-use vscreen::daemon::config::DaemonConfig;
+use vscreen::config::DaemonConfig;
 
 fn systemd_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("systemd")
