@@ -50,6 +50,7 @@ pub struct LoopReply {
 /// [`crate::daemon::status::StatusCell`]. Called on those threads only, never
 /// on the loop's, so it may allocate.
 pub trait StatusSource: Send + Sync {
-    /// The loop's current status as a JSON object.
-    fn status_json(&self) -> serde_json::Value;
+    /// The loop's current status (the server turns it into the protocol's
+    /// [`crate::protocol::LoopStatus`]).
+    fn snapshot(&self) -> crate::daemon::status::StatusSnapshot;
 }
