@@ -121,3 +121,30 @@ fn protocol_0_5_drive_with_its_boot_watchdog_error_is_brought_up() {
     assert_eq!((s.drive_watchdog_expiries, s.drive_watchdog_clears), (0, 0));
     assert!(s.faults.is_empty(), "faults: {:?}", s.faults);
 }
+
+/// Issue 11 item 2's acceptance: a drive that has counted 1e7 turns (23 days at
+/// 5 Hz), where a linear float32 Pos_Estimate has a resolution of one whole turn.
+/// With the 0.6 circular mapping the drive's value stays in [0, 1) turn and the
+/// daemon counts the turns itself: the angle error against the plant's true crank
+/// angle stays within 0.01 rad on every tick of the hold, and the speed is held.
+#[test]
+fn crank_angle_stays_exact_after_1e7_drive_turns() {
+    let s = run_demo(&Args {
+        drive_start_turns: 1e7,
+        ..simulated(8.0)
+    })
+    .expect("simulated demo at 1e7 turns");
+    eprintln!("estimator at 1e7 turns: {:?}", s.estimator);
+    assert!(s.faults.is_empty(), "faults: {:?}", s.faults);
+    assert!(s.tracking_rms_percent <= 1.0, "{}", s.tracking_rms_percent);
+    assert!(s.estimator.samples > 3000, "{:?}", s.estimator);
+    assert!(s.estimator.angle_error_max_rad <= 0.01, "{:?}", s.estimator);
+    // The same as a drive that starts at zero: nothing degraded.
+    let z = run_demo(&simulated(8.0)).expect("simulated demo at 0 turns");
+    assert!(
+        (s.estimator.angle_error_rms_rad - z.estimator.angle_error_rms_rad).abs() < 1e-4,
+        "{:?} vs {:?}",
+        s.estimator,
+        z.estimator
+    );
+}

@@ -229,6 +229,15 @@ pub struct EncoderConfig {
     pub noise_counts_std: f64,
     /// Seed for the noise and for random faults (drops, garbage). Default 1.
     pub seed: u64,
+    /// Whole turns the drive had counted before the simulation starts (a drive that
+    /// has run for weeks: 5 Hz for 39 days is 2^24 turns). Its float32 Pos_Estimate
+    /// starts there and degrades as ODrive's does. Default 0.
+    pub start_turns: f64,
+    /// The drive's circular position mapping, turns (0: off, ODrive's default, the
+    /// Pos_Estimate is linear). On 0.6.x this is `axis0.pos_vel_mapper.config.circular
+    /// = True` with `circular_output_range`: Pos_Estimate is then sent modulo this
+    /// range, in `[0, range)`, so its float32 keeps its resolution. Default 0.
+    pub circular_range_turns: f64,
 }
 
 impl Default for EncoderConfig {
@@ -238,6 +247,8 @@ impl Default for EncoderConfig {
             bandwidth_rad_s: 1000.0,
             noise_counts_std: 0.0,
             seed: 1,
+            start_turns: 0.0,
+            circular_range_turns: 0.0,
         }
     }
 }
@@ -447,6 +458,23 @@ impl PlantConfig {
             "0..=10 kg*m^2",
         )?;
         let e = &self.encoder;
+        if !(e.start_turns.is_finite()
+            && e.start_turns.fract() == 0.0
+            && e.start_turns.abs() <= 1e12)
+        {
+            return Err(PlantConfigError::invalid(
+                "encoder.start_turns",
+                e.start_turns,
+                "a whole number of turns, |n| <= 1e12 (the crank's zero stays where it was calibrated)",
+            ));
+        }
+        if !(e.circular_range_turns.is_finite() && (0.0..=1e6).contains(&e.circular_range_turns)) {
+            return Err(PlantConfigError::invalid(
+                "encoder.circular_range_turns",
+                e.circular_range_turns,
+                "0 (linear) or a range > 0 turns",
+            ));
+        }
         if !(4..=(1 << 24)).contains(&e.cpr) {
             return Err(PlantConfigError::invalid(
                 "encoder.cpr",

@@ -22,7 +22,14 @@
 //! that lag, as it would on the bench.
 //!
 //! Position is reported in turns relative to q = 0 (an absolute encoder mounted on R1,
-//! zero at q = 0, counting positive with q), velocity in turns/s.
+//! zero at q = 0, counting positive with q), velocity in turns/s, plus the whole
+//! turns the drive had already counted when the simulation started
+//! ([`Encoder::with_start_turns`]: a drive that has run for weeks). The estimate is
+//! kept in f64 here; what goes on the wire is its float32 (the plant rounds it, as
+//! ODrive sends it), so the wire value degrades with the count exactly as ODrive's
+//! does: at 1e7 turns its resolution is a whole turn. The raw count is also kept as
+//! ODrive keeps it (fw-v0.5.6 `encoder.cpp:762-764`): `shadow_count` an `int32` that
+//! wraps, `count_in_cpr` the count modulo CPR.
 
 use crate::prng::SplitMix64;
 use std::f64::consts::TAU;
@@ -36,8 +43,10 @@ pub struct Encoder {
     noise_counts_std: f64,
     rng: SplitMix64,
     frozen: bool,
-    /// Last count read from the (possibly frozen) encoder.
+    /// Last count read from the (possibly frozen) encoder, start turns included.
     count: i64,
+    /// The drive's count at q = 0: start turns x CPR.
+    offset_counts: i64,
     /// PLL position estimate, counts (continuous).
     pos_est_counts: f64,
     /// PLL velocity estimate, counts/s.
@@ -64,12 +73,35 @@ impl Encoder {
             rng: SplitMix64::new(seed),
             frozen: false,
             count: 0,
+            offset_counts: 0,
             pos_est_counts: 0.0,
             vel_est_counts_s: 0.0,
         };
         e.count = e.quantize(q_rad);
         e.pos_est_counts = e.count as f64;
         e
+    }
+
+    /// The drive had counted `turns` whole turns (rounded to a count) before q = 0:
+    /// its linear position and `shadow_count` start there.
+    pub fn with_start_turns(mut self, turns: f64) -> Encoder {
+        let offset = (turns * self.cpr as f64).round() as i64;
+        self.count += offset - self.offset_counts;
+        self.pos_est_counts += (offset - self.offset_counts) as f64;
+        self.offset_counts = offset;
+        self
+    }
+
+    /// `shadow_count` as ODrive reports it in Get_Encoder_Count: the linear count as a
+    /// wrapping `int32` (fw-v0.5.6 `encoder.cpp:762`, `can_simple.cpp`
+    /// `get_encoder_count_callback`).
+    pub fn shadow_count(&self) -> i32 {
+        self.count as i32
+    }
+
+    /// `count_in_cpr`: the count modulo CPR, in `[0, CPR)` (fw-v0.5.6 `encoder.cpp:763-764`).
+    pub fn count_in_cpr(&self) -> i32 {
+        self.count.rem_euclid(self.cpr as i64) as i32
     }
 
     /// Re-lock the estimator at `q_rad`, velocity zero (what a reboot does).
@@ -91,7 +123,7 @@ impl Encoder {
 
     /// The raw count the encoder reports for crank angle `q_rad` (noise-free): `floor(q/2π·CPR)`.
     pub fn count_for(&self, q_rad: f64) -> i64 {
-        (q_rad / TAU * self.cpr as f64).floor() as i64
+        (q_rad / TAU * self.cpr as f64).floor() as i64 + self.offset_counts
     }
 
     fn quantize(&mut self, q_rad: f64) -> i64 {
@@ -99,7 +131,7 @@ impl Encoder {
         if self.noise_counts_std > 0.0 {
             counts += self.noise_counts_std * self.rng.next_normal();
         }
-        counts.floor() as i64
+        counts.floor() as i64 + self.offset_counts
     }
 
     /// Freeze (true) or release (false) the encoder: frozen, it keeps reporting the
@@ -133,9 +165,10 @@ impl Encoder {
         self.count
     }
 
-    /// The raw count as an angle, rad (quantized to [`Encoder::resolution_rad`]).
+    /// The raw count as an angle, rad (quantized to [`Encoder::resolution_rad`]; the
+    /// start turns are not included).
     pub fn count_rad(&self) -> f64 {
-        self.count as f64 * self.resolution_rad()
+        (self.count - self.offset_counts) as f64 * self.resolution_rad()
     }
 
     /// PLL position estimate, turns.

@@ -225,7 +225,8 @@ impl<B: CanBus> Plant<B> {
             e.noise_counts_std,
             e.seed,
             cfg.sim.q0_rad,
-        );
+        )
+        .with_start_turns(e.start_turns);
         let node =
             NodeId::new(cfg.can.node_id).map_err(|_| crate::config::PlantConfigError::Invalid {
                 field: "can.node_id".into(),
@@ -620,6 +621,26 @@ impl<B: CanBus> Plant<B> {
         }
     }
 
+    /// Pos_Estimate as the drive sends it: its float32 (so it degrades with the count
+    /// as ODrive's does), modulo the circular range when that mapping is on.
+    fn wire_pos_estimate_turns(&self) -> f32 {
+        let pos = self.encoder.pos_estimate_turns();
+        let range = self.cfg.encoder.circular_range_turns;
+        // fw-v0.5.6 sends `pos_estimate_linear` whatever `circular_setpoints` says
+        // (`can_simple.cpp` get_encoder_estimates_callback): no circular CAN value there.
+        if range > 0.0 && self.version != ProtocolVersion::V0_5 {
+            // f32 rounding can land exactly on the range: keep it in [0, range).
+            let w = pos.rem_euclid(range) as f32;
+            if w as f64 >= range {
+                0.0
+            } else {
+                w
+            }
+        } else {
+            pos as f32
+        }
+    }
+
     fn axis_error(&self, e: DriveErrors) -> AxisError {
         match self.version {
             ProtocolVersion::V0_5 => AxisError(e.to_bits_v05()),
@@ -670,7 +691,7 @@ impl<B: CanBus> Plant<B> {
                 },
             },
             CmdId::GetEncoderEstimates => Message::EncoderEstimates(EncoderEstimates {
-                pos_turns: self.encoder.pos_estimate_turns() as f32,
+                pos_turns: self.wire_pos_estimate_turns(),
                 vel_turns_per_s: self.encoder.vel_estimate_turn_s() as f32,
             }),
             CmdId::GetIq => {

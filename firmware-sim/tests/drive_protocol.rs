@@ -476,3 +476,44 @@ fn protocol_0_6_watchdog_in_idle_is_a_setting() {
     let e = cfg.validate().unwrap_err().to_string();
     assert!(e.contains("drive.watchdog_checked_in_every_state"), "{e}");
 }
+
+/// The plant's Pos_Estimate is the float32 ODrive sends: after 1e7 turns
+/// (2^23 <= 1e7 < 2^24) it can only say whole turns, whatever the crank does.
+/// With the circular mapping (0.6 `pos_vel_mapper.config.circular`) the value sent
+/// stays in [0, range) and keeps the angle; 0.5.x sends the linear value anyway.
+#[test]
+fn pos_estimate_is_float32_and_degrades_with_the_count_unless_circular() {
+    let estimates = |cfg: PlantConfig| -> Vec<f32> {
+        let mut h = Harness::new(cfg);
+        h.run_ms(200);
+        h.seen
+            .iter()
+            .filter_map(|s| match s.msg {
+                Some(Message::EncoderEstimates(e)) => Some(e.pos_turns),
+                _ => None,
+            })
+            .collect()
+    };
+    let mut cfg = quiet();
+    cfg.can.encoder_msg_rate_ms = 1;
+    cfg.sim.q0_rad = 1.2; // 0.19 turn: the screen swings down from there under gravity
+    cfg.encoder.start_turns = 1e7;
+    let linear = estimates(cfg.clone());
+    assert!(linear.len() >= 190);
+    assert!(linear.iter().all(|p| *p == 1e7), "{:?}", &linear[..5]);
+    cfg.encoder.circular_range_turns = 1.0;
+    let circular = estimates(cfg.clone());
+    let first = circular[0] as f64;
+    assert!(
+        (first - 1.2 / std::f64::consts::TAU).abs() < 1e-3,
+        "{first}"
+    );
+    assert!(circular.iter().all(|p| (0.0..1.0).contains(p)));
+    // The angle moves as the screen swings.
+    let spread = circular
+        .iter()
+        .fold(0.0f32, |m, p| m.max((p - circular[0]).abs()));
+    assert!(spread > 1e-3, "{spread}");
+    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    assert!(estimates(cfg).iter().all(|p| *p == 1e7));
+}

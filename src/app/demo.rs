@@ -80,6 +80,11 @@ pub struct Args {
     /// every state; 0.6: 0.6.x).
     #[arg(long, default_value = "0.6", value_parser = ["0.5", "0.6"])]
     pub protocol: String,
+    /// Whole turns the virtual drive had already counted when the demo starts (a
+    /// drive that has run for weeks: 1e7 turns is 23 days at 5 Hz); its float32
+    /// Pos_Estimate has degraded to match.
+    #[arg(long, default_value_t = 0.0, value_name = "N")]
+    pub drive_start_turns: f64,
 }
 
 impl Default for Args {
@@ -95,6 +100,7 @@ impl Default for Args {
             no_rt: false,
             simulated: false,
             protocol: "0.6".into(),
+            drive_start_turns: 0.0,
         }
     }
 }
@@ -157,6 +163,10 @@ pub struct DemoSummary {
     pub drive_watchdog_clears: u64,
     /// The drive's own count of watchdog expiries.
     pub drive_watchdog_expiries: u64,
+    /// The turns the drive had counted when the demo started (`--drive-start-turns`).
+    pub drive_start_turns: f64,
+    /// The daemon's crank angle against the plant's true one, every tick of the hold.
+    pub estimator: EstimatorSummary,
     /// The clock the run used: "monotonic" (real time) or "simulated".
     pub clock: &'static str,
     /// Wall-clock time the run took, s (the loop and its shutdown).
@@ -164,6 +174,18 @@ pub struct DemoSummary {
     /// Simulated (or real) seconds run per wall-clock second: about 1 in real
     /// time, as much as the CPU allows with `--simulated`.
     pub real_time_factor: f64,
+}
+
+/// The daemon's crank angle (its estimate, carried to the tick's time) against the
+/// plant's true crank angle at that time, over every tick of the hold.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct EstimatorSummary {
+    /// Largest |angle error| (wrapped to [-pi, pi)), rad.
+    pub angle_error_max_rad: f64,
+    /// RMS angle error, rad.
+    pub angle_error_rms_rad: f64,
+    /// Ticks compared.
+    pub samples: u64,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -204,6 +226,8 @@ struct Recorder {
     sq_sum: f64,
     count: u64,
     err_max_rad_s: f64,
+    angle_sq_sum: f64,
+    angle_err_max_rad: f64,
     samples: Vec<Sample>,
 }
 
@@ -227,12 +251,15 @@ impl Recorder {
             sq_sum: 0.0,
             count: 0,
             err_max_rad_s: 0.0,
+            angle_sq_sum: 0.0,
+            angle_err_max_rad: 0.0,
             samples: Vec::with_capacity(keep as usize),
         }
     }
 
-    /// One tick: `qd_plant` is the plant's true crank speed at the tick's time.
-    fn on_tick(&mut self, rep: &TickReport, t_ns: u64, qd_plant: f64) {
+    /// One tick: `q_plant`, `qd_plant` are the plant's true crank angle and speed at
+    /// the tick's time.
+    fn on_tick(&mut self, rep: &TickReport, t_ns: u64, q_plant: f64, qd_plant: f64) {
         self.n += 1;
         let s = &rep.step;
         if s.state == SafetyState::Running || s.state == SafetyState::Stopping {
@@ -246,6 +273,10 @@ impl Recorder {
             self.sq_sum += e * e;
             self.count += 1;
             self.err_max_rad_s = self.err_max_rad_s.max(e.abs());
+            let tau = core::f64::consts::TAU;
+            let a = (s.crank.q_rad - q_plant + 0.5 * tau).rem_euclid(tau) - 0.5 * tau;
+            self.angle_sq_sum += a * a;
+            self.angle_err_max_rad = self.angle_err_max_rad.max(a.abs());
         }
         if self.n % self.decim == 0 && self.samples.len() < self.samples.capacity() {
             self.samples.push(Sample {
@@ -269,6 +300,18 @@ impl Recorder {
         state == SafetyState::Running && t_s >= self.hold_from_s && t_s < self.stop_at_s
     }
 
+    fn estimator(&self) -> EstimatorSummary {
+        EstimatorSummary {
+            angle_error_max_rad: self.angle_err_max_rad,
+            angle_error_rms_rad: if self.count > 0 {
+                (self.angle_sq_sum / self.count as f64).sqrt()
+            } else {
+                f64::NAN
+            },
+            samples: self.count,
+        }
+    }
+
     fn rms_rad_s(&self) -> f64 {
         if self.count > 0 {
             (self.sq_sum / self.count as f64).sqrt()
@@ -288,6 +331,13 @@ fn validate_args(args: &Args) -> anyhow::Result<()> {
         (100..=4000).contains(&args.rate_hz),
         "--rate-hz {}: expected 100 ..= 4000",
         args.rate_hz
+    );
+    anyhow::ensure!(
+        args.drive_start_turns.is_finite()
+            && args.drive_start_turns.fract() == 0.0
+            && args.drive_start_turns.abs() <= 1e12,
+        "--drive-start-turns {}: expected a whole number of turns, |N| <= 1e12",
+        args.drive_start_turns
     );
     anyhow::ensure!(
         args.target_hz.is_finite() && args.target_hz > 0.0 && args.target_hz <= 6.0,
@@ -320,6 +370,7 @@ fn demo_plant_config(args: &Args) -> PlantConfig {
         "0.5" => vscreen_plant::config::Protocol::V05,
         _ => vscreen_plant::config::Protocol::V06,
     };
+    plant_cfg.encoder.start_turns = args.drive_start_turns;
     plant_cfg.model.masses_kg[3] *= 1.05;
     plant_cfg.model.friction.coulomb_nm = 0.003;
     plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
@@ -414,6 +465,8 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
         protocol: o.args.protocol.clone(),
         drive_watchdog_clears: o.ctl.core().watchdog_clears(),
         drive_watchdog_expiries: o.drive_watchdog_expiries,
+        drive_start_turns: o.args.drive_start_turns,
+        estimator: o.rec.estimator(),
         clock: o.clock,
         wall_s: o.wall_s,
         real_time_factor: if o.wall_s > 0.0 {
@@ -478,11 +531,12 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let stop_all = Arc::new(AtomicBool::new(false));
     let plant_q = Arc::new(f64_cell(0.0));
     let plant_qd = Arc::new(f64_cell(0.0));
+    let plant_t = Arc::new(AtomicU64::new(0));
 
     // The plant: serviced on absolute 1 ms deadlines; publishes its true crank state.
     let plant_thread = {
         let stop = stop_all.clone();
-        let (pq, pqd) = (plant_q.clone(), plant_qd.clone());
+        let (pq, pqd, pt) = (plant_q.clone(), plant_qd.clone(), plant_t.clone());
         let want_rt = !args.no_rt;
         std::thread::Builder::new()
             .name("vscreen-plant".into())
@@ -504,6 +558,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
                     plant.advance_to(now);
                     pq.store(plant.mechanism().q_rad().to_bits(), Ordering::Relaxed);
                     pqd.store(plant.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
+                    pt.store(now, Ordering::Release);
                     k = (now - start) / period + 1;
                 }
                 (
@@ -597,7 +652,13 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     // Start at the first tick: Arming waits for the drive's heartbeat to confirm.
     ctl.inject_command(Command::Start);
     let exit = run_loop(&clock, &mut ctl_bus, &mut ctl, &stop, |rep, t_ns| {
-        rec.on_tick(rep, t_ns, f64::from_bits(plant_qd.load(Ordering::Relaxed)))
+        // The plant thread published its state at its own last service tick: carry
+        // its angle to the tick's time at its speed (the two threads are not in step).
+        let at = plant_t.load(Ordering::Acquire);
+        let q = f64::from_bits(plant_q.load(Ordering::Relaxed));
+        let qd = f64::from_bits(plant_qd.load(Ordering::Relaxed));
+        let dt_s = (t_ns as f64 - at as f64) * 1e-9;
+        rec.on_tick(rep, t_ns, q + qd * dt_s, qd)
     });
     let t_end = clock.now_ns();
     stop_all.store(true, Ordering::Relaxed);
@@ -707,6 +768,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     let stop = demo_stop_control(args, t0, stop_at_s);
     let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
     let plant_qd = std::cell::Cell::new(0.0f64);
+    let plant_q = std::cell::Cell::new(0.0f64);
     let mut capture_err: Option<std::io::Error> = None;
     let mut progress = Progress::new(args.quiet);
     ctl.inject_command(Command::Start);
@@ -718,6 +780,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
         |t_ns| {
             plant.advance_to(t_ns);
             plant_qd.set(plant.mechanism().qd_rad_s());
+            plant_q.set(plant.mechanism().q_rad());
             if let Some((w, tap)) = capture.as_mut() {
                 if let Err(e) = drain_capture(w, tap, wall0_ns) {
                     capture_err.get_or_insert(e);
@@ -725,7 +788,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
             }
         },
         |rep, t_ns| {
-            rec.on_tick(rep, t_ns, plant_qd.get());
+            rec.on_tick(rep, t_ns, plant_q.get(), plant_qd.get());
             progress.tick(t_ns, &status);
         },
     );

@@ -8,6 +8,23 @@
 //! and the zero offset, then carries it forward to the present with the model's
 //! acceleration under the torque that was being commanded (the prediction the
 //! previous tick made).
+//!
+//! # A crank angle that never degrades
+//! ODrive's Pos_Estimate is a float32 that grows without bound (0.5.x sends
+//! `pos_estimate_linear`, `can_simple.cpp` `get_encoder_estimates_callback`): its
+//! resolution is 1/128 turn at 2^16 turns (3.6 h at 5 Hz), 1/8 turn at 2^20 and a
+//! whole turn at 2^24 (39 days). A screen runs for weeks, so the estimator never
+//! uses the drive's turn count: it takes only the angle within one crank turn from
+//! each sample (`pos mod gear_ratio`) and counts the crank turns itself, in an
+//! integer, from wrap-arounds between consecutive samples (at most half a crank
+//! turn apart: 500 turn/s at a 1 ms encoder period). The angle it reports is
+//! `2 pi (turns + p / gear_ratio)`, small from the daemon's start and exact to f64.
+//! That is exact only if the drive's value within the turn is: on 0.6.x set the
+//! drive's circular position mapping so that Pos_Estimate stays in
+//! `[0, gear_ratio)` turns (its float32 resolution there is 2^-24 of the range);
+//! on a drive left linear the angle within the turn is as coarse as the float32
+//! at the drive's total count. The README's settings table names the setting per
+//! firmware line.
 
 use super::params::EncoderConfig;
 use core::f64::consts::TAU;
@@ -56,6 +73,10 @@ impl EncoderConfig {
 pub struct CrankEstimator {
     cfg: EncoderConfig,
     last: Option<EncoderSample>,
+    /// Whole crank turns counted since the first sample.
+    crank_turns: i64,
+    /// The previous sample's position within the crank turn, motor turns in `[0, gear_ratio)`.
+    prev_in_turn: Option<f64>,
 }
 
 /// The estimator's result when the sample or the model is not usable.
@@ -70,7 +91,12 @@ pub enum EstimateError {
 impl CrankEstimator {
     /// An estimator with no sample yet.
     pub fn new(cfg: EncoderConfig) -> CrankEstimator {
-        CrankEstimator { cfg, last: None }
+        CrankEstimator {
+            cfg,
+            last: None,
+            crank_turns: 0,
+            prev_in_turn: None,
+        }
     }
 
     /// The encoder mapping in use.
@@ -82,8 +108,32 @@ impl CrankEstimator {
     pub fn on_sample(&mut self, s: EncoderSample) {
         match self.last {
             Some(prev) if prev.rx_ns > s.rx_ns => {} // out of order: keep the newer
-            _ => self.last = Some(s),
+            _ => {
+                // Only the angle within the crank turn is taken from the drive; the
+                // turns are counted here (see the module doc).
+                let range = self.cfg.gear_ratio;
+                let p = s.pos_turns.rem_euclid(range);
+                let mut s = s;
+                if p.is_finite() {
+                    if let Some(prev) = self.prev_in_turn {
+                        let d = p - prev;
+                        if d < -0.5 * range {
+                            self.crank_turns += 1;
+                        } else if d > 0.5 * range {
+                            self.crank_turns -= 1;
+                        }
+                    }
+                    self.prev_in_turn = Some(p);
+                    s.pos_turns = self.crank_turns as f64 * range + p;
+                }
+                self.last = Some(s);
+            }
         }
+    }
+
+    /// Whole crank turns counted since the first sample (signed, motor direction).
+    pub fn crank_turns(&self) -> i64 {
+        self.crank_turns
     }
 
     /// When the newest sample arrived.
@@ -155,6 +205,54 @@ mod tests {
         assert_eq!(s.age_ns, 1_000_000);
         assert!((s.qd_rad_s - (TAU + 10.0 * 1e-3)).abs() < 1e-12);
         assert!((s.q_rad - (TAU * 1e-3 + 0.5 * 10.0 * 1e-6)).abs() < 1e-12);
+    }
+
+    /// Issue 11 item 2: at 1e7 turns a float32 Pos_Estimate has a resolution of one
+    /// whole turn (2^23 <= 1e7 < 2^24: ulp 1.0), so the linear value cannot give the
+    /// angle. Fed the angle within the turn (a drive with circular mapping, float32
+    /// in [0, 1)), the estimator keeps it exact however far the count has run, and
+    /// counts the turns itself.
+    #[test]
+    fn angle_stays_exact_with_the_turns_counted_here() {
+        let f32_ulp_at_1e7 = {
+            let x = 1e7f32;
+            f32::from_bits(x.to_bits() + 1) - x
+        };
+        assert_eq!(f32_ulp_at_1e7, 1.0);
+        let cfg = EncoderConfig {
+            gear_ratio: 2.0,
+            direction: 1,
+            zero_offset_rad: 0.0,
+        };
+        let mut e = CrankEstimator::new(cfg);
+        // Motor at 0.3 crank turns per ms (well under half a turn per sample), from
+        // 1e7 + 0.25 crank turns, forward then back.
+        let start_motor_turns = 2.0 * (1e7 + 0.25);
+        let mut t = 0u64;
+        let mut motor = start_motor_turns;
+        let mut check = |e: &mut CrankEstimator, motor: f64, t: u64| {
+            let sent = (motor.rem_euclid(2.0)) as f32; // the drive's circular value
+            e.on_sample(EncoderSample {
+                pos_turns: sent as f64,
+                vel_turns_s: 0.0,
+                rx_ns: t,
+            });
+            let q = e.estimate(t, 0.0).unwrap().q_rad;
+            let true_q = TAU * (motor - start_motor_turns) / 2.0 + TAU * 0.25;
+            assert!((q - true_q).abs() < 1e-6, "q {q} true {true_q}");
+        };
+        for _ in 0..1000 {
+            motor += 0.6;
+            t += 1;
+            check(&mut e, motor, t);
+        }
+        assert_eq!(e.crank_turns(), 300);
+        for _ in 0..1500 {
+            motor -= 0.6;
+            t += 1;
+            check(&mut e, motor, t);
+        }
+        assert_eq!(e.crank_turns(), -150);
     }
 
     #[test]

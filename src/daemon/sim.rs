@@ -28,6 +28,10 @@ pub fn plant_config_for_daemon() -> PlantConfig {
     p.can.heartbeat_msg_rate_ms = 10;
     p.drive.enable_watchdog = true;
     p.drive.watchdog_timeout_s = 0.05;
+    // 0.6.x: Pos_Estimate in [0, 1) turn (one crank turn, direct drive), so its
+    // float32 keeps its resolution however long the drive has run (see
+    // `control::estimator`). 0.5.x has no such mapping on CAN and ignores it.
+    p.encoder.circular_range_turns = 1.0;
     p
 }
 
