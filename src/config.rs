@@ -100,17 +100,9 @@ pub enum ConfigError {
     },
 }
 
-/// Which CANSimple dialect the drive speaks.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Protocol {
-    /// ODrive firmware 0.6.x (S1, Pro, Micro). Default.
-    #[default]
-    #[serde(rename = "0.6")]
-    V06,
-    /// ODrive firmware 0.5.x (v3.x boards).
-    #[serde(rename = "0.5")]
-    V05,
-}
+/// Which CANSimple dialect the drive speaks: the codec's own enum, `"0.6"` (S1, Pro, Micro;
+/// the default) or `"0.5"` (v3.x boards) in the file.
+pub use crate::can::cansimple::ProtocolVersion;
 
 /// `[bus]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -139,7 +131,7 @@ pub struct DriveSection {
     /// CANSimple node id (`axis0.config.can.node_id`), 0..=62.
     pub node_id: u8,
     /// Firmware generation.
-    pub protocol: Protocol,
+    pub protocol: ProtocolVersion,
     /// Motor torque constant, N*m/A (ODrive: 8.27 / KV). Used to send a current limit
     /// that matches the daemon's torque limit.
     pub torque_constant_nm_per_a: f64,
@@ -153,7 +145,7 @@ impl Default for DriveSection {
     fn default() -> Self {
         DriveSection {
             node_id: 0,
-            protocol: Protocol::V06,
+            protocol: ProtocolVersion::V0_6,
             // ODrive S1's onboard motor data: 8.27 / 270 KV.
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
@@ -445,5 +437,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("protocol"), "{e}");
+        // the spellings the file names, into the codec's enum
+        assert!(e.contains("0.6") && e.contains("0.5"), "{e}");
+        let c = DaemonConfig::from_toml_str("t", "[drive]\nprotocol = \"0.5\"\n").unwrap();
+        assert_eq!(c.drive.protocol, ProtocolVersion::V0_5);
+        assert_eq!(DaemonConfig::default().drive.protocol, ProtocolVersion::V0_6);
     }
 }

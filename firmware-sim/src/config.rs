@@ -60,18 +60,10 @@ impl PlantConfigError {
     }
 }
 
-/// Which CANSimple dialect the drive speaks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-pub enum Protocol {
-    /// ODrive firmware 0.6.x (S1, Pro, Micro): heartbeat carries procedure result and
-    /// trajectory-done, 0.6 error bits.
-    #[default]
-    #[serde(rename = "0.6")]
-    V06,
-    /// ODrive firmware 0.5.x (v3.x boards): the older heartbeat and axis error bits.
-    #[serde(rename = "0.5")]
-    V05,
-}
+/// Which CANSimple dialect the drive speaks: the codec's own enum, `"0.6"` (S1, Pro, Micro:
+/// heartbeat with procedure result and trajectory-done, 0.6 error bits) or `"0.5"` (v3.x
+/// boards: the older heartbeat and axis error bits) in the file.
+pub use vscreen_can::cansimple::ProtocolVersion;
 
 /// CAN settings (`axis0.config.can.*` on an ODrive). Rates in ms; 0 disables a message.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -80,7 +72,7 @@ pub struct CanConfig {
     /// CANSimple node id, 0..=63 (ODrive default 0).
     pub node_id: u8,
     /// Protocol dialect (default "0.6").
-    pub protocol: Protocol,
+    pub protocol: ProtocolVersion,
     /// Heartbeat period, ms. ODrive default 100.
     pub heartbeat_msg_rate_ms: u32,
     /// Encoder estimates period, ms. ODrive default 10; set 1 for a 1 kHz master.
@@ -99,7 +91,7 @@ impl Default for CanConfig {
     fn default() -> Self {
         CanConfig {
             node_id: 0,
-            protocol: Protocol::V06,
+            protocol: ProtocolVersion::V0_6,
             heartbeat_msg_rate_ms: 100,
             encoder_msg_rate_ms: 10,
             iq_msg_rate_ms: 0,
@@ -533,7 +525,7 @@ mod tests {
         let text = "[can]\nnode_id = 3\nencoder_msg_rate_ms = 1\nprotocol = \"0.5\"\n[drive]\nenable_watchdog = true\nwatchdog_timeout_s = 0.05\ninput_mode = \"torque_ramp\"\n[model]\nmasses_kg = [0.013, 0.083, 0.065, 0.090, 0.044]\n[model.friction]\ncoulomb_nm = 0.002\n[[load_schedule]]\nat_s = 2.0\nmass_kg = 0.05\n";
         let c = PlantConfig::from_toml_str(text).unwrap();
         assert_eq!(c.can.node_id, 3);
-        assert_eq!(c.can.protocol, Protocol::V05);
+        assert_eq!(c.can.protocol, ProtocolVersion::V0_5);
         assert_eq!(c.drive.input_mode, InputModeConfig::TorqueRamp);
         assert_eq!(c.model.friction.coulomb_nm, 0.002);
         assert_eq!(

@@ -38,76 +38,16 @@
 //! thermal limits, brake-resistor logic, anticogging.
 
 use crate::config::{DriveConfig, InputModeConfig};
-use vscreen_can::cansimple::{axis_error_v0_5 as v05, axis_error_v0_6 as v06};
+// The wire vocabulary is the codec's: one AxisState, ProcedureResult, ControlMode and
+// InputMode for the drive, the plant and the daemon.
+use vscreen_can::cansimple::{
+    axis_error_v0_5 as v05, axis_error_v0_6 as v06, ControlMode, InputMode,
+};
+pub use vscreen_can::cansimple::{AxisState, ProcedureResult};
 
 /// How long a (simulated) calibration takes, s. Real calibrations take seconds; the
 /// simulator only needs the state sequence IDLE → calibration (BUSY) → IDLE (SUCCESS).
 pub const CALIBRATION_TIME_S: f64 = 0.2;
-
-/// ODrive axis states (the numbers on the wire).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[non_exhaustive]
-pub enum AxisState {
-    /// 0: never reported by a running axis; "no change" in a request.
-    Undefined,
-    /// 1: motor off, free-wheeling.
-    Idle,
-    /// 2: the configured startup sequence.
-    StartupSequence,
-    /// 3: motor then encoder calibration.
-    FullCalibrationSequence,
-    /// 4: motor calibration.
-    MotorCalibration,
-    /// 7: encoder offset calibration.
-    EncoderOffsetCalibration,
-    /// 8: the controller runs; the only state in which torque is produced.
-    ClosedLoopControl,
-    /// Any other number (index search, homing, lock-in spin, ...): refused here.
-    Other(u8),
-}
-
-impl AxisState {
-    /// From the wire value.
-    pub fn from_u32(v: u32) -> AxisState {
-        match v {
-            0 => AxisState::Undefined,
-            1 => AxisState::Idle,
-            2 => AxisState::StartupSequence,
-            3 => AxisState::FullCalibrationSequence,
-            4 => AxisState::MotorCalibration,
-            7 => AxisState::EncoderOffsetCalibration,
-            8 => AxisState::ClosedLoopControl,
-            other => AxisState::Other(other.min(255) as u8),
-        }
-    }
-    /// The wire value.
-    pub fn to_u8(self) -> u8 {
-        match self {
-            AxisState::Undefined => 0,
-            AxisState::Idle => 1,
-            AxisState::StartupSequence => 2,
-            AxisState::FullCalibrationSequence => 3,
-            AxisState::MotorCalibration => 4,
-            AxisState::EncoderOffsetCalibration => 7,
-            AxisState::ClosedLoopControl => 8,
-            AxisState::Other(v) => v,
-        }
-    }
-}
-
-/// ODrive 0.6 procedure results (heartbeat byte 5).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u8)]
-pub enum ProcedureResult {
-    /// The last requested state was reached / the procedure finished.
-    Success = 0,
-    /// A procedure is running.
-    Busy = 1,
-    /// The axis was disarmed (an error, or closed loop refused because of one).
-    Disarmed = 3,
-    /// The requested state is not available.
-    InvalidState = 13,
-}
 
 /// Drive error conditions, protocol-neutral. The wire bits depend on the firmware
 /// dialect: see [`DriveErrors::to_bits_v06`] and [`DriveErrors::to_bits_v05`].
@@ -206,12 +146,12 @@ pub struct Sensors {
 pub enum Command {
     /// Set_Axis_State.
     SetAxisState(AxisState),
-    /// Set_Controller_Mode (raw wire values).
+    /// Set_Controller_Mode.
     SetControllerMode {
-        /// Control mode (1 = torque).
-        control_mode: u32,
-        /// Input mode (1 = passthrough, 6 = torque ramp).
-        input_mode: u32,
+        /// Control mode (only torque control is emulated).
+        control_mode: ControlMode,
+        /// Input mode (passthrough or torque ramp are emulated).
+        input_mode: InputMode,
     },
     /// Set_Input_Torque, N·m.
     SetInputTorque(f64),
@@ -403,8 +343,12 @@ impl Drive {
                 control_mode,
                 input_mode,
             } => match (control_mode, input_mode) {
-                (1, 1) => self.input_mode = InputModeConfig::Passthrough,
-                (1, 6) => self.input_mode = InputModeConfig::TorqueRamp,
+                (ControlMode::TorqueControl, InputMode::Passthrough) => {
+                    self.input_mode = InputModeConfig::Passthrough
+                }
+                (ControlMode::TorqueControl, InputMode::TorqueRamp) => {
+                    self.input_mode = InputModeConfig::TorqueRamp
+                }
                 _ => self.counters.unsupported += 1,
             },
             Command::SetInputTorque(t) => {
@@ -488,7 +432,8 @@ impl Drive {
                     self.busy_until_ns = now_ns + (CALIBRATION_TIME_S * 1e9) as u64;
                 }
             }
-            AxisState::Other(_) => self.procedure_result = ProcedureResult::InvalidState,
+            // index search, homing, lock-in spin, ...: not emulated
+            _ => self.procedure_result = ProcedureResult::InvalidState,
         }
     }
 
@@ -628,8 +573,8 @@ mod tests {
         d.handle(
             0,
             Command::SetControllerMode {
-                control_mode: 1,
-                input_mode: 6,
+                control_mode: ControlMode::TorqueControl,
+                input_mode: InputMode::TorqueRamp,
             },
         );
         d.handle(0, Command::SetAxisState(AxisState::ClosedLoopControl));
@@ -719,7 +664,7 @@ mod tests {
         d.service(200_000_000, 1e-3, &at_rest());
         assert_eq!(d.state(), AxisState::Idle);
         assert_eq!(d.procedure_result(), ProcedureResult::Success);
-        d.handle(0, Command::SetAxisState(AxisState::from_u32(11)));
+        d.handle(0, Command::SetAxisState(AxisState::Homing));
         assert_eq!(d.procedure_result(), ProcedureResult::InvalidState);
         assert_eq!(d.state(), AxisState::Idle);
     }

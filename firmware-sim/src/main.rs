@@ -254,10 +254,10 @@ fn run(cli: Cli) -> Result<()> {
         iface: cli.iface.clone(),
         node,
         seconds: plant.time_s(),
-        axis_state: plant.drive().state().to_u8(),
+        axis_state: plant.drive().state().into(),
         active_errors: match plant.config().can.protocol {
-            vscreen_plant::config::Protocol::V05 => plant.drive().errors().to_bits_v05(),
-            vscreen_plant::config::Protocol::V06 => plant.drive().errors().to_bits_v06(),
+            vscreen_plant::config::ProtocolVersion::V0_5 => plant.drive().errors().to_bits_v05(),
+            vscreen_plant::config::ProtocolVersion::V0_6 => plant.drive().errors().to_bits_v06(),
         },
         q_rad: plant.mechanism().q_rad(),
         qd_rad_s: plant.mechanism().qd_rad_s(),

@@ -16,8 +16,8 @@
 //! 5. send the cyclic messages that are due (heartbeat, encoder estimates, ...), on an
 //!    absolute schedule (`next += period`), so the rates do not drift.
 
-use crate::config::{PlantConfig, Protocol};
-use crate::drive::{AxisState, Command, Drive, DriveErrors, Sensors};
+use crate::config::PlantConfig;
+use crate::drive::{Command, Drive, DriveErrors, Sensors};
 use crate::encoder::Encoder;
 use crate::fault::{FaultKind, FaultPlan, JAM_RAMP_S};
 use crate::mechanism::{Mechanism, MechanismError};
@@ -232,10 +232,7 @@ impl<B: CanBus> Plant<B> {
                 value: cfg.can.node_id.to_string(),
                 expected: "0..=63",
             })?;
-        let version = match cfg.can.protocol {
-            Protocol::V06 => ProtocolVersion::V0_6,
-            Protocol::V05 => ProtocolVersion::V0_5,
-        };
+        let version = cfg.can.protocol;
         let tick_ns = 1_000_000_000 / cfg.sim.service_hz as u64;
         let substeps = cfg.sim.substep_hz / cfg.sim.service_hz;
         let c = cfg.can;
@@ -579,13 +576,13 @@ impl<B: CanBus> Plant<B> {
         };
         self.stats.rx_for_node += 1;
         let cmd = match msg {
-            Message::SetAxisState(s) => Command::SetAxisState(AxisState::from_u32(s as u32)),
+            Message::SetAxisState(s) => Command::SetAxisState(s),
             Message::SetControllerMode {
                 control_mode,
                 input_mode,
             } => Command::SetControllerMode {
-                control_mode: control_mode as u32,
-                input_mode: input_mode as u32,
+                control_mode,
+                input_mode,
             },
             Message::SetInputTorque { torque_nm } => Command::SetInputTorque(torque_nm as f64),
             Message::SetLimits(l) => Command::SetLimits {
@@ -619,11 +616,6 @@ impl<B: CanBus> Plant<B> {
         }
     }
 
-    fn wire_state(&self) -> cansimple::AxisState {
-        cansimple::AxisState::from_u32(self.drive.state().to_u8() as u32)
-            .unwrap_or(cansimple::AxisState::Idle)
-    }
-
     /// The message answering (or broadcasting) `cmd`, as the drive would send it now.
     fn reply_for(&self, cmd: CmdId) -> Option<Message> {
         let d = &self.drive;
@@ -632,7 +624,7 @@ impl<B: CanBus> Plant<B> {
             CmdId::Heartbeat => match self.version {
                 ProtocolVersion::V0_5 => Message::HeartbeatV05(HeartbeatV05 {
                     axis_error: self.axis_error(d.errors()),
-                    axis_state: self.wire_state(),
+                    axis_state: self.drive.state(),
                     motor_error_flag: d.errors().contains(DriveErrors::OVER_CURRENT),
                     encoder_error_flag: false,
                     controller_error_flag: d
@@ -642,7 +634,7 @@ impl<B: CanBus> Plant<B> {
                 }),
                 _ => Message::Heartbeat(Heartbeat {
                     axis_error: self.axis_error(d.errors()),
-                    axis_state: self.wire_state(),
+                    axis_state: self.drive.state(),
                     procedure_result: d.procedure_result() as u8,
                     trajectory_done: true,
                 }),

@@ -378,7 +378,7 @@ fn frames_for_other_nodes_are_ignored_and_node_id_is_configurable() {
 #[test]
 fn protocol_0_5_heartbeat_layout_and_error_bits() {
     let mut cfg = PlantConfig::default();
-    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_5;
     let mut h = Harness::new(cfg);
     closed_loop(&mut h);
     h.send(Message::Estop);

@@ -123,7 +123,7 @@ fn axis_state(s: AxisState) -> DriveState {
     match s {
         AxisState::Idle => DriveState::Idle,
         AxisState::ClosedLoopControl => DriveState::ClosedLoop,
-        other => DriveState::Other(other as u8),
+        other => DriveState::Other(other.into()),
     }
 }
 
@@ -685,8 +685,8 @@ impl<D: CrankDynamics> Controller<D> {
             exec: Default::default(),
             frames: self.frames,
             drive_axis_state: hb.map_or(255, |h| match h.state {
-                DriveState::Idle => AxisState::Idle as u8,
-                DriveState::ClosedLoop => AxisState::ClosedLoopControl as u8,
+                DriveState::Idle => AxisState::Idle.into(),
+                DriveState::ClosedLoop => AxisState::ClosedLoopControl.into(),
                 DriveState::Other(v) => v,
             }),
             drive_axis_error: hb.map_or(0, |h| h.axis_error),

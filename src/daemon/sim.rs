@@ -8,10 +8,10 @@
 //! the clock differs, so a 60 s scenario runs in a fraction of a second and is
 //! deterministic. Tests, the tick benchmark and `vscreen demo --sim` use it.
 
-use crate::can::cansimple::{NodeId, ProtocolVersion};
+use crate::can::cansimple::NodeId;
 use crate::can::vbus::{VbusConfig, VbusEndpoint, VirtualBus};
 use crate::can::{CanBus, Clock, SimClock};
-use crate::config::{DaemonConfig, Protocol};
+use crate::config::DaemonConfig;
 use crate::control::dynamics::ModelDynamics;
 use crate::control::params::ControlParams;
 use crate::daemon::controller::{Controller, DriveLink, Links, TickReport};
@@ -51,10 +51,7 @@ pub fn daemon_config_for_sim(rate_hz: u32) -> DaemonConfig {
 pub fn drive_link(cfg: &DaemonConfig) -> DriveLink {
     DriveLink {
         node: NodeId::new(cfg.drive.node_id).unwrap_or(NodeId::ZERO),
-        protocol: match cfg.drive.protocol {
-            Protocol::V06 => ProtocolVersion::V0_6,
-            Protocol::V05 => ProtocolVersion::V0_5,
-        },
+        protocol: cfg.drive.protocol,
         torque_constant_nm_per_a: cfg.drive.torque_constant_nm_per_a,
         vel_limit_margin: cfg.drive.vel_limit_margin,
     }

@@ -54,15 +54,21 @@
 
 use crate::frame::{CanId, Frame};
 use core::f64::consts::TAU;
+use num_enum::{IntoPrimitive, TryFromPrimitive};
 use thiserror::Error;
 
 /// Which ODrive firmware generation the node runs (selects heartbeat layout and error bits).
+///
+/// In configuration files (feature `serde`): `"0.6"` or `"0.5"`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum ProtocolVersion {
     /// Firmware 0.5.x (ODrive v3.x boards).
+    #[cfg_attr(feature = "serde", serde(rename = "0.5"))]
     V0_5,
     /// Firmware 0.6.x (ODrive S1, Pro, Micro). The default.
     #[default]
+    #[cfg_attr(feature = "serde", serde(rename = "0.6"))]
     V0_6,
 }
 
@@ -106,7 +112,8 @@ impl TryFrom<u8> for NodeId {
 }
 
 /// The CANSimple commands this codec speaks (the subset a torque master and a drive need).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u8)]
 pub enum CmdId {
     /// 0x00 Get_Version (0.6.x; node → master, RTR-requested).
@@ -157,27 +164,6 @@ impl CmdId {
         CmdId::ClearErrors,
         CmdId::GetTorques,
     ];
-
-    /// The command for a 5-bit command id, if this codec knows it.
-    pub const fn from_u8(v: u8) -> Option<CmdId> {
-        Some(match v {
-            0x00 => CmdId::GetVersion,
-            0x01 => CmdId::Heartbeat,
-            0x02 => CmdId::Estop,
-            0x03 => CmdId::GetError,
-            0x07 => CmdId::SetAxisState,
-            0x09 => CmdId::GetEncoderEstimates,
-            0x0B => CmdId::SetControllerMode,
-            0x0E => CmdId::SetInputTorque,
-            0x0F => CmdId::SetLimits,
-            0x14 => CmdId::GetIq,
-            0x16 => CmdId::Reboot,
-            0x17 => CmdId::GetBusVoltageCurrent,
-            0x18 => CmdId::ClearErrors,
-            0x1C => CmdId::GetTorques,
-            _ => return None,
-        })
-    }
 
     /// The raw 5-bit id.
     pub const fn raw(self) -> u8 {
@@ -252,7 +238,8 @@ pub const fn split_id(id: u16) -> (NodeId, u8) {
 }
 
 /// ODrive axis states (`AxisState` enum, identical numbering in 0.5.x and 0.6.x).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u8)]
 pub enum AxisState {
     /// 0: undefined (only meaningful as "no request").
@@ -287,32 +274,9 @@ pub enum AxisState {
     AnticoggingCalibration = 14,
 }
 
-impl AxisState {
-    /// The state for a wire value, if defined.
-    pub const fn from_u32(v: u32) -> Option<AxisState> {
-        Some(match v {
-            0 => AxisState::Undefined,
-            1 => AxisState::Idle,
-            2 => AxisState::StartupSequence,
-            3 => AxisState::FullCalibrationSequence,
-            4 => AxisState::MotorCalibration,
-            5 => AxisState::SensorlessControl,
-            6 => AxisState::EncoderIndexSearch,
-            7 => AxisState::EncoderOffsetCalibration,
-            8 => AxisState::ClosedLoopControl,
-            9 => AxisState::LockinSpin,
-            10 => AxisState::EncoderDirFind,
-            11 => AxisState::Homing,
-            12 => AxisState::EncoderHallPolarityCalibration,
-            13 => AxisState::EncoderHallPhaseCalibration,
-            14 => AxisState::AnticoggingCalibration,
-            _ => return None,
-        })
-    }
-}
-
 /// ODrive controller modes (`ControlMode`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u8)]
 pub enum ControlMode {
     /// 0: voltage control.
@@ -325,21 +289,9 @@ pub enum ControlMode {
     PositionControl = 3,
 }
 
-impl ControlMode {
-    /// The mode for a wire value, if defined.
-    pub const fn from_u32(v: u32) -> Option<ControlMode> {
-        Some(match v {
-            0 => ControlMode::VoltageControl,
-            1 => ControlMode::TorqueControl,
-            2 => ControlMode::VelocityControl,
-            3 => ControlMode::PositionControl,
-            _ => return None,
-        })
-    }
-}
-
 /// ODrive input modes (`InputMode`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u8)]
 pub enum InputMode {
     /// 0: inactive.
@@ -362,26 +314,9 @@ pub enum InputMode {
     Tuning = 8,
 }
 
-impl InputMode {
-    /// The mode for a wire value, if defined.
-    pub const fn from_u32(v: u32) -> Option<InputMode> {
-        Some(match v {
-            0 => InputMode::Inactive,
-            1 => InputMode::Passthrough,
-            2 => InputMode::VelRamp,
-            3 => InputMode::PosFilter,
-            4 => InputMode::MixChannels,
-            5 => InputMode::TrapTraj,
-            6 => InputMode::TorqueRamp,
-            7 => InputMode::Mirror,
-            8 => InputMode::Tuning,
-            _ => return None,
-        })
-    }
-}
-
 /// `Reboot` action byte (0.6.x). 0.5.x ignores the payload and always reboots.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u8)]
 pub enum RebootAction {
     /// 0: reboot.
@@ -394,17 +329,31 @@ pub enum RebootAction {
     EnterDfu = 3,
 }
 
-impl RebootAction {
-    /// The action for a wire value, if defined.
-    pub const fn from_u8(v: u8) -> Option<RebootAction> {
-        Some(match v {
-            0 => RebootAction::Reboot,
-            1 => RebootAction::SaveConfiguration,
-            2 => RebootAction::EraseConfiguration,
-            3 => RebootAction::EnterDfu,
-            _ => return None,
-        })
-    }
+/// Result of the last procedure, heartbeat byte 5 (0.6.x `ProcedureResult`). The heartbeat
+/// keeps the byte raw ([`Heartbeat::procedure_result`]) so that a result this list does not
+/// name still decodes; `ProcedureResult::try_from(byte)` names it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[repr(u8)]
+pub enum ProcedureResult {
+    /// 0: the last requested state was reached / the procedure finished.
+    Success = 0,
+    /// 1: a procedure is running.
+    Busy = 1,
+    /// 2: the procedure was cancelled.
+    Cancelled = 2,
+    /// 3: the axis was disarmed (an error, or closed loop refused because of one).
+    Disarmed = 3,
+    /// 13: the requested state is not available.
+    InvalidState = 13,
+}
+
+/// An enumerated signal's value as a variant, if the firmware defines it. Set_Axis_State and
+/// Set_Controller_Mode carry their enums in 32-bit fields; every ODrive enum fits a byte.
+pub fn wire_enum<E: TryFromPrimitive<Primitive = u8>>(v: u32) -> Option<E> {
+    u8::try_from(v)
+        .ok()
+        .and_then(|b| E::try_from_primitive(b).ok())
 }
 
 /// Axis error bit set as sent in the heartbeat and `Get_Error`. The meaning of each bit depends
@@ -612,7 +561,7 @@ pub struct Heartbeat {
     pub axis_error: AxisError,
     /// Current axis state.
     pub axis_state: AxisState,
-    /// Result of the last procedure (0 success, 1 busy, 2 cancelled, 3 disarmed, …), raw.
+    /// Result of the last procedure ([`ProcedureResult`]: 0 success, 1 busy, …), raw.
     pub procedure_result: u8,
     /// Trajectory done flag.
     pub trajectory_done: bool,
@@ -946,14 +895,14 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
         }
         Message::Heartbeat(h) => {
             put_u32(&mut b, 0, h.axis_error.0);
-            b[4] = h.axis_state as u8;
+            b[4] = h.axis_state.into();
             b[5] = h.procedure_result;
             b[6] = h.trajectory_done as u8;
             8
         }
         Message::HeartbeatV05(h) => {
             put_u32(&mut b, 0, h.axis_error.0);
-            b[4] = h.axis_state as u8;
+            b[4] = h.axis_state.into();
             b[5] = h.motor_error_flag as u8;
             b[6] = h.encoder_error_flag as u8;
             b[7] = h.controller_error_flag as u8 | (h.trajectory_done as u8) << 7;
@@ -973,7 +922,7 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
             8
         }
         Message::SetAxisState(s) => {
-            put_u32(&mut b, 0, *s as u32);
+            put_u32(&mut b, 0, u8::from(*s).into());
             4
         }
         Message::EncoderEstimates(e) => {
@@ -985,8 +934,8 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
             control_mode,
             input_mode,
         } => {
-            put_u32(&mut b, 0, *control_mode as u32);
-            put_u32(&mut b, 4, *input_mode as u32);
+            put_u32(&mut b, 0, u8::from(*control_mode).into());
+            put_u32(&mut b, 4, u8::from(*input_mode).into());
             8
         }
         Message::SetInputTorque { torque_nm } => {
@@ -1007,7 +956,7 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
             8
         }
         Message::Reboot(a) => {
-            b[0] = *a as u8;
+            b[0] = (*a).into();
             1
         }
         Message::BusVoltageCurrent {
@@ -1071,7 +1020,7 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
         CanId::Extended(id) => return Err(DecodeError::ExtendedId(id)),
     };
     let (node, cmd_raw) = split_id(raw);
-    let cmd = CmdId::from_u8(cmd_raw).ok_or(DecodeError::UnknownCommand {
+    let cmd = CmdId::try_from(cmd_raw).map_err(|_| DecodeError::UnknownCommand {
         node: node.0,
         cmd: cmd_raw,
     })?;
@@ -1107,7 +1056,7 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
         }
     };
     let axis_state = |v: u32| {
-        AxisState::from_u32(v).ok_or(DecodeError::InvalidEnum {
+        wire_enum::<AxisState>(v).ok_or(DecodeError::InvalidEnum {
             cmd,
             signal: if cmd == CmdId::Heartbeat {
                 "Axis_State"
@@ -1163,12 +1112,12 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
             let c = get_u32(d, 0);
             let i = get_u32(d, 4);
             Message::SetControllerMode {
-                control_mode: ControlMode::from_u32(c).ok_or(DecodeError::InvalidEnum {
+                control_mode: wire_enum::<ControlMode>(c).ok_or(DecodeError::InvalidEnum {
                     cmd,
                     signal: "Control_Mode",
                     value: c,
                 })?,
-                input_mode: InputMode::from_u32(i).ok_or(DecodeError::InvalidEnum {
+                input_mode: wire_enum::<InputMode>(i).ok_or(DecodeError::InvalidEnum {
                     cmd,
                     signal: "Input_Mode",
                     value: i,
@@ -1188,11 +1137,13 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
         },
         CmdId::Reboot => {
             let a = d.first().copied().unwrap_or(0);
-            Message::Reboot(RebootAction::from_u8(a).ok_or(DecodeError::InvalidEnum {
-                cmd,
-                signal: "Action",
-                value: a as u32,
-            })?)
+            Message::Reboot(
+                RebootAction::try_from(a).map_err(|_| DecodeError::InvalidEnum {
+                    cmd,
+                    signal: "Action",
+                    value: a as u32,
+                })?,
+            )
         }
         CmdId::GetBusVoltageCurrent => Message::BusVoltageCurrent {
             bus_voltage_v: f(0, "Bus_Voltage")?,

@@ -59,7 +59,9 @@ pub const RESIDUAL_RES_RAD: f64 = 1e-4;
 pub const TORQUE_RES_NM: f64 = 1e-6;
 
 /// The telemetry frame kinds (low byte of the identifier).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, num_enum::TryFromPrimitive, num_enum::IntoPrimitive,
+)]
 #[repr(u8)]
 pub enum TelemetryKind {
     /// Predicted platform pose and peak acceleration.
@@ -110,7 +112,7 @@ impl TelemetryKind {
         }
     }
     /// The kind for an identifier, if it is a telemetry identifier.
-    pub const fn from_id(id: CanId) -> Option<TelemetryKind> {
+    pub fn from_id(id: CanId) -> Option<TelemetryKind> {
         let raw = match id {
             CanId::Extended(r) => r,
             CanId::Standard(_) => return None,
@@ -118,15 +120,7 @@ impl TelemetryKind {
         if raw & !0xFF != TELEMETRY_BASE_ID {
             return None;
         }
-        Some(match raw & 0xFF {
-            0x01 => TelemetryKind::PlatformPose,
-            0x02 => TelemetryKind::PlatformRates,
-            0x03 => TelemetryKind::CrankState,
-            0x04 => TelemetryKind::LoopState,
-            0x05 => TelemetryKind::LoopCounters,
-            0x06 => TelemetryKind::Torque,
-            _ => return None,
-        })
+        TelemetryKind::try_from((raw & 0xFF) as u8).ok()
     }
 }
 

@@ -289,3 +289,79 @@ fn dbc_scaling_decodes_telemetry_like_the_codec() {
         }
     }
 }
+
+/// The DBC's value tables (`VAL_ <msg> <signal> <n> "NAME" ...;`), by signal name.
+fn value_tables() -> HashMap<String, Vec<(u8, String)>> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../dbc/vscreen.dbc");
+    let text = std::fs::read_to_string(path).expect("dbc/vscreen.dbc readable");
+    let mut out = HashMap::new();
+    for line in text.lines() {
+        let Some(rest) = line.trim().strip_prefix("VAL_ ") else {
+            continue;
+        };
+        let mut words = rest.trim_end_matches(';').split_whitespace();
+        let (_msg, signal) = (words.next().unwrap(), words.next().unwrap().to_string());
+        let rest: Vec<&str> = words.collect();
+        let pairs = rest
+            .chunks(2)
+            .map(|p| (p[0].parse().unwrap(), p[1].trim_matches('"').to_string()))
+            .collect();
+        out.insert(signal, pairs);
+    }
+    out
+}
+
+/// `ClosedLoopControl` -> `CLOSED_LOOP_CONTROL`.
+fn screaming(debug_name: &str) -> String {
+    let mut s = String::new();
+    for (i, c) in debug_name.chars().enumerate() {
+        if c.is_uppercase() && i > 0 {
+            s.push('_');
+        }
+        s.push(c.to_ascii_uppercase());
+    }
+    s
+}
+
+/// Every byte the enum accepts, with the variant's name, from its derived conversions.
+fn defined<E: TryFrom<u8> + Into<u8> + Copy + std::fmt::Debug>() -> Vec<(u8, String)> {
+    (0..=255u8)
+        .filter_map(|b| E::try_from(b).ok())
+        .map(|e| (e.into(), screaming(&format!("{e:?}"))))
+        .collect()
+}
+
+#[test]
+fn the_wire_enums_number_their_variants_as_the_dbc_does() {
+    use cansimple::{AxisState, ControlMode, InputMode, ProcedureResult, RebootAction};
+    let tables = value_tables();
+    let check = |signal: &str, ours: Vec<(u8, String)>| {
+        let theirs = &tables[signal];
+        let nums = |v: &[(u8, String)]| v.iter().map(|p| p.0).collect::<Vec<_>>();
+        assert_eq!(nums(&ours), nums(theirs), "{signal}: defined values");
+        for ((n, a), (_, b)) in ours.iter().zip(theirs) {
+            // the DBC may spell a name out further (ENTER_DFU_MODE for EnterDfu)
+            assert!(
+                b.starts_with(a.as_str()),
+                "{signal} {n}: {a} vs the DBC's {b}"
+            );
+        }
+    };
+    check("Axis_State", defined::<AxisState>());
+    check("Axis_Requested_State", defined::<AxisState>());
+    check("Control_Mode", defined::<ControlMode>());
+    check("Input_Mode", defined::<InputMode>());
+    check("Action", defined::<RebootAction>());
+    check("Procedure_Result", defined::<ProcedureResult>());
+    // and the derived conversion back: every defined byte survives a round trip
+    for b in 0..=255u8 {
+        if let Ok(s) = AxisState::try_from(b) {
+            assert_eq!(u8::from(s), b);
+        }
+        assert_eq!(
+            cansimple::wire_enum::<AxisState>(u32::from(b) | 0x100),
+            None,
+            "a 32-bit value above 255 is no axis state"
+        );
+    }
+}

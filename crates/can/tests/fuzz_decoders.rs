@@ -65,7 +65,7 @@ fn finite_f32() -> impl Strategy<Value = f32> {
 }
 
 fn arb_axis_state() -> impl Strategy<Value = AxisState> {
-    (0u32..=14).prop_map(|v| AxisState::from_u32(v).unwrap())
+    (0u8..=14).prop_map(|v| AxisState::try_from(v).unwrap())
 }
 
 fn arb_message() -> impl Strategy<Value = Message> {
@@ -119,9 +119,9 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 vel_turns_per_s: v
             }
         )),
-        (0u32..=3, 0u32..=8).prop_map(|(c, i)| Message::SetControllerMode {
-            control_mode: ControlMode::from_u32(c).unwrap(),
-            input_mode: InputMode::from_u32(i).unwrap(),
+        (0u8..=3, 0u8..=8).prop_map(|(c, i)| Message::SetControllerMode {
+            control_mode: ControlMode::try_from(c).unwrap(),
+            input_mode: InputMode::try_from(i).unwrap(),
         }),
         finite_f32().prop_map(|t| Message::SetInputTorque { torque_nm: t }),
         (finite_f32(), finite_f32()).prop_map(|(v, c)| Message::SetLimits(Limits {
@@ -132,7 +132,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
             iq_setpoint_a: s,
             iq_measured_a: m
         }),
-        (0u8..=3).prop_map(|a| Message::Reboot(RebootAction::from_u8(a).unwrap())),
+        (0u8..=3).prop_map(|a| Message::Reboot(RebootAction::try_from(a).unwrap())),
         (finite_f32(), finite_f32()).prop_map(|(v, c)| Message::BusVoltageCurrent {
             bus_voltage_v: v,
             bus_current_a: c

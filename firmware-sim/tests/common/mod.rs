@@ -45,10 +45,7 @@ impl Harness {
         let plant_ep = vbus.endpoint("plant");
         let master = vbus.endpoint("master");
         let node = NodeId::new(cfg.can.node_id).unwrap();
-        let version = match cfg.can.protocol {
-            vscreen_plant::config::Protocol::V05 => ProtocolVersion::V0_5,
-            vscreen_plant::config::Protocol::V06 => ProtocolVersion::V0_6,
-        };
+        let version = cfg.can.protocol;
         let mut plant = Plant::with_faults(cfg, plant_ep, faults).unwrap();
         plant.attach_vbus(vbus.clone());
         let mut h = Harness {
