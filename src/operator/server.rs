@@ -154,10 +154,7 @@ impl ServerConfig {
             status_gid: gid("operator.status_group", &op.status_group)?,
             operator_gid: gid("operator.operator_group", &op.operator_group)?,
         };
-        s.firmware = match cfg.drive.protocol {
-            crate::config::Protocol::V06 => ProtocolVersion::V0_6,
-            crate::config::Protocol::V05 => ProtocolVersion::V0_5,
-        };
+        s.firmware = cfg.drive.protocol;
         s.autostart = op.autostart;
         s.default_profile = op.default_profile.clone();
         Ok(s)
