@@ -230,7 +230,7 @@ mod tests {
         let start_motor_turns = 2.0 * (1e7 + 0.25);
         let mut t = 0u64;
         let mut motor = start_motor_turns;
-        let mut check = |e: &mut CrankEstimator, motor: f64, t: u64| {
+        let check = |e: &mut CrankEstimator, motor: f64, t: u64| {
             let sent = (motor.rem_euclid(2.0)) as f32; // the drive's circular value
             e.on_sample(EncoderSample {
                 pos_turns: sent as f64,
