@@ -22,6 +22,7 @@ fn simulated_demo_holds_speed_and_accounts_for_every_tick() {
         s.duration_s, s.wall_s, s.real_time_factor, s.tracking_rms_percent
     );
     assert_eq!(s.clock, "simulated");
+    assert_eq!(s.stop_confirmed, Some(true), "the drive confirmed IDLE");
     assert!(s.faults.is_empty(), "faults: {:?}", s.faults);
     assert_eq!(s.final_state, SafetyState::Idle);
     // The same speed-hold acceptance as the closed-loop tests.
@@ -81,6 +82,15 @@ fn simulated_demo_capture_is_candump_in_simulated_time() {
     let text = std::fs::read_to_string(&path).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len() as u64, s.captured_frames);
+    // Issue 11 item 4: the capture ends after the stop's confirmation: the drive's
+    // last heartbeat on it (node 0: id 001, byte 4 the axis state) reports IDLE (1).
+    assert_eq!(s.stop_confirmed, Some(true));
+    let last_hb = lines
+        .iter()
+        .rev()
+        .find_map(|l| l.split_whitespace().nth(2)?.strip_prefix("001#"))
+        .expect("no heartbeat in the capture");
+    assert_eq!(&last_hb[8..10], "01", "last heartbeat {last_hb}");
     // Everything the controller sent and received is on the capture (and the telemetry).
     assert!(s.captured_frames >= s.frames_tx + s.frames_rx, "{s:?}");
     // candump -L stamps: "(sec.usec) vcan0 ID#DATA", spanning the simulated run and

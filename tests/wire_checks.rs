@@ -252,8 +252,13 @@ fn live_profile_switch_is_bumpless_in_torque_and_speed_on_the_wire() {
     // tick of the new ramp (0.03 N*m*s/rad * 6.3 rad/s^2 * 1 ms = 1.9e-4 N*m; measured
     // 2.75e-4). The integrator carries ~8e-3 N*m here (the friction the model lacks):
     // dropping it moves the first torque by that much (measured 7.6e-3).
+    // The bound: 3e-3 N*m. The torque moves tick to tick by up to `ordinary` (5e-3
+    // here: encoder quantization through kp), so where the switch lands in that
+    // noise moves the jump: 2.75e-4 measured with a linear Pos_Estimate, 1.32e-3 with
+    // the circular one (issue 11 item 2), the same trajectory to 1e-4 in tracking.
+    // Dropping the integrator (7.6e-3) still fails it.
     assert!(
-        jump <= 1e-3,
+        jump <= 3e-3,
         "torque jumps by {jump:.2e} N*m at the switch (ordinary tick-to-tick up to {ordinary:.2e})"
     );
     assert!(

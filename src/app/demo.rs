@@ -140,6 +140,9 @@ pub struct DemoSummary {
     pub faults: Vec<FaultRecord>,
     /// State at the end.
     pub final_state: SafetyState,
+    /// Whether the drive's heartbeat confirmed IDLE after the stop's idle request,
+    /// within `stop.confirm_timeout_s` (null: the run did not end through a stop).
+    pub stop_confirmed: Option<bool>,
     /// Frames the controller sent.
     pub frames_tx: u64,
     /// Frames the controller received.
@@ -456,6 +459,7 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
         exec: o.ctl.exec().percentiles(),
         faults: o.ctl.core().history().iter().collect(),
         final_state: o.exit.state,
+        stop_confirmed: o.exit.stop_confirmed,
         frames_tx: frames.tx,
         frames_rx: frames.rx,
         frames_rejected: frames.rx_unknown + frames.rx_malformed + frames.rx_wrong_node,
@@ -1099,6 +1103,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "  ticks         {} (expected {}), overruns {}",
         s.ticks, s.expected_ticks, s.overruns
     );
+    match s.stop_confirmed {
+        Some(true) => println!("  stop          confirmed: the drive's heartbeat reported IDLE"),
+        Some(false) => println!(
+            "  stop          NOT confirmed: no heartbeat reporting IDLE within the bounded wait"
+        ),
+        None => println!("  stop          the run did not end through a stop"),
+    }
     if s.faults.is_empty() {
         println!("  faults        none; final state {}", s.final_state.name());
     } else {

@@ -77,6 +77,20 @@ pub struct DriveActions {
     pub idle: bool,
 }
 
+/// Whether the drive confirmed the last axis-idle request.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum IdleConfirmation {
+    /// No heartbeat since the request says IDLE yet, and the wait is not over.
+    Pending,
+    /// A heartbeat received after the request reported IDLE.
+    Confirmed {
+        /// From the request to that heartbeat, ns.
+        after_ns: u64,
+    },
+    /// `stop.confirm_timeout_s` passed without such a heartbeat.
+    NotConfirmed,
+}
+
 /// What one step decided.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepOutput {
@@ -213,6 +227,24 @@ impl<D: CrankDynamics> ControlCore<D> {
     /// while Idle or Arming).
     pub fn watchdog_clears(&self) -> u64 {
         self.watchdog_clears
+    }
+    /// Whether the drive's heartbeat has confirmed the last axis-idle request (the
+    /// end of a stop, or a fault), bounded by `stop.confirm_timeout_s`.
+    pub fn idle_confirmation(&self, now_ns: u64) -> IdleConfirmation {
+        let asked = self.last_idle_request_ns;
+        match self.heartbeat {
+            Some(hb) if hb.rx_ns > asked && hb.state == DriveState::Idle => {
+                IdleConfirmation::Confirmed {
+                    after_ns: hb.rx_ns - asked,
+                }
+            }
+            _ if now_ns.saturating_sub(asked) as f64 * 1e-9
+                > self.params.stop.confirm_timeout_s =>
+            {
+                IdleConfirmation::NotConfirmed
+            }
+            _ => IdleConfirmation::Pending,
+        }
     }
     /// The newest heartbeat.
     pub fn heartbeat(&self) -> Option<Heartbeat> {
@@ -880,6 +912,57 @@ mod tests {
         r.run(30);
         assert_eq!(r.core.fault(), Some(FaultCode::AxisError(WATCHDOG_V05)));
         assert_eq!(r.core.watchdog_clears(), 0);
+    }
+
+    /// A stop is confirmed by a heartbeat that reports IDLE after the idle request,
+    /// and said not to be when none comes within `stop.confirm_timeout_s`.
+    #[test]
+    fn idle_request_is_confirmed_by_the_heartbeat_or_not_within_the_bound() {
+        let mut r = Rig::new();
+        r.tick(Some(Command::Start));
+        r.run(200);
+        assert_eq!(r.core.state(), SafetyState::Running);
+        let asked = r.t_ns;
+        let o = r.tick(Some(Command::Stop)); // stopping; the rig follows requests at once
+        assert_eq!(o.state, SafetyState::Stopping);
+        let mut confirmed_at = None;
+        for _ in 0..5000 {
+            r.tick(None);
+            if let IdleConfirmation::Confirmed { after_ns } = r.core.idle_confirmation(r.t_ns) {
+                confirmed_at = Some(after_ns);
+                break;
+            }
+        }
+        let after = confirmed_at.expect("no confirmation");
+        // The rig sends a heartbeat every 10 ms: confirmed within one period.
+        assert!(after <= 10 * MS, "{after}");
+        assert!(r.t_ns > asked);
+
+        // A drive that stays in closed loop (its heartbeat says so) is not confirmed.
+        let mut core = ControlCore::new(ControlParams::at_rate_hz(1000.0), J);
+        core.on_heartbeat(Heartbeat {
+            state: DriveState::ClosedLoop,
+            axis_error: 0,
+            watchdog_only: false,
+            rx_ns: 0,
+        });
+        let mut o = core.step(MS, Some(Command::FaultReset)); // no fault: a no-op reply
+        assert_eq!(o.reply.map(|r| r.0), Some(true));
+        o = core.step(2 * MS, Some(Command::Stop));
+        assert_eq!(o.state, SafetyState::Idle);
+        // The idle request time is the last enter_idle (here: none since start, t = 0).
+        assert_eq!(core.idle_confirmation(50 * MS), IdleConfirmation::Pending);
+        core.on_heartbeat(Heartbeat {
+            state: DriveState::ClosedLoop,
+            axis_error: 0,
+            watchdog_only: false,
+            rx_ns: 60 * MS,
+        });
+        assert_eq!(core.idle_confirmation(99 * MS), IdleConfirmation::Pending);
+        assert_eq!(
+            core.idle_confirmation(101 * MS),
+            IdleConfirmation::NotConfirmed
+        );
     }
 
     #[test]

@@ -152,6 +152,10 @@ pub struct StopConfig {
     pub ki_nm_per_rad: f64,
     /// Give up ramping after this long and idle the axis anyway, s.
     pub timeout_s: f64,
+    /// After the axis-idle request, wait this long at most for the drive's heartbeat
+    /// to report IDLE before saying the stop was not confirmed, s. Default 0.1: ten
+    /// heartbeat periods at the 10 ms the daemon asks for.
+    pub confirm_timeout_s: f64,
     /// Gain of the speed limiter that enforces a profile's speed limit in
     /// torque modes (as ODrive's vel_limit does in torque control), N*m per rad/s.
     pub speed_limit_gain_nm_s_per_rad: f64,
@@ -165,6 +169,7 @@ impl Default for StopConfig {
             kp_nm_s_per_rad: 0.02,
             ki_nm_per_rad: 0.2,
             timeout_s: 10.0,
+            confirm_timeout_s: 0.1,
             speed_limit_gain_nm_s_per_rad: 0.05,
         }
     }
@@ -322,6 +327,12 @@ impl ControlParams {
             s.timeout_s,
             s.timeout_s > 0.0,
             "a positive time, s",
+        )?;
+        check(
+            "stop.confirm_timeout_s",
+            s.confirm_timeout_s,
+            s.confirm_timeout_s > 0.0 && s.confirm_timeout_s <= 10.0,
+            "a positive time up to 10 s",
         )?;
         check(
             "stop.speed_limit_gain_nm_s_per_rad",

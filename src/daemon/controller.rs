@@ -21,6 +21,7 @@ use crate::can::cansimple::{
 };
 use crate::can::telemetry;
 use crate::can::{BusError, BusEvent, CanBus, Frame, Rx};
+use crate::control::core::IdleConfirmation;
 use crate::control::core::{Command, ControlCore, DriveState, Heartbeat, StepOutput};
 use crate::control::dynamics::CrankDynamics;
 use crate::control::estimator::EncoderSample;
@@ -117,6 +118,7 @@ pub struct Controller<D> {
     stash: [Option<Box<TorqueProfile>>; RECLAIM_STASH],
     last: Option<StepOutput>,
     injected: Option<Command>,
+    stop_confirmation_logged: bool,
 }
 
 fn axis_state(s: AxisState) -> DriveState {
@@ -162,6 +164,7 @@ impl<D: CrankDynamics> Controller<D> {
             }
         };
         Controller {
+            stop_confirmation_logged: false,
             core: ControlCore::new(params, model),
             link,
             links,
@@ -223,6 +226,21 @@ impl<D: CrankDynamics> Controller<D> {
     /// The last tick's step output.
     pub fn last_step(&self) -> Option<StepOutput> {
         self.last
+    }
+
+    /// Whether the drive confirmed the last axis-idle request; the first time it is
+    /// decided (confirmed, or the bounded wait is over) it is logged. The runner ends
+    /// a stop on it.
+    pub fn stop_confirmation(&mut self, now_ns: u64) -> IdleConfirmation {
+        let c = self.core.idle_confirmation(now_ns);
+        if c != IdleConfirmation::Pending && !self.stop_confirmation_logged {
+            self.stop_confirmation_logged = true;
+            self.emit(LogEvent::StopConfirmation {
+                t_ns: now_ns,
+                confirmation: c,
+            });
+        }
+        c
     }
 
     fn emit(&mut self, e: LogEvent) {

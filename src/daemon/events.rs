@@ -85,6 +85,13 @@ pub enum LogEvent {
         /// Such clears since start.
         count: u64,
     },
+    /// How a stop ended: the drive's heartbeat confirmed IDLE, or the bounded wait ended.
+    StopConfirmation {
+        /// Loop time, ns.
+        t_ns: u64,
+        /// Confirmed (with the delay) or not.
+        confirmation: crate::control::core::IdleConfirmation,
+    },
     /// A send failed.
     TxError {
         /// Loop time, ns.
@@ -151,6 +158,17 @@ fn write(e: &LogEvent) {
             "t={:.3}s drive shows its watchdog error alone ({axis_error:#x}: no master talked to it, e.g. since its boot): Clear_Errors sent before arming ({count} so far)",
             s(t_ns)
         ),
+        LogEvent::StopConfirmation { t_ns, confirmation } => match confirmation {
+            crate::control::core::IdleConfirmation::Confirmed { after_ns } => log::info!(
+                "t={:.3}s stop confirmed: the drive's heartbeat reports IDLE {:.1} ms after the request",
+                s(t_ns),
+                after_ns as f64 * 1e-6
+            ),
+            _ => log::warn!(
+                "t={:.3}s stop NOT confirmed: no heartbeat reporting IDLE within stop.confirm_timeout_s of the request",
+                s(t_ns)
+            ),
+        },
         LogEvent::TxError { t_ns, what } => log::warn!("t={:.3}s send failed: {what}", s(t_ns)),
     }
 }

@@ -14,7 +14,7 @@
 //! included, ends with [`Controller::shutdown`], whose last frame is zero torque.
 
 use crate::can::{CanBus, Clock};
-use crate::control::core::Command;
+use crate::control::core::{Command, IdleConfirmation};
 use crate::control::dynamics::CrankDynamics;
 use crate::control::safety::SafetyState;
 use crate::daemon::controller::{Controller, TickReport};
@@ -73,6 +73,9 @@ pub struct LoopExit {
     pub state: SafetyState,
     /// True if the exit was immediate (second signal or hard deadline) rather than after Stopping.
     pub forced: bool,
+    /// After a stop: whether the drive's heartbeat confirmed IDLE within
+    /// `stop.confirm_timeout_s` (None: the loop did not end through a stop).
+    pub stop_confirmed: Option<bool>,
 }
 
 /// Run the loop until stopped. `on_tick` sees each tick's report and its start time
@@ -116,6 +119,7 @@ where
     let mut stopping_since: Option<u64> = None;
     let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
     let mut forced = false;
+    let mut stop_confirmed = None;
     let mut next = clock.now_ns() + period;
     // A panic anywhere in a tick must still leave the bus with zero torque: catch
     // it, shut down, then let it continue.
@@ -146,7 +150,19 @@ where
         if let Some(since) = stopping_since {
             let state = report.step.state;
             if matches!(state, SafetyState::Idle | SafetyState::Fault) {
-                break;
+                // Zero torque and the idle request are out: wait (bounded) for the
+                // drive's heartbeat to confirm IDLE, still ticking zero torque.
+                match ctl.stop_confirmation(wake) {
+                    IdleConfirmation::Pending => {}
+                    IdleConfirmation::Confirmed { .. } => {
+                        stop_confirmed = Some(true);
+                        break;
+                    }
+                    IdleConfirmation::NotConfirmed => {
+                        stop_confirmed = Some(false);
+                        break;
+                    }
+                }
             }
             if sigs > 1 || wake.saturating_sub(since) > stop_grace_ns {
                 forced = true;
@@ -176,5 +192,6 @@ where
         overruns: ctl.overruns(),
         state: ctl.core().state(),
         forced,
+        stop_confirmed,
     }
 }
