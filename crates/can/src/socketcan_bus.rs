@@ -282,7 +282,10 @@ impl DropCounter {
     }
 }
 
-fn to_socketcan(frame: &Frame) -> Option<CanFrame> {
+/// Our frame as the `socketcan` crate's, for `write_frame` (`None` only for an id or dlc
+/// a [`Frame`] cannot hold). Pure and allocation-free: public so that the send path's
+/// conversion can be tested (and allocation-counted) without a CAN socket.
+pub fn to_socketcan(frame: &Frame) -> Option<CanFrame> {
     let id: Id = match frame.id() {
         CanId::Standard(v) => Id::Standard(StandardId::new(v)?),
         CanId::Extended(v) => Id::Extended(ExtendedId::new(v)?),
@@ -292,6 +295,45 @@ fn to_socketcan(frame: &Frame) -> Option<CanFrame> {
     } else {
         CanFrame::new(id, frame.data())
     }
+}
+
+/// What one `struct can_frame` read from the kernel is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FromKernel {
+    /// A data or remote frame.
+    Frame(Frame),
+    /// An error frame: its class bits (flags masked off) and data bytes, for
+    /// [`error_frame_events`].
+    Error {
+        /// `can_id & CAN_ERR_MASK`.
+        class_bits: u32,
+        /// The error frame's data, zero-padded to 8 bytes.
+        data: [u8; 8],
+    },
+    /// Not a valid classic frame (the kernel never hands one out; skipped).
+    Invalid,
+}
+
+/// The receive path's conversion of a raw kernel frame, by socketcan's rules:
+/// `CAN_ERR_FLAG` -> error, `CAN_RTR_FLAG` -> remote, else data; `CAN_EFF_FLAG` picks
+/// the extended id; dlc normalized. Pure and allocation-free: public so that it can be
+/// tested (and allocation-counted) without a CAN socket.
+pub fn from_kernel(raw: libc::can_frame) -> FromKernel {
+    let ours = match CanFrame::from(raw) {
+        CanFrame::Data(d) => Frame::new(from_id(d.id()), d.data()),
+        CanFrame::Remote(r) => Frame::remote(from_id(r.id()), r.dlc().min(8) as u8),
+        CanFrame::Error(ef) => {
+            let mut data = [0u8; 8];
+            let d = ef.data();
+            let n = d.len().min(8);
+            data[..n].copy_from_slice(&d[..n]);
+            return FromKernel::Error {
+                class_bits: ef.error_bits(),
+                data,
+            };
+        }
+    };
+    ours.map_or(FromKernel::Invalid, FromKernel::Frame)
 }
 
 fn from_id(id: Id) -> CanId {
@@ -511,18 +553,16 @@ impl CanBus for SocketCanBus {
                 self.queue_event(BusEvent::RxOverflow);
             }
             let timestamp_ns = self.stamp(cmsgs.system_time());
-            // socketcan's conversion: CAN_ERR_FLAG -> error, CAN_RTR_FLAG -> remote, else data;
-            // CAN_EFF_FLAG picks the extended id; dlc normalized.
-            let frame = CanFrame::from(raw);
-            let ours = match frame {
-                CanFrame::Data(d) => Frame::new(from_id(d.id()), d.data()),
-                CanFrame::Remote(r) => Frame::remote(from_id(r.id()), r.dlc().min(8) as u8),
-                CanFrame::Error(ef) => {
-                    let mut data = [0u8; 8];
-                    let d = ef.data();
-                    let n = d.len().min(8);
-                    data[..n].copy_from_slice(&d[..n]);
-                    for ev in error_frame_events(ef.error_bits(), &data) {
+            match from_kernel(raw) {
+                FromKernel::Frame(frame) => {
+                    self.stats.rx_frames += 1;
+                    return Ok(Some(Rx::Frame(Received {
+                        frame,
+                        timestamp_ns,
+                    })));
+                }
+                FromKernel::Error { class_bits, data } => {
+                    for ev in error_frame_events(class_bits, &data) {
                         // Bounded: drop the oldest rather than grow.
                         self.queue_event(ev);
                     }
@@ -534,17 +574,8 @@ impl CanBus for SocketCanBus {
                         None => continue,
                     }
                 }
-            };
-            match ours {
-                Ok(frame) => {
-                    self.stats.rx_frames += 1;
-                    return Ok(Some(Rx::Frame(Received {
-                        frame,
-                        timestamp_ns,
-                    })));
-                }
                 // The kernel never hands out an invalid classic frame; skip defensively.
-                Err(_) => continue,
+                FromKernel::Invalid => continue,
             }
         }
     }
