@@ -378,7 +378,7 @@ fn frames_for_other_nodes_are_ignored_and_node_id_is_configurable() {
 #[test]
 fn protocol_0_5_heartbeat_layout_and_error_bits() {
     let mut cfg = PlantConfig::default();
-    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_5;
     let mut h = Harness::new(cfg);
     closed_loop(&mut h);
     h.send(Message::Estop);
@@ -421,7 +421,7 @@ fn hb05(h: &Harness) -> vscreen_can::cansimple::HeartbeatV05 {
 fn protocol_0_5_latches_the_watchdog_in_idle_after_boot() {
     use vscreen_can::cansimple::axis_error_v0_5 as e05;
     let mut cfg = quiet();
-    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_5;
     cfg.can.heartbeat_msg_rate_ms = 10;
     cfg.drive.enable_watchdog = true;
     cfg.drive.watchdog_timeout_s = 0.05;
@@ -471,7 +471,7 @@ fn protocol_0_6_watchdog_in_idle_is_a_setting() {
         h.last_heartbeat()
     );
     // 0.5.x cannot be told otherwise.
-    cfg.can.protocol = vscreen_plant::config::Protocol::V05;
+    cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_5;
     cfg.drive.watchdog_checked_in_every_state = Some(false);
     let e = cfg.validate().unwrap_err().to_string();
     assert!(e.contains("drive.watchdog_checked_in_every_state"), "{e}");
