@@ -23,6 +23,7 @@
 //! mass_kg = 0.05
 //! ```
 
+use crate::build::BuildConfig;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use vscreen_model::Params;
@@ -271,7 +272,11 @@ pub struct LoadStep {
 }
 
 /// The whole plant configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+///
+/// Its default is the prototype **as built** (masses [`crate::build::AS_BUILT_MASSES_KG`],
+/// the `[build]` deviations of [`BuildConfig::default`]); [`PlantConfig::drawing`] is the
+/// reference drawing, the controller's own twin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlantConfig {
     /// CAN node settings.
@@ -285,10 +290,30 @@ pub struct PlantConfig {
     /// Simulation rates and initial state.
     pub sim: SimConfig,
     /// The plant's own mechanism parameters (may differ from the controller's on
-    /// purpose). Default: the reference prototype.
+    /// purpose). Default: the reference prototype's geometry with the as-built masses.
     pub model: Params,
+    /// How the machine as built differs from its drawing (inertias, joint friction,
+    /// motor torque, coupling, encoder mounting).
+    pub build: BuildConfig,
     /// Material load over time (empty: whatever `model.load` says throughout).
     pub load_schedule: Vec<LoadStep>,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        let mut model = Params::reference();
+        model.masses_kg = crate::build::AS_BUILT_MASSES_KG;
+        PlantConfig {
+            can: CanConfig::default(),
+            drive: DriveConfig::default(),
+            motor: MotorConfig::default(),
+            encoder: EncoderConfig::default(),
+            sim: SimConfig::default(),
+            model,
+            build: BuildConfig::default(),
+            load_schedule: Vec::new(),
+        }
+    }
 }
 
 fn finite_in(
@@ -306,6 +331,16 @@ fn finite_in(
 }
 
 impl PlantConfig {
+    /// The reference drawing: the reference prototype's parameters, every `[build]`
+    /// deviation off (rigid shaft, ideal motor, frictionless joints, centred encoder).
+    pub fn drawing() -> PlantConfig {
+        PlantConfig {
+            model: Params::reference(),
+            build: BuildConfig::drawing(),
+            ..PlantConfig::default()
+        }
+    }
+
     /// Parse and validate a TOML text.
     pub fn from_toml_str(text: &str) -> Result<PlantConfig, PlantConfigError> {
         let cfg: PlantConfig =
@@ -489,6 +524,19 @@ impl PlantConfig {
         self.model
             .validate()
             .map_err(|e| PlantConfigError::Model(e.to_string()))?;
+        self.build.validate()?;
+        // The coupling's resonance must be resolved by the RK4 substep: the rotor on the
+        // spring rings at sqrt(k / J_r) or a little above (the crank is much heavier);
+        // keep omega * dt <= 0.5 (RK4 is stable to 2.8, accurate well below 1).
+        let k = self.build.coupling.stiffness_nm_per_rad;
+        let j = self.motor.rotor_inertia_kg_m2;
+        if k > 0.0 && j > 0.0 && (k / j).sqrt() > 0.5 * s.substep_hz as f64 {
+            return Err(PlantConfigError::invalid(
+                "build.coupling.stiffness_nm_per_rad",
+                k,
+                "a coupling resonance sqrt(k / motor.rotor_inertia_kg_m2) at most 0.5 * sim.substep_hz rad/s (raise sim.substep_hz or use 0 for a rigid shaft)",
+            ));
+        }
         for (i, l) in self.load_schedule.iter().enumerate() {
             finite_in(
                 &format!("load_schedule[{i}].at_s"),
@@ -525,7 +573,10 @@ mod tests {
         assert_eq!(c.can.heartbeat_msg_rate_ms, 100);
         assert_eq!(c.can.encoder_msg_rate_ms, 10);
         assert_eq!(c.encoder.cpr, 16384);
-        assert_eq!(c.model, Params::reference());
+        // As built: the drawing's geometry, not its masses.
+        assert_eq!(c.model.geometry, Params::reference().geometry);
+        assert_ne!(c.model.masses_kg, Params::reference().masses_kg);
+        assert_ne!(c.build, BuildConfig::drawing());
     }
 
     #[test]
@@ -573,6 +624,19 @@ mod tests {
                 "masses_kg[2]",
             ),
             ("[drive]\nvel_limt_turn_s = 3.0", "vel_limt_turn_s"),
+            (
+                "[build.friction.r3]\ncoulomb_nm = 0.01\nstatic_nm = 0.005",
+                "build.friction.r3.static_nm",
+            ),
+            ("[build.torque]\nkt_ratio = 0.0", "build.torque.kt_ratio"),
+            (
+                "[build]\ninertia_scale = [1.0, 1.0, -1.0, 1.0, 1.0]",
+                "build.inertia_scale[2]",
+            ),
+            (
+                "[sim]\nsubstep_hz = 1000\nservice_hz = 1000\n[encoder]\nbandwidth_rad_s = 400.0",
+                "build.coupling.stiffness_nm_per_rad",
+            ),
         ];
         for (text, field) in cases {
             let e = PlantConfig::from_toml_str(text).unwrap_err().to_string();
@@ -590,6 +654,11 @@ mod example_file {
     fn plant_example_toml_parses() {
         let text = include_str!("../plant.example.toml");
         let c = PlantConfig::from_toml_str(text).unwrap();
+        assert_eq!(
+            c.build,
+            BuildConfig::default(),
+            "the example shows the defaults"
+        );
         assert_eq!(c.can.encoder_msg_rate_ms, 1);
         assert!(c.drive.enable_watchdog);
         assert_eq!(c.load_schedule.len(), 2);

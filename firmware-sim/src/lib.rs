@@ -45,17 +45,22 @@
 //! - cyclic Heartbeat, Encoder, Iq, Torques, Bus voltage/current and Error messages at
 //!   configurable `*_msg_rate_ms` (0 = off), on an absolute schedule.
 //!
-//! Behind the drive, [`mechanism`] integrates the screen (RK4, 10 kHz substeps) with the
-//! rotor inertia, R1 Coulomb + viscous friction with stick-slip, and a material load that
-//! may change over time; the plant's parameters are its own ([`PlantConfig::model`]) and
-//! may differ from the controller's on purpose. [`encoder`] quantizes the crank angle to
-//! the encoder's CPR (default 16384) and estimates position and velocity with ODrive's
-//! PLL (bandwidth 1000 rad/s by default, lag ≈ 1/bandwidth), with optional seeded noise.
+//! Behind the drive, [`mechanism`] integrates the screen **as built** (RK4, 10 kHz
+//! substeps): its own masses ([`PlantConfig::model`]) and link inertias, Coulomb, viscous
+//! and Stribeck friction in every joint reflected to the crank, the motor's delivered
+//! torque (torque-constant error, ripple and cogging at harmonics of the electrical
+//! angle, the current loop as a first-order lag), a compliant rotor-crank coupling (two
+//! masses), a material load that may change over time, and a broken strut as the
+//! platform swinging free about R5 (2-DOF). [`build`] holds those deviations
+//! (`[build]` in `plant.toml`), with defaults a real build plausibly has;
+//! [`PlantConfig::drawing`] is the reference drawing, the controller's own twin.
+//! [`encoder`] quantizes the rotor angle (with the mounting eccentricity) to the
+//! encoder's CPR (default 16384) and estimates position and velocity with ODrive's PLL
+//! (bandwidth 1000 rad/s by default, lag ≈ 1/bandwidth), with seeded noise.
 //!
-//! Not emulated: velocity/position control, SDO (endpoint) access, the current loop's
-//! dynamics (torque is updated at the 1 kHz service rate and held in between), thermal, brake resistor and
-//! anticogging behaviour, a real ODrive's brief entry into closed loop before disarming on
-//! an error. See each module's docs for details.
+//! Not emulated: velocity/position control, SDO (endpoint) access, thermal, brake
+//! resistor and anticogging behaviour, a real ODrive's brief entry into closed loop
+//! before disarming on an error. See each module's docs for details.
 //!
 //! ## Faults
 //!
@@ -70,6 +75,7 @@
 //! [`run_realtime`] / [`spawn_realtime`] on the monotonic clock with absolute deadlines.
 #![deny(missing_docs)]
 
+pub mod build;
 pub mod config;
 pub mod drive;
 pub mod encoder;

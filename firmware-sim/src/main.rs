@@ -35,7 +35,7 @@ struct Cli {
     /// CANSimple node id (0..=63); overrides the config file.
     #[arg(long)]
     node: Option<u8>,
-    /// Plant configuration (TOML); defaults to the reference prototype on a factory ODrive.
+    /// Plant configuration (TOML); defaults to the prototype as built on a factory ODrive.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Encoder estimates period, ms (1 for a 1 kHz master); overrides the config.

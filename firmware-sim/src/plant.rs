@@ -222,7 +222,7 @@ impl<B: CanBus> Plant<B> {
         let encoder = Encoder::new(
             e.cpr,
             e.bandwidth_rad_s,
-            e.noise_counts_std,
+            e.noise_counts_std.hypot(cfg.build.encoder.noise_counts_std),
             e.seed,
             cfg.sim.q0_rad,
         );
@@ -372,7 +372,8 @@ impl<B: CanBus> Plant<B> {
                 self.drive.raise(DriveErrors::OVER_CURRENT);
                 return;
             }
-            self.encoder.update(self.mech.q_rad(), self.substep_s);
+            self.encoder
+                .update(self.mech.encoder_angle_rad(), self.substep_s);
         }
     }
 
@@ -429,7 +430,7 @@ impl<B: CanBus> Plant<B> {
             pos_estimate_turns: self.encoder.pos_estimate_turns(),
             vel_estimate_turn_s: self.encoder.vel_estimate_turn_s(),
             bus_voltage_v: self.bus_voltage_v,
-            shaft_speed_rad_s: self.mech.qd_rad_s(),
+            shaft_speed_rad_s: self.mech.rotor_rad_s(),
         }
     }
 

@@ -242,7 +242,7 @@ fn torque_limit_follows_set_limits_current_limit() {
 
 #[test]
 fn default_vel_limit_holds_a_forgetful_master_near_2_turns_per_s() {
-    let mut cfg = PlantConfig::default();
+    let mut cfg = PlantConfig::drawing();
     // No overspeed trip, so the speed limiting itself is visible.
     cfg.drive.enable_overspeed_error = false;
     let mut h = Harness::new(cfg.clone());

@@ -20,7 +20,7 @@ fn plan(faults: &[(f64, FaultKind)]) -> FaultPlan {
 }
 
 fn quiet() -> PlantConfig {
-    let mut cfg = PlantConfig::default();
+    let mut cfg = PlantConfig::drawing();
     cfg.drive.vel_limit_turn_s = 20.0;
     cfg.can.encoder_msg_rate_ms = 1;
     // Some bearing drag, so a constant torque settles at a finite speed (~25 rad/s at 0.05 N*m).

@@ -10,7 +10,7 @@ use vscreen_plant::mechanism::Mechanism;
 use vscreen_plant::PlantConfig;
 
 fn conservative() -> PlantConfig {
-    let mut cfg = PlantConfig::default();
+    let mut cfg = PlantConfig::drawing();
     cfg.motor.rotor_inertia_kg_m2 = 0.0;
     cfg.model.friction = Default::default();
     cfg.sim.qd0_rad_s = 8.0;

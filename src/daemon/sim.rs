@@ -21,9 +21,21 @@ use vscreen_plant::{FaultPlan, Plant, PlantConfig};
 /// ODrive (see `crate::daemon::run`): encoder estimates every 1 ms, heartbeat
 /// every 10 ms, watchdog on at 50 ms. Everything else is the plant's default
 /// (torque mode's velocity limit stays at ODrive's default until the daemon's
-/// Set_Limits raises it).
+/// Set_Limits raises it). The mechanism is the reference *drawing* (the controller's
+/// twin, [`PlantConfig::drawing`]); the machine as built is
+/// [`as_built_plant_config_for_daemon`].
 pub fn plant_config_for_daemon() -> PlantConfig {
-    let mut p = PlantConfig::default();
+    with_daemon_drive_settings(PlantConfig::drawing())
+}
+
+/// The prototype as built ([`PlantConfig::default`]: its own masses, inertias, joint
+/// friction, motor and coupling) with the drive settings the daemon needs.
+pub fn as_built_plant_config_for_daemon() -> PlantConfig {
+    with_daemon_drive_settings(PlantConfig::default())
+}
+
+/// Set on `p` what the daemon needs of the drive (see [`plant_config_for_daemon`]).
+pub fn with_daemon_drive_settings(mut p: PlantConfig) -> PlantConfig {
     p.can.encoder_msg_rate_ms = 1;
     p.can.heartbeat_msg_rate_ms = 10;
     p.drive.enable_watchdog = true;
