@@ -12,6 +12,7 @@
 //! - [`config`]: the daemon's configuration file (read by daemon, operator and app).
 //! - [`daemon`]: the real-time loop and its threads (the edges: bus, clock, logger).
 //! - [`operator`]: profile files, the control socket, systemd integration.
+//! - [`protocol`]: the control socket's typed, versioned requests and replies (every client's).
 //! - [`tools`]: the engineering commands (simulate, efficiency, optimize) and plots.
 //! - [`app`]: the composition roots (`vscreen run`, `vscreen demo`, the start-up
 //!   sequence): the only module that wires daemon, operator and tools together.
@@ -25,4 +26,5 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod operator;
+pub mod protocol;
 pub mod tools;
