@@ -302,13 +302,18 @@ fn validate_args(args: &Args) -> anyhow::Result<()> {
 /// booted before the controller (a 0.5.x drive then shows WATCHDOG_TIMER_EXPIRED).
 pub const DRIVE_UP_BEFORE_DAEMON_S: f64 = 0.5;
 
+/// `--protocol` (clap allows only "0.5" and "0.6"), for daemon and drive alike.
+fn demo_protocol(args: &Args) -> crate::can::cansimple::ProtocolVersion {
+    match args.protocol.as_str() {
+        "0.5" => crate::can::cansimple::ProtocolVersion::V0_5,
+        _ => crate::can::cansimple::ProtocolVersion::V0_6,
+    }
+}
+
 /// The daemon's configuration for the demo (protocol from `--protocol`).
 fn demo_daemon_config(args: &Args) -> DaemonConfig {
     let mut cfg = daemon_config_for_sim(args.rate_hz);
-    cfg.drive.protocol = match args.protocol.as_str() {
-        "0.5" => crate::config::Protocol::V05,
-        _ => crate::config::Protocol::V06,
-    };
+    cfg.drive.protocol = demo_protocol(args);
     cfg
 }
 
@@ -316,10 +321,7 @@ fn demo_daemon_config(args: &Args) -> DaemonConfig {
 /// heavier than drawn, and bearing friction the model does not know.
 fn demo_plant_config(args: &Args) -> PlantConfig {
     let mut plant_cfg = plant_config_for_daemon();
-    plant_cfg.can.protocol = match args.protocol.as_str() {
-        "0.5" => vscreen_plant::config::Protocol::V05,
-        _ => vscreen_plant::config::Protocol::V06,
-    };
+    plant_cfg.can.protocol = demo_protocol(args);
     plant_cfg.model.masses_kg[3] *= 1.05;
     plant_cfg.model.friction.coulomb_nm = 0.003;
     plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
