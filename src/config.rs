@@ -48,6 +48,7 @@
 //! rotor_inertia_kg_m2 = 4e-5
 //! ```
 
+use crate::control::dynamics::ModelDynamics;
 use crate::control::params::{
     ControlParams, EncoderConfig, FaultThresholds, ParamError, StopConfig,
 };
@@ -81,6 +82,29 @@ pub enum ConfigError {
         /// The parser's message.
         message: String,
     },
+    /// `[model] params_file` could not be read.
+    #[error("model.params_file {}: {source}", path.display())]
+    ModelParamsRead {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// `[model] params_file` did not parse, or describes a mechanism that cannot be built.
+    #[error("model.params_file {}: {message}", path.display())]
+    ModelParams {
+        /// The file.
+        path: PathBuf,
+        /// The model's message (which field, why).
+        message: String,
+    },
+    /// The reference prototype's model could not be built (a bug, not an operator's error).
+    #[error("the reference prototype's model: {0}")]
+    ReferenceModel(String),
+    /// The drive's node id is out of CANSimple's range.
+    #[error("drive.node_id: {0}")]
+    NodeId(#[from] crate::can::cansimple::NodeIdError),
     /// A control parameter is out of range.
     #[error("config {file}: {source}")]
     Param {
@@ -301,6 +325,40 @@ impl DaemonConfig {
         DaemonConfig::from_toml_str(&path.display().to_string(), &text)
     }
 
+    /// The mechanism model: `[model] params_file`'s parameters, else the reference
+    /// prototype's. Start-up only (reads the file).
+    pub fn mechanism_model(&self) -> Result<vscreen_model::Model, ConfigError> {
+        let Some(path) = &self.model.params_file else {
+            return vscreen_model::Model::new(vscreen_model::Params::reference())
+                .map_err(|e| ConfigError::ReferenceModel(e.to_string()));
+        };
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::ModelParamsRead {
+                path: path.clone(),
+                source,
+            })?;
+        let bad = |message: String| ConfigError::ModelParams {
+            path: path.clone(),
+            message,
+        };
+        let params = vscreen_model::Params::from_toml_str(&text).map_err(|e| bad(e.to_string()))?;
+        vscreen_model::Model::new(params).map_err(|e| bad(e.to_string()))
+    }
+
+    /// The controller's model: [`DaemonConfig::mechanism_model`] plus the motor's rotor
+    /// inertia at R1 (`[model] rotor_inertia_kg_m2`). Start-up only.
+    pub fn model(&self) -> Result<ModelDynamics, ConfigError> {
+        Ok(ModelDynamics::with_extra_inertia(
+            self.mechanism_model()?,
+            self.model.rotor_inertia_kg_m2,
+        ))
+    }
+
+    /// The drive's CANSimple node id (an error, never a silent node 0, when out of range).
+    pub fn node_id(&self) -> Result<crate::can::cansimple::NodeId, ConfigError> {
+        Ok(crate::can::cansimple::NodeId::new(self.drive.node_id)?)
+    }
+
     /// The control step's parameters.
     pub fn control_params(&self) -> ControlParams {
         ControlParams {
@@ -502,5 +560,36 @@ mod tests {
         let e = e.to_string();
         assert!(e.contains("total 123.7 % of 500000 bit/s"), "{e}");
         assert!(e.contains("lower loop.rate_hz"), "{e}");
+    }
+
+    #[test]
+    fn the_builders_refuse_what_they_cannot_build() {
+        // a node id out of CANSimple's range is an error, never node 0
+        let mut c = DaemonConfig::default();
+        c.drive.node_id = 64;
+        let e = c.node_id().unwrap_err().to_string();
+        assert!(e.contains("drive.node_id") && e.contains("64"), "{e}");
+        c.drive.node_id = 7;
+        assert_eq!(c.node_id().unwrap().get(), 7);
+
+        // the reference model by default, with the configured rotor inertia
+        let mut c = DaemonConfig::default();
+        c.model.rotor_inertia_kg_m2 = 3e-5;
+        assert_eq!(c.model().unwrap().extra_inertia_kg_m2(), 3e-5);
+
+        // a params file that is missing, or that does not parse, is named
+        c.model.params_file = Some("/nonexistent/vscreen-model.toml".into());
+        let e = c.model().unwrap_err().to_string();
+        assert!(
+            e.contains("model.params_file /nonexistent/vscreen-model.toml"),
+            "{e}"
+        );
+        let path = std::env::temp_dir().join(format!("vscreen-model-{}.toml", std::process::id()));
+        std::fs::write(&path, "no_such_field = 1\n").unwrap();
+        c.model.params_file = Some(path.clone());
+        let e = c.mechanism_model().unwrap_err();
+        let _ = std::fs::remove_file(&path);
+        assert!(matches!(e, ConfigError::ModelParams { .. }), "{e:?}");
+        assert!(e.to_string().contains("no_such_field"), "{e}");
     }
 }

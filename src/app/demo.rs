@@ -33,7 +33,7 @@ use crate::daemon::rt;
 use crate::daemon::runner::{
     install_signal_handlers, run_loop, run_loop_with, LoopExit, StopControl,
 };
-use crate::daemon::sim::{daemon_config_for_sim, drive_link, model_for, plant_config_for_daemon};
+use crate::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon};
 use crate::daemon::status::StatusCell;
 use anyhow::Context;
 use serde::Serialize;
@@ -334,14 +334,7 @@ fn demo_controller(
     cfg: &DaemonConfig,
     links: Links,
 ) -> anyhow::Result<(Controller<ModelDynamics>, f64)> {
-    let mut ctl = Controller::new(
-        cfg.control_params(),
-        model_for(cfg)?,
-        drive_link(cfg),
-        cfg.loop_.telemetry_hz,
-        cfg.loop_.status_hz,
-        links,
-    );
+    let mut ctl = Controller::from_config(cfg, links)?;
     let limits = ProfileLimits {
         torque_nm: cfg.limits.torque_nm,
         speed_rad_s: cfg.limits.speed_rad_s,

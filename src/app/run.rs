@@ -42,7 +42,7 @@ use crate::daemon::events::Logger;
 use crate::daemon::handoff::{LoopReply, LoopRequest};
 use crate::daemon::rt;
 use crate::daemon::runner::{install_signal_handlers, run_loop, LoopExit, StopControl};
-use crate::daemon::sim::{drive_link, model_for, plant_config_for_daemon};
+use crate::daemon::sim::plant_config_for_daemon;
 use crate::daemon::status::StatusCell;
 use anyhow::Context;
 use std::path::PathBuf;
@@ -68,7 +68,6 @@ fn run_on<B: CanBus + 'static>(
     bus: B,
     plant_stop: Option<Arc<AtomicBool>>,
 ) -> anyhow::Result<LoopExit> {
-    let model = model_for(&cfg)?;
     let (req_tx, req_rx) = crossbeam_channel::bounded::<LoopRequest>(REQUEST_QUEUE_LEN);
     let (rep_tx, rep_rx) = crossbeam_channel::bounded::<LoopReply>(REQUEST_QUEUE_LEN);
     let status = Arc::new(StatusCell::new());
@@ -79,14 +78,7 @@ fn run_on<B: CanBus + 'static>(
         status: Some(status.clone()),
         events: Some(sink),
     };
-    let mut ctl = Controller::new(
-        cfg.control_params(),
-        model,
-        drive_link(&cfg),
-        cfg.loop_.telemetry_hz,
-        cfg.loop_.status_hz,
-        links,
-    );
+    let mut ctl = Controller::from_config(&cfg, links)?;
     install_signal_handlers();
     let rt_cfg = cfg.rt.clone();
     let loop_stop = Arc::new(AtomicBool::new(false));

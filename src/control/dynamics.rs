@@ -51,8 +51,17 @@ pub enum DynamicsError {
     Singular,
 }
 
+/// The inverse dynamics: the torque the mechanism needs for a crank motion. One trait
+/// for the loop's feedforward (through [`CrankDynamics`]) and the operators' profile
+/// check (`crate::operator::profile_file`), implemented by the mechanism model itself,
+/// by [`ModelDynamics`] and by [`ConstantInertia`].
+pub trait InverseDynamics {
+    /// Hot path: torque at R1 (N*m) that gives crank acceleration `qdd_rad_s2` at (q, qd).
+    fn inverse(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, DynamicsError>;
+}
+
 /// The scalar crank dynamics, evaluated on the hot path (bounded time, no allocation).
-pub trait CrankDynamics {
+pub trait CrankDynamics: InverseDynamics {
     /// Hot path: crank acceleration (rad/s^2) and the platform's motion under torque `tau_nm` at R1.
     fn forward(
         &self,
@@ -60,8 +69,13 @@ pub trait CrankDynamics {
         qd_rad_s: f64,
         tau_nm: f64,
     ) -> Result<(f64, PlatformMotion), DynamicsError>;
-    /// Hot path: torque at R1 (N*m) that gives crank acceleration `qdd_rad_s2` at (q, qd).
-    fn inverse(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, DynamicsError>;
+}
+
+/// The mechanism alone (no rotor inertia): what the profile check evaluates.
+impl InverseDynamics for vscreen_model::Model {
+    fn inverse(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, DynamicsError> {
+        vscreen_model::Model::inverse(self, q_rad, qd_rad_s, qdd_rad_s2).map_err(map_err)
+    }
 }
 
 /// A crank with constant inertia and a constant load torque: `J qdd = tau - load`.
@@ -89,6 +103,9 @@ impl CrankDynamics for ConstantInertia {
             PlatformMotion::default(),
         ))
     }
+}
+
+impl InverseDynamics for ConstantInertia {
     fn inverse(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, DynamicsError> {
         if !(q_rad.is_finite() && qd_rad_s.is_finite() && qdd_rad_s2.is_finite()) {
             return Err(DynamicsError::NonFinite);
@@ -225,7 +242,9 @@ impl CrankDynamics for ModelDynamics {
             (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt() / vscreen_model::model::G_UNIT_M_S2;
         Ok((qdd, m))
     }
+}
 
+impl InverseDynamics for ModelDynamics {
     fn inverse(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, DynamicsError> {
         let tau = self
             .model

@@ -21,8 +21,9 @@ use crate::can::cansimple::{
 };
 use crate::can::telemetry;
 use crate::can::{BusError, BusEvent, CanBus, Frame, Rx};
+use crate::config::{ConfigError, DaemonConfig};
 use crate::control::core::{Command, ControlCore, DriveState, Heartbeat, StepOutput};
-use crate::control::dynamics::CrankDynamics;
+use crate::control::dynamics::{CrankDynamics, ModelDynamics};
 use crate::control::estimator::EncoderSample;
 use crate::control::fault::{FaultCode, LimitFlags};
 use crate::control::histogram::Histogram;
@@ -52,6 +53,18 @@ pub struct DriveLink {
     pub torque_constant_nm_per_a: f64,
     /// The drive's velocity limit as a multiple of the daemon's overspeed threshold.
     pub vel_limit_margin: f64,
+}
+
+impl DriveLink {
+    /// The link the config's `[drive]` describes; a node id out of range is an error.
+    pub fn from_config(cfg: &DaemonConfig) -> Result<DriveLink, ConfigError> {
+        Ok(DriveLink {
+            node: cfg.node_id()?,
+            protocol: cfg.drive.protocol,
+            torque_constant_nm_per_a: cfg.drive.torque_constant_nm_per_a,
+            vel_limit_margin: cfg.drive.vel_limit_margin,
+        })
+    }
 }
 
 impl Default for DriveLink {
@@ -141,7 +154,35 @@ fn placeholder_profile() -> TorqueProfile {
     }
 }
 
+impl Controller<ModelDynamics> {
+    /// The controller a config describes: its model ([`DaemonConfig::model`]), drive link,
+    /// rates and control parameters. Start-up only.
+    pub fn from_config(
+        cfg: &DaemonConfig,
+        links: Links,
+    ) -> Result<Controller<ModelDynamics>, ConfigError> {
+        Controller::with_model(cfg, cfg.model()?, links)
+    }
+}
+
 impl<D: CrankDynamics> Controller<D> {
+    /// As [`Controller::from_config`] with the model given (e.g. one with identified
+    /// friction, or a test's constant inertia).
+    pub fn with_model(
+        cfg: &DaemonConfig,
+        model: D,
+        links: Links,
+    ) -> Result<Controller<D>, ConfigError> {
+        Ok(Controller::new(
+            cfg.control_params(),
+            model,
+            DriveLink::from_config(cfg)?,
+            cfg.loop_.telemetry_hz,
+            cfg.loop_.status_hz,
+            links,
+        ))
+    }
+
     /// A controller at `rate_hz` (`params.period_s` must match), telemetry at
     /// `telemetry_hz` (0: none) and status at `status_hz`.
     pub fn new(

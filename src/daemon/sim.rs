@@ -8,13 +8,11 @@
 //! the clock differs, so a 60 s scenario runs in a fraction of a second and is
 //! deterministic. Tests, the tick benchmark and `vscreen demo --sim` use it.
 
-use crate::can::cansimple::NodeId;
 use crate::can::vbus::{VbusConfig, VbusEndpoint, VirtualBus};
 use crate::can::{CanBus, Clock, SimClock};
 use crate::config::DaemonConfig;
 use crate::control::dynamics::ModelDynamics;
-use crate::control::params::ControlParams;
-use crate::daemon::controller::{Controller, DriveLink, Links, TickReport};
+use crate::daemon::controller::{Controller, Links, TickReport};
 use vscreen_plant::{FaultPlan, Plant, PlantConfig};
 
 /// The drive settings the daemon needs on the virtual prototype, as on a real
@@ -47,36 +45,6 @@ pub fn daemon_config_for_sim(rate_hz: u32) -> DaemonConfig {
     c
 }
 
-/// The drive link a config describes.
-pub fn drive_link(cfg: &DaemonConfig) -> DriveLink {
-    DriveLink {
-        node: NodeId::new(cfg.drive.node_id).unwrap_or(NodeId::ZERO),
-        protocol: cfg.drive.protocol,
-        torque_constant_nm_per_a: cfg.drive.torque_constant_nm_per_a,
-        vel_limit_margin: cfg.drive.vel_limit_margin,
-    }
-}
-
-/// Build the controller's model from the config (reference prototype unless a
-/// params file is given).
-pub fn model_for(cfg: &DaemonConfig) -> anyhow::Result<ModelDynamics> {
-    let params = match &cfg.model.params_file {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| anyhow::anyhow!("model.params_file {}: {e}", path.display()))?;
-            vscreen_model::Params::from_toml_str(&text)
-                .map_err(|e| anyhow::anyhow!("model.params_file {}: {e}", path.display()))?
-        }
-        None => vscreen_model::Params::reference(),
-    };
-    let model =
-        vscreen_model::Model::new(params).map_err(|e| anyhow::anyhow!("controller model: {e}"))?;
-    Ok(ModelDynamics::with_extra_inertia(
-        model,
-        cfg.model.rotor_inertia_kg_m2,
-    ))
-}
-
 /// Controller + plant on a simulated clock.
 pub struct SimRig {
     /// The simulated clock.
@@ -101,8 +69,7 @@ impl SimRig {
         faults: FaultPlan,
         links: Links,
     ) -> anyhow::Result<SimRig> {
-        let model = model_for(cfg)?;
-        SimRig::with_model(cfg, model, plant_cfg, faults, links)
+        SimRig::with_model(cfg, cfg.model()?, plant_cfg, faults, links)
     }
 
     /// As [`SimRig::new`] with the controller's model given (e.g. with identified friction).
@@ -120,15 +87,7 @@ impl SimRig {
         let tap = vbus.tap("tap");
         let mut plant = Plant::with_faults(plant_cfg, vbus.endpoint("plant"), faults)?;
         plant.attach_vbus(vbus.clone());
-        let params: ControlParams = cfg.control_params();
-        let ctl = Controller::new(
-            params,
-            model,
-            drive_link(cfg),
-            cfg.loop_.telemetry_hz,
-            cfg.loop_.status_hz,
-            links,
-        );
+        let ctl = Controller::with_model(cfg, model, links)?;
         Ok(SimRig {
             clock,
             vbus,

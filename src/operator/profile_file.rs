@@ -58,13 +58,9 @@ pub const MIN_TABLE_POINTS: usize = 3;
 /// (1 deg steps: the model's torque varies smoothly, well below 1 deg scale).
 pub const HOLD_CHECK_SAMPLES: usize = 360;
 
-/// The torque the model needs to drive the crank at a given state: the
-/// inverse dynamics. Implemented for the mechanism model; tests use fakes.
-pub trait InverseDynamics {
-    /// Torque at R1, N*m, for crank angle `q_rad`, speed `qd_rad_s` and
-    /// acceleration `qdd_rad_s2`; an error names why the model cannot say.
-    fn inverse_torque_nm(&self, q_rad: f64, qd_rad_s: f64, qdd_rad_s2: f64) -> Result<f64, String>;
-}
+/// The torque the model needs to drive the crank at a given state: the control
+/// step's own trait (implemented for the mechanism model; tests use fakes).
+pub use crate::control::dynamics::InverseDynamics;
 
 /// FNV-1a, 64 bit, over `bytes`: a cheap, stable content hash for logs (not a
 /// security measure: the socket's credentials are).
@@ -783,8 +779,8 @@ pub fn hold_torque_peak(
         let q_rad = std::f64::consts::TAU * i as f64 / HOLD_CHECK_SAMPLES as f64;
         let at_deg = q_rad.to_degrees();
         let tau = model
-            .inverse_torque_nm(q_rad, qd_rad_s, 0.0)
-            .map_err(|r| (at_deg, r))?;
+            .inverse(q_rad, qd_rad_s, 0.0)
+            .map_err(|e| (at_deg, e.to_string()))?;
         if !tau.is_finite() {
             return Err((at_deg, format!("non-finite torque {tau}")));
         }
@@ -973,7 +969,12 @@ mod tests {
         slope: f64,
     }
     impl InverseDynamics for FakeModel {
-        fn inverse_torque_nm(&self, q: f64, qd: f64, _qdd: f64) -> Result<f64, String> {
+        fn inverse(
+            &self,
+            q: f64,
+            qd: f64,
+            _qdd: f64,
+        ) -> Result<f64, crate::control::dynamics::DynamicsError> {
             Ok(0.01 * q.sin() + self.slope * qd)
         }
     }
