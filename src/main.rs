@@ -1,11 +1,13 @@
 //! `vscreen`: the daemon, the operator's client and the engineering tools, one binary.
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
+use std::path::PathBuf;
 use vscreen::{daemon, operator, tools};
 
 #[derive(Parser)]
 #[command(
     name = "vscreen",
     version,
+    long_version = long_version(),
     about = "Drive controller for a 1-DOF parallel vibrating screen"
 )]
 struct Cli {
@@ -27,6 +29,31 @@ enum Command {
     Demo(daemon::demo::Args),
     #[command(flatten)]
     Operator(operator::cli::Command),
+    /// Write the man pages and shell completions of this binary into DIR (used by the
+    /// package build, `debian/build.sh`; hidden: not an operator's command).
+    #[command(hide = true)]
+    GenerateDocs {
+        /// Output directory (`man/man1`, `man/man5` and `completions/SHELL` below it).
+        dir: PathBuf,
+    },
+}
+
+/// `vscreen --version`: the version, the commit it was built from (build.rs) and the
+/// CANSimple dialects the daemon can speak to a drive (`[drive] protocol`).
+fn long_version() -> &'static str {
+    static TEXT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    TEXT.get_or_init(|| {
+        let dialects: Vec<String> = vscreen::can::cansimple::ProtocolVersion::ALL
+            .iter()
+            .map(|p| p.describe().to_string())
+            .collect();
+        format!(
+            "{}\ncommit {}\nCANSimple dialects: {}",
+            env!("CARGO_PKG_VERSION"),
+            env!("VSCREEN_GIT_COMMIT"),
+            dialects.join("; ")
+        )
+    })
 }
 
 fn main() -> std::process::ExitCode {
@@ -38,6 +65,7 @@ fn main() -> std::process::ExitCode {
         Command::Run(a) => daemon::run::run(a),
         Command::Demo(a) => daemon::demo::run(a),
         Command::Operator(c) => operator::cli::run(c),
+        Command::GenerateDocs { dir } => tools::docs::write_all(Cli::command(), &dir),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -26,6 +26,7 @@ use vscreen_plant::{
 #[command(
     name = "vscreen-plant",
     version,
+    long_version = long_version(),
     about = "Virtual prototype: an ODrive-like drive (CANSimple) on a simulated vibrating screen"
 )]
 struct Cli {
@@ -73,6 +74,56 @@ struct Cli {
     /// needs CAP_SYS_NICE / CAP_IPC_LOCK (root). Default: normal scheduling.
     #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
     rt_priority: Option<i32>,
+    /// Write this binary's man page and shell completions into DIR and exit (used by
+    /// the package build, `debian/build.sh`; hidden: not a plant option).
+    #[arg(long, value_name = "DIR", hide = true)]
+    generate_docs: Option<PathBuf>,
+}
+
+/// `vscreen-plant --version`: the version and the CANSimple dialects the plant's drive
+/// can speak (`[drive] protocol` in its config).
+fn long_version() -> &'static str {
+    static TEXT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    TEXT.get_or_init(|| {
+        let dialects: Vec<&str> = vscreen_can::cansimple::ProtocolVersion::ALL
+            .iter()
+            .map(|p| p.describe())
+            .collect();
+        format!(
+            "{}\nCANSimple dialects: {}",
+            env!("CARGO_PKG_VERSION"),
+            dialects.join("; ")
+        )
+    })
+}
+
+/// The man page `vscreen-plant.1` and bash, zsh and fish completions, from this
+/// binary's own clap definition (so the package's copies cannot drift from it).
+fn generate_docs(dir: &std::path::Path) -> Result<()> {
+    use clap::CommandFactory;
+    use clap_complete::Shell;
+    let mut cmd = Cli::command();
+    let man = dir.join("man/man1");
+    std::fs::create_dir_all(&man).with_context(|| format!("creating {}", man.display()))?;
+    let source = format!("vscreen-plant {}", env!("CARGO_PKG_VERSION"));
+    clap_mangen::Man::new(cmd.clone())
+        .source(source)
+        .manual("vscreen manual")
+        .generate_to(&man)
+        .with_context(|| format!("writing the man page into {}", man.display()))?;
+    for (shell, file) in [
+        (Shell::Bash, "vscreen-plant"),
+        (Shell::Zsh, "_vscreen-plant"),
+        (Shell::Fish, "vscreen-plant.fish"),
+    ] {
+        let out = dir.join("completions").join(shell.to_string());
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        let mut text = Vec::new();
+        clap_complete::generate(shell, &mut cmd, "vscreen-plant", &mut text);
+        std::fs::write(out.join(file), text)
+            .with_context(|| format!("writing {}", out.join(file).display()))?;
+    }
+    Ok(())
 }
 
 /// SCHED_FIFO at `prio` and mlockall, so the 1 kHz loop is not preempted by ordinary
@@ -218,6 +269,9 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    if let Some(dir) = &cli.generate_docs {
+        return generate_docs(dir);
+    }
     let _ = log::set_logger(&LOGGER).map(|()| log::set_max_level(log::LevelFilter::Info));
     if let Some(s) = cli.seconds {
         if !(s.is_finite() && s >= 0.0) {

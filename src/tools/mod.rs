@@ -7,11 +7,13 @@
 //! - [`optimize`]: the paper's Sec. 5 mass optimization by differential evolution,
 //!   printed as Table 3 with the convergence history (Fig. 9).
 //! - [`plot`]: the SVG line-chart helper every figure in the project goes through.
+//! - [`docs`]: man pages and shell completions from the clap definitions (for the package).
 //!
 //! These are edges: they parse and validate the command line, load the configuration,
 //! call the pure model in [`crate::model`] and format its results. Grams, degrees and
 //! N*mm appear only here, at the human boundary; everything passed to the model is SI.
 mod common;
+pub mod docs;
 pub mod efficiency;
 pub mod optimize;
 pub mod plot;

@@ -66,6 +66,19 @@ pub enum ProtocolVersion {
     V0_6,
 }
 
+impl ProtocolVersion {
+    /// Every dialect the codec speaks, newest first.
+    pub const ALL: [ProtocolVersion; 2] = [ProtocolVersion::V0_6, ProtocolVersion::V0_5];
+
+    /// The dialect as a person names it (`vscreen --version`, `vscreen-plant --version`).
+    pub const fn describe(self) -> &'static str {
+        match self {
+            ProtocolVersion::V0_6 => "0.6 (ODrive firmware 0.6.x: S1, Pro, Micro) [default]",
+            ProtocolVersion::V0_5 => "0.5 (ODrive firmware 0.5.x: v3.x boards)",
+        }
+    }
+}
+
 /// Largest CANSimple node id (6 bits).
 pub const MAX_NODE_ID: u8 = 0x3F;
 /// Number of bits of the command id in the 11-bit identifier.
