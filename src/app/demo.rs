@@ -1,0 +1,1070 @@
+//! `vscreen demo`: the daemon and the virtual prototype together on the
+//! in-process bus, in real time or (`--simulated`) in lock-step simulated time.
+//! Needs no CAN hardware and no vcan.
+//!
+//! In real time:
+//! Threads: the plant (a simulated ODrive on the simulated screen, serviced every
+//! 1 ms on absolute deadlines), the control loop (the same [`Controller`] and
+//! [`run_loop`] as `vscreen run`, on the monotonic clock), the logger, a progress
+//! line on stderr, and with `--capture` a thread writing every frame on the bus in
+//! `candump -L` format. The default profile is a speed-hold at 3 Hz: ramp up over
+//! 3 s, hold, then a stop ramps down to rest and idles the axis.
+//!
+//! With `--simulated` one thread runs the same [`Controller`] through the same
+//! [`run_loop`] on a [`SimClock`]: before each tick the plant is advanced to the
+//! tick's time (as [`crate::daemon::sim::SimRig`] does), so a simulated day takes
+//! as long as the CPU needs for it, and the run is deterministic. The summary is
+//! the same, plus `wall_s` and `real_time_factor`; jitter and tick execution time
+//! are zero there (simulated time does not pass during a tick).
+
+use crate::can::candump::CaptureWriter;
+use crate::can::vbus::{VbusConfig, VirtualBus};
+use crate::can::{CanBus, Clock, MonotonicClock, Rx, SimClock};
+use crate::config::DaemonConfig;
+use crate::control::core::Command;
+use crate::control::dynamics::ModelDynamics;
+use crate::control::fault::FaultRecord;
+use crate::control::histogram::Percentiles;
+use crate::control::profile::{ProfileLimits, TorqueProfile};
+use crate::control::safety::SafetyState;
+use crate::daemon::controller::{Controller, Links, TickReport};
+use crate::daemon::events::Logger;
+use crate::daemon::rt;
+use crate::daemon::runner::{
+    install_signal_handlers, run_loop, run_loop_with, LoopExit, StopControl,
+};
+use crate::daemon::sim::{daemon_config_for_sim, drive_link, model_for, plant_config_for_daemon};
+use crate::daemon::status::StatusCell;
+use anyhow::Context;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use vscreen_plant::{Plant, PlantConfig};
+
+/// Command-line arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Length of the run, s (ramp up, hold, ramp down).
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Write SVG plots of the run into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Record every frame on the bus in candump -L format.
+    #[arg(long, value_name = "FILE")]
+    pub capture: Option<PathBuf>,
+    /// Control loop rate, Hz (100 ..= 4000).
+    #[arg(long, default_value_t = 1000)]
+    pub rate_hz: u32,
+    /// Screen (crank) frequency to hold, Hz.
+    #[arg(long, default_value_t = 3.0)]
+    pub target_hz: f64,
+    /// No live progress line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Do not ask for SCHED_FIFO. By default the loop (priority 50) and the plant
+    /// (49) threads ask for it, and the summary says whether it was granted.
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Run in lock-step simulated time, as fast as the CPU allows (one thread, no
+    /// sleeping, deterministic); the summary adds wall_s and real_time_factor.
+    #[arg(long)]
+    pub simulated: bool,
+    /// The CANSimple dialect of the whole stack: the daemon speaks it and the virtual
+    /// drive behaves as that firmware line does (0.5: fw-v0.5.6, watchdog checked in
+    /// every state; 0.6: 0.6.x).
+    #[arg(long, default_value = "0.6", value_parser = ["0.5", "0.6"])]
+    pub protocol: String,
+}
+
+impl Default for Args {
+    fn default() -> Self {
+        Args {
+            seconds: 20.0,
+            json: false,
+            plot: None,
+            capture: None,
+            rate_hz: 1000,
+            target_hz: 3.0,
+            quiet: true,
+            no_rt: false,
+            simulated: false,
+            protocol: "0.6".into(),
+        }
+    }
+}
+
+/// The demo's summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoSummary {
+    /// Wall time the loop ran, s.
+    pub duration_s: f64,
+    /// Loop rate, Hz.
+    pub rate_hz: u32,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks the schedule called for over the run.
+    pub expected_ticks: u64,
+    /// Deadlines missed.
+    pub overruns: u64,
+    /// Target crank frequency, Hz.
+    pub target_hz: f64,
+    /// RMS of (plant crank speed - target) over the hold phase, % of target.
+    pub tracking_rms_percent: f64,
+    /// Same, rad/s.
+    pub tracking_rms_rad_s: f64,
+    /// Largest |plant speed - target| during the hold, rad/s.
+    pub tracking_max_rad_s: f64,
+    /// Torque commanded, smallest and largest, N*m.
+    pub torque_min_nm: f64,
+    /// Largest torque commanded, N*m.
+    pub torque_max_nm: f64,
+    /// Peak predicted platform acceleration, g.
+    pub peak_acc_g: f64,
+    /// Period jitter (wake-up lateness), ns.
+    pub jitter: Percentiles,
+    /// Execution time of a tick, ns.
+    pub exec: Percentiles,
+    /// Faults latched during the run.
+    pub faults: Vec<FaultRecord>,
+    /// State at the end.
+    pub final_state: SafetyState,
+    /// Frames the controller sent.
+    pub frames_tx: u64,
+    /// Frames the controller received.
+    pub frames_rx: u64,
+    /// Unknown / malformed / wrong-node frames received.
+    pub frames_rejected: u64,
+    /// Bus load over the run, % of 1 Mbit/s (worst-case bit stuffing).
+    pub bus_load_percent: f64,
+    /// Frames written to the capture file.
+    pub captured_frames: u64,
+    /// Resident memory of the process at the end (VmRSS), KiB.
+    pub rss_kib: u64,
+    /// Real-time setup report (empty when not asked for).
+    pub rt: Vec<String>,
+    /// The plant's counters.
+    pub plant_ticks: u64,
+    /// The CANSimple dialect, "0.5" or "0.6".
+    pub protocol: String,
+    /// Clear_Errors the daemon sent for the drive's watchdog error alone before
+    /// arming (the drive had been up, unattended, before the daemon started).
+    pub drive_watchdog_clears: u64,
+    /// The drive's own count of watchdog expiries.
+    pub drive_watchdog_expiries: u64,
+    /// The clock the run used: "monotonic" (real time) or "simulated".
+    pub clock: &'static str,
+    /// Wall-clock time the run took, s (the loop and its shutdown).
+    pub wall_s: f64,
+    /// Simulated (or real) seconds run per wall-clock second: about 1 in real
+    /// time, as much as the CPU allows with `--simulated`.
+    pub real_time_factor: f64,
+}
+
+#[derive(Clone, Copy, Default)]
+struct Sample {
+    t_s: f64,
+    speed_ref: f64,
+    speed_est: f64,
+    speed_plant: f64,
+    torque: f64,
+    z_mm: f64,
+    alpha_deg: f64,
+    beta_deg: f64,
+    qdd_pred: f64,
+    residual: f64,
+    acc_g: f64,
+}
+
+fn f64_cell(v: f64) -> AtomicU64 {
+    AtomicU64::new(v.to_bits())
+}
+
+/// Most samples kept for the plots: 100 Hz for ~33 min, coarser beyond (a
+/// simulated day at 100 Hz would be 8.6 M samples, ~760 MB).
+const MAX_SAMPLES: usize = 200_000;
+
+/// What the demo measures on every tick (both clocks): torque range, peak
+/// acceleration, speed tracking over the hold, and the plot samples.
+struct Recorder {
+    t0_ns: u64,
+    target_rad_s: f64,
+    hold_from_s: f64,
+    stop_at_s: f64,
+    decim: u64,
+    n: u64,
+    torque_min_nm: f64,
+    torque_max_nm: f64,
+    peak_acc_g: f64,
+    sq_sum: f64,
+    count: u64,
+    err_max_rad_s: f64,
+    samples: Vec<Sample>,
+}
+
+impl Recorder {
+    fn new(args: &Args, t0_ns: u64, ramp_s: f64, stop_at_s: f64) -> Recorder {
+        let seconds_total = args.seconds + 6.0;
+        let at_100hz = (seconds_total * 100.0) as u64 + 16;
+        let keep = at_100hz.min(MAX_SAMPLES as u64);
+        // Record at 100 Hz, or coarser so that the whole run fits in MAX_SAMPLES.
+        let decim = ((args.rate_hz / 100).max(1) as u64) * at_100hz.div_ceil(keep);
+        Recorder {
+            t0_ns,
+            target_rad_s: args.target_hz * core::f64::consts::TAU,
+            hold_from_s: ramp_s + 1.0,
+            stop_at_s,
+            decim,
+            n: 0,
+            torque_min_nm: f64::INFINITY,
+            torque_max_nm: f64::NEG_INFINITY,
+            peak_acc_g: 0.0,
+            sq_sum: 0.0,
+            count: 0,
+            err_max_rad_s: 0.0,
+            samples: Vec::with_capacity(keep as usize),
+        }
+    }
+
+    /// One tick: `qd_plant` is the plant's true crank speed at the tick's time.
+    fn on_tick(&mut self, rep: &TickReport, t_ns: u64, qd_plant: f64) {
+        self.n += 1;
+        let s = &rep.step;
+        if s.state == SafetyState::Running || s.state == SafetyState::Stopping {
+            self.torque_min_nm = self.torque_min_nm.min(s.torque_nm);
+            self.torque_max_nm = self.torque_max_nm.max(s.torque_nm);
+        }
+        self.peak_acc_g = self.peak_acc_g.max(s.platform.acc_g);
+        let t_s = t_ns.saturating_sub(self.t0_ns) as f64 * 1e-9;
+        if self.in_hold(s.state, t_s) {
+            let e = qd_plant - self.target_rad_s;
+            self.sq_sum += e * e;
+            self.count += 1;
+            self.err_max_rad_s = self.err_max_rad_s.max(e.abs());
+        }
+        if self.n % self.decim == 0 && self.samples.len() < self.samples.capacity() {
+            self.samples.push(Sample {
+                t_s,
+                speed_ref: s.speed_ref_rad_s,
+                speed_est: s.crank.qd_rad_s,
+                speed_plant: qd_plant,
+                torque: s.torque_nm,
+                z_mm: s.platform.z_m * 1e3,
+                alpha_deg: s.platform.alpha_rad.to_degrees(),
+                beta_deg: s.platform.beta_rad.to_degrees(),
+                qdd_pred: s.qdd_pred_rad_s2,
+                residual: s.residual_rad_s,
+                acc_g: s.platform.acc_g,
+            });
+        }
+    }
+
+    /// The hold phase: after the ramp has settled, before the stop.
+    fn in_hold(&self, state: SafetyState, t_s: f64) -> bool {
+        state == SafetyState::Running && t_s >= self.hold_from_s && t_s < self.stop_at_s
+    }
+
+    fn rms_rad_s(&self) -> f64 {
+        if self.count > 0 {
+            (self.sq_sum / self.count as f64).sqrt()
+        } else {
+            f64::NAN
+        }
+    }
+}
+
+fn validate_args(args: &Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.seconds.is_finite() && args.seconds >= 3.0,
+        "--seconds {}: expected at least 3 s",
+        args.seconds
+    );
+    anyhow::ensure!(
+        (100..=4000).contains(&args.rate_hz),
+        "--rate-hz {}: expected 100 ..= 4000",
+        args.rate_hz
+    );
+    anyhow::ensure!(
+        args.target_hz.is_finite() && args.target_hz > 0.0 && args.target_hz <= 6.0,
+        "--target-hz {}: expected 0 < f <= 6 Hz (the drive's torque limit holds ~6 Hz)",
+        args.target_hz
+    );
+    Ok(())
+}
+
+/// How long the virtual drive has been powered, unattended, when the daemon
+/// starts, s: more than its watchdog timeout (0.05 s), as on a machine whose drive
+/// booted before the controller (a 0.5.x drive then shows WATCHDOG_TIMER_EXPIRED).
+pub const DRIVE_UP_BEFORE_DAEMON_S: f64 = 0.5;
+
+/// The daemon's configuration for the demo (protocol from `--protocol`).
+fn demo_daemon_config(args: &Args) -> DaemonConfig {
+    let mut cfg = daemon_config_for_sim(args.rate_hz);
+    cfg.drive.protocol = match args.protocol.as_str() {
+        "0.5" => crate::config::Protocol::V05,
+        _ => crate::config::Protocol::V06,
+    };
+    cfg
+}
+
+/// The prototype as built differs from the model on purpose: a platform 5 %
+/// heavier than drawn, and bearing friction the model does not know.
+fn demo_plant_config(args: &Args) -> PlantConfig {
+    let mut plant_cfg = plant_config_for_daemon();
+    plant_cfg.can.protocol = match args.protocol.as_str() {
+        "0.5" => vscreen_plant::config::Protocol::V05,
+        _ => vscreen_plant::config::Protocol::V06,
+    };
+    plant_cfg.model.masses_kg[3] *= 1.05;
+    plant_cfg.model.friction.coulomb_nm = 0.003;
+    plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
+    plant_cfg
+}
+
+/// The controller with the demo's speed-hold profile applied; returns it with the ramp time, s.
+fn demo_controller(
+    args: &Args,
+    cfg: &DaemonConfig,
+    links: Links,
+) -> anyhow::Result<(Controller<ModelDynamics>, f64)> {
+    let mut ctl = Controller::new(
+        cfg.control_params(),
+        model_for(cfg)?,
+        drive_link(cfg),
+        cfg.loop_.telemetry_hz,
+        cfg.loop_.status_hz,
+        links,
+    );
+    let limits = ProfileLimits {
+        torque_nm: cfg.limits.torque_nm,
+        speed_rad_s: cfg.limits.speed_rad_s,
+    };
+    let ramp_s = 3.0f64.min(args.seconds / 4.0);
+    let profile = TorqueProfile::speed_hold("demo speed-hold", args.target_hz, ramp_s, limits);
+    ctl.core_mut()
+        .apply_profile(profile, 0)
+        .map_err(|e| anyhow::anyhow!("demo profile: {e}"))?;
+    Ok((ctl, ramp_s))
+}
+
+/// When the demo's stop is requested, s after the start: late enough that the
+/// ramp down to rest fits in `--seconds`.
+fn demo_stop_at_s(args: &Args, cfg: &DaemonConfig, ramp_s: f64) -> f64 {
+    let stop_ramp_s = args.target_hz * core::f64::consts::TAU / cfg.stop.decel_rad_s2;
+    (args.seconds - stop_ramp_s - 0.7).max(ramp_s + 0.5)
+}
+
+/// Everything the summary is made from, whichever the clock.
+struct RunOutcome<'a> {
+    args: &'a Args,
+    ctl: &'a Controller<ModelDynamics>,
+    vbus: &'a VirtualBus,
+    rec: &'a Recorder,
+    exit: LoopExit,
+    duration_s: f64,
+    wall_s: f64,
+    clock: &'static str,
+    captured: u64,
+    rt_lines: Vec<String>,
+    plant_ticks: u64,
+    drive_watchdog_expiries: u64,
+}
+
+fn summarize(o: RunOutcome<'_>) -> DemoSummary {
+    let frames = o.ctl.frames();
+    let rms = o.rec.rms_rad_s();
+    DemoSummary {
+        duration_s: o.duration_s,
+        rate_hz: o.args.rate_hz,
+        ticks: o.exit.ticks,
+        expected_ticks: (o.duration_s * 1e9) as u64 / o.ctl.period_ns(),
+        overruns: o.exit.overruns,
+        target_hz: o.args.target_hz,
+        tracking_rms_percent: rms / o.rec.target_rad_s * 100.0,
+        tracking_rms_rad_s: rms,
+        tracking_max_rad_s: o.rec.err_max_rad_s,
+        torque_min_nm: if o.rec.torque_min_nm.is_finite() {
+            o.rec.torque_min_nm
+        } else {
+            0.0
+        },
+        torque_max_nm: if o.rec.torque_max_nm.is_finite() {
+            o.rec.torque_max_nm
+        } else {
+            0.0
+        },
+        peak_acc_g: o.rec.peak_acc_g,
+        jitter: o.ctl.jitter().percentiles(),
+        exec: o.ctl.exec().percentiles(),
+        faults: o.ctl.core().history().iter().collect(),
+        final_state: o.exit.state,
+        frames_tx: frames.tx,
+        frames_rx: frames.rx,
+        frames_rejected: frames.rx_unknown + frames.rx_malformed + frames.rx_wrong_node,
+        bus_load_percent: o.vbus.load().total_percent,
+        captured_frames: o.captured,
+        rss_kib: rt::vm_rss_kib().unwrap_or(0),
+        rt: o.rt_lines,
+        plant_ticks: o.plant_ticks,
+        protocol: o.args.protocol.clone(),
+        drive_watchdog_clears: o.ctl.core().watchdog_clears(),
+        drive_watchdog_expiries: o.drive_watchdog_expiries,
+        clock: o.clock,
+        wall_s: o.wall_s,
+        real_time_factor: if o.wall_s > 0.0 {
+            o.duration_s / o.wall_s
+        } else {
+            f64::INFINITY
+        },
+    }
+}
+
+/// Run the demo; returns the summary (the CLI prints it).
+pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
+    validate_args(args)?;
+    if args.simulated {
+        return run_demo_simulated(args);
+    }
+    let wall_start = std::time::Instant::now();
+    let mut rt_lines = Vec::new();
+    if !args.no_rt {
+        let r = rt::apply(&crate::config::RtConfig {
+            sched_fifo_priority: 50,
+            cpu_affinity: vec![],
+            mlockall: false,
+        });
+        match &r.sched_fifo {
+            Some(Ok(p)) => rt_lines.push(format!("loop: SCHED_FIFO priority {p}")),
+            Some(Err(e)) => {
+                rt_lines.push(format!("loop: SCHED_FIFO refused ({e}); default scheduler"))
+            }
+            None => {}
+        }
+    }
+    let rt_granted = rt_lines.iter().any(|l| l.contains("SCHED_FIFO priority"));
+    let mut cfg = demo_daemon_config(args);
+    // The demo runs on whatever machine it is given, often a shared one: a plant
+    // thread preempted for 10-20 ms happens there even with SCHED_FIFO (a VM's
+    // host steals CPU), and far more without it. Tolerate 25 ms of encoder
+    // silence with SCHED_FIFO, 100 ms without, instead of the daemon's 5 periods
+    // (a real controller on an RT-capable host keeps the default).
+    let silent_ms = if rt_granted { 25 } else { 100 };
+    cfg.faults.encoder_silent_periods = (silent_ms * args.rate_hz).div_ceil(1000).max(5);
+
+    let clock = MonotonicClock;
+    let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
+    vcfg.rx_queue_len = 8192;
+    let vbus = VirtualBus::new(vcfg, clock);
+    let mut ctl_bus = vbus.endpoint("vscreen");
+    let mut plant =
+        Plant::new(demo_plant_config(args), vbus.endpoint("plant")).context("virtual prototype")?;
+    plant.attach_vbus(vbus.clone());
+
+    let (logger, sink) = Logger::spawn().context("logger thread")?;
+    let status = Arc::new(StatusCell::new());
+    let links = Links {
+        requests: None,
+        replies: None,
+        status: Some(status.clone()),
+        events: Some(sink),
+    };
+    let (mut ctl, ramp_s) = demo_controller(args, &cfg, links)?;
+
+    let stop_all = Arc::new(AtomicBool::new(false));
+    let plant_q = Arc::new(f64_cell(0.0));
+    let plant_qd = Arc::new(f64_cell(0.0));
+
+    // The plant: serviced on absolute 1 ms deadlines; publishes its true crank state.
+    let plant_thread = {
+        let stop = stop_all.clone();
+        let (pq, pqd) = (plant_q.clone(), plant_qd.clone());
+        let want_rt = !args.no_rt;
+        std::thread::Builder::new()
+            .name("vscreen-plant".into())
+            .spawn(move || {
+                let rt_report = want_rt.then(|| {
+                    rt::apply(&crate::config::RtConfig {
+                        sched_fifo_priority: 49,
+                        cpu_affinity: vec![],
+                        mlockall: false,
+                    })
+                });
+                let period = plant.tick_ns();
+                let start = clock.now_ns();
+                plant.set_epoch_ns(start);
+                let mut k = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    clock.sleep_until_ns(start + k * period);
+                    let now = clock.now_ns();
+                    plant.advance_to(now);
+                    pq.store(plant.mechanism().q_rad().to_bits(), Ordering::Relaxed);
+                    pqd.store(plant.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
+                    k = (now - start) / period + 1;
+                }
+                (
+                    plant.stats(),
+                    plant.drive().counters().watchdog_expiries,
+                    rt_report,
+                )
+            })?
+    };
+
+    // Capture: drain a tap into a candump -L file (wall-clock timestamps, as candump).
+    let capture_thread = match &args.capture {
+        Some(path) => {
+            let mut w = CaptureWriter::create(path)
+                .with_context(|| format!("--capture {}", path.display()))?;
+            let mut tap = vbus.tap("capture");
+            let stop = stop_all.clone();
+            let wall0 = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap_or_default()
+                .as_nanos() as u64;
+            let mono0 = clock.now_ns();
+            Some(
+                std::thread::Builder::new()
+                    .name("vscreen-capture".into())
+                    .spawn(move || -> std::io::Result<u64> {
+                        crate::daemon::rt::reset_to_default_scheduler();
+                        let mut drain =
+                            |w: &mut CaptureWriter<std::fs::File>| -> std::io::Result<()> {
+                                while let Ok(Some(item)) = tap.try_recv() {
+                                    if let Rx::Frame(r) = item {
+                                        w.write(
+                                            wall0 + r.timestamp_ns.saturating_sub(mono0),
+                                            "vcan0",
+                                            &r.frame,
+                                        )?;
+                                    }
+                                }
+                                Ok(())
+                            };
+                        while !stop.load(Ordering::Relaxed) {
+                            drain(&mut w)?;
+                            std::thread::sleep(Duration::from_millis(2));
+                        }
+                        drain(&mut w)?;
+                        w.flush()?;
+                        Ok(w.frames())
+                    })?,
+            )
+        }
+        None => None,
+    };
+
+    // Progress line.
+    let progress_thread = if args.quiet {
+        None
+    } else {
+        let stop = stop_all.clone();
+        let st = status.clone();
+        let t0 = clock.now_ns();
+        Some(std::thread::Builder::new().name("vscreen-progress".into()).spawn(move || {
+                crate::daemon::rt::reset_to_default_scheduler();
+            use std::io::Write;
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(200));
+                let s = st.read();
+                let mut e = std::io::stderr().lock();
+                let _ = write!(
+                    e,
+                    "\r t {:6.1} s | crank {:5.2} Hz | screen {:5.2} g | jitter p99 {:6.1} us | {:<8}",
+                    (clock.now_ns() - t0) as f64 * 1e-9,
+                    s.crank_hz,
+                    s.peak_acc_g,
+                    s.jitter.p99_ns as f64 * 1e-3,
+                    s.state.name()
+                );
+                let _ = e.flush();
+            }
+            let _ = writeln!(std::io::stderr());
+        })?)
+    };
+
+    // The loop, on this thread, once the drive has been up for a while.
+    std::thread::sleep(Duration::from_secs_f64(DRIVE_UP_BEFORE_DAEMON_S));
+    discard_backlog(&mut ctl_bus);
+    install_signal_handlers();
+    let t0 = clock.now_ns();
+    let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
+    let stop = demo_stop_control(args, t0, stop_at_s);
+    let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
+    // Start at the first tick: Arming waits for the drive's heartbeat to confirm.
+    ctl.inject_command(Command::Start);
+    let exit = run_loop(&clock, &mut ctl_bus, &mut ctl, &stop, |rep, t_ns| {
+        rec.on_tick(rep, t_ns, f64::from_bits(plant_qd.load(Ordering::Relaxed)))
+    });
+    let t_end = clock.now_ns();
+    stop_all.store(true, Ordering::Relaxed);
+    let (plant_stats, drive_watchdog_expiries, plant_rt) = plant_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("plant thread panicked"))?;
+    match plant_rt.and_then(|r| r.sched_fifo) {
+        Some(Ok(p)) => rt_lines.push(format!("plant: SCHED_FIFO priority {p}")),
+        Some(Err(e)) => rt_lines.push(format!(
+            "plant: SCHED_FIFO refused ({e}); default scheduler"
+        )),
+        None => {}
+    }
+    let captured = match capture_thread {
+        Some(h) => h
+            .join()
+            .map_err(|_| anyhow::anyhow!("capture thread panicked"))?
+            .context("writing the capture")?,
+        None => 0,
+    };
+    if let Some(h) = progress_thread {
+        let _ = h.join();
+    }
+
+    let summary = summarize(RunOutcome {
+        args,
+        ctl: &ctl,
+        vbus: &vbus,
+        rec: &rec,
+        exit,
+        duration_s: (t_end - t0) as f64 * 1e-9,
+        wall_s: wall_start.elapsed().as_secs_f64(),
+        clock: "monotonic",
+        captured,
+        rt_lines,
+        plant_ticks: plant_stats.ticks,
+        drive_watchdog_expiries,
+    });
+    drop(ctl);
+    logger.join();
+    if let Some(dir) = &args.plot {
+        write_plots(dir, &rec.samples, rec.target_rad_s)
+            .with_context(|| format!("--plot {}", dir.display()))?;
+    }
+    Ok(summary)
+}
+
+fn demo_stop_control(args: &Args, t0_ns: u64, stop_at_s: f64) -> StopControl {
+    StopControl {
+        stop: Arc::new(AtomicBool::new(false)),
+        watch_signals: true,
+        stop_at_ns: Some(t0_ns + (stop_at_s * 1e9) as u64),
+        hard_deadline_ns: Some(t0_ns + ((args.seconds + 5.0) * 1e9) as u64),
+    }
+}
+
+/// `vscreen demo --simulated`: the same controller, loop and plant as in real
+/// time, on one thread and a [`SimClock`]. The loop's sleep jumps the clock to
+/// the next deadline; just before each tick the plant is serviced up to it, so
+/// the controller reads what the drive broadcast in the period that ended, as on
+/// the real bus. The plant keeps its own 1 ms service ticks and RK4 substeps.
+fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
+    let wall_start = std::time::Instant::now();
+    // Simulated time has no preemption: the daemon's own encoder-silence
+    // tolerance (5 encoder periods) applies unchanged.
+    let cfg = demo_daemon_config(args);
+    let clock = SimClock::new();
+    let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
+    vcfg.rx_queue_len = 8192;
+    let vbus = VirtualBus::new(vcfg, clock.clone());
+    let mut ctl_bus = vbus.endpoint("vscreen");
+    let mut plant =
+        Plant::new(demo_plant_config(args), vbus.endpoint("plant")).context("virtual prototype")?;
+    plant.attach_vbus(vbus.clone());
+    let mut capture = match &args.capture {
+        Some(path) => Some((
+            CaptureWriter::create(path).with_context(|| format!("--capture {}", path.display()))?,
+            vbus.tap("capture"),
+        )),
+        None => None,
+    };
+    // candump -L stamps are wall-clock seconds: the simulated run is dated from its start.
+    let wall0_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_nanos() as u64;
+
+    let (logger, sink) = Logger::spawn().context("logger thread")?;
+    let status = Arc::new(StatusCell::new());
+    let links = Links {
+        requests: None,
+        replies: None,
+        status: Some(status.clone()),
+        events: Some(sink),
+    };
+    let (mut ctl, ramp_s) = demo_controller(args, &cfg, links)?;
+
+    // The drive has been up for a while when the daemon starts.
+    while clock.now_ns() < (DRIVE_UP_BEFORE_DAEMON_S * 1e9) as u64 {
+        clock.advance_ns(plant.tick_ns());
+        plant.advance_to(clock.now_ns());
+    }
+    discard_backlog(&mut ctl_bus);
+    install_signal_handlers();
+    let t0 = clock.now_ns();
+    let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
+    let stop = demo_stop_control(args, t0, stop_at_s);
+    let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
+    let plant_qd = std::cell::Cell::new(0.0f64);
+    let mut capture_err: Option<std::io::Error> = None;
+    let mut progress = Progress::new(args.quiet);
+    ctl.inject_command(Command::Start);
+    let exit = run_loop_with(
+        &clock,
+        &mut ctl_bus,
+        &mut ctl,
+        &stop,
+        |t_ns| {
+            plant.advance_to(t_ns);
+            plant_qd.set(plant.mechanism().qd_rad_s());
+            if let Some((w, tap)) = capture.as_mut() {
+                if let Err(e) = drain_capture(w, tap, wall0_ns) {
+                    capture_err.get_or_insert(e);
+                }
+            }
+        },
+        |rep, t_ns| {
+            rec.on_tick(rep, t_ns, plant_qd.get());
+            progress.tick(t_ns, &status);
+        },
+    );
+    progress.finish();
+    let t_end = clock.now_ns();
+    let captured = match capture.as_mut() {
+        Some((w, tap)) => {
+            // The shutdown's last frames are still on the wire (the bus model
+            // delivers a frame at its end of frame): let 5 ms of bus time pass,
+            // the plant serviced as before, so the capture holds them.
+            for _ in 0..5 {
+                clock.advance_ns(1_000_000);
+                plant.advance_to(clock.now_ns());
+                drain_capture(w, tap, wall0_ns)?;
+            }
+            if let Some(e) = capture_err {
+                return Err(anyhow::Error::new(e).context("writing the capture"));
+            }
+            w.flush().context("writing the capture")?;
+            w.frames()
+        }
+        None => 0,
+    };
+    let summary = summarize(RunOutcome {
+        args,
+        ctl: &ctl,
+        vbus: &vbus,
+        rec: &rec,
+        exit,
+        duration_s: (t_end - t0) as f64 * 1e-9,
+        wall_s: wall_start.elapsed().as_secs_f64(),
+        clock: "simulated",
+        captured,
+        rt_lines: vec!["simulated time: no real-time scheduling asked for".into()],
+        plant_ticks: plant.stats().ticks,
+        drive_watchdog_expiries: plant.drive().counters().watchdog_expiries,
+    });
+    drop(ctl);
+    logger.join();
+    if let Some(dir) = &args.plot {
+        write_plots(dir, &rec.samples, rec.target_rad_s)
+            .with_context(|| format!("--plot {}", dir.display()))?;
+    }
+    Ok(summary)
+}
+
+/// The daemon opens its socket when it starts: what the drive sent before that is
+/// not queued for it (the demo's endpoint exists from the start, so drop it).
+fn discard_backlog(bus: &mut crate::can::vbus::VbusEndpoint) {
+    while let Ok(Some(_)) = bus.try_recv() {}
+}
+
+fn drain_capture(
+    w: &mut CaptureWriter<std::fs::File>,
+    tap: &mut crate::can::vbus::VbusEndpoint,
+    wall0_ns: u64,
+) -> std::io::Result<()> {
+    while let Ok(Some(item)) = tap.try_recv() {
+        if let Rx::Frame(r) = item {
+            w.write(wall0_ns + r.timestamp_ns, "vcan0", &r.frame)?;
+        }
+    }
+    Ok(())
+}
+
+/// The simulated run's progress line on stderr, at most five times per wall second.
+struct Progress {
+    enabled: bool,
+    wall0: std::time::Instant,
+    last_s: f64,
+}
+
+impl Progress {
+    fn new(quiet: bool) -> Progress {
+        Progress {
+            enabled: !quiet,
+            wall0: std::time::Instant::now(),
+            last_s: 0.0,
+        }
+    }
+
+    fn tick(&mut self, t_ns: u64, status: &StatusCell) {
+        // Look at the wall clock only every 1024 ticks: it is the loop's hot path.
+        if !self.enabled || (t_ns / 1_000_000) % 1024 != 0 {
+            return;
+        }
+        let wall_s = self.wall0.elapsed().as_secs_f64();
+        if wall_s - self.last_s < 0.2 {
+            return;
+        }
+        self.last_s = wall_s;
+        let s = status.read();
+        let t_s = t_ns as f64 * 1e-9;
+        use std::io::Write;
+        let mut e = std::io::stderr().lock();
+        let _ = write!(
+            e,
+            "\r sim t {:9.1} s | x{:7.1} real time | crank {:5.2} Hz | screen {:5.2} g | {:<8}",
+            t_s,
+            t_s / wall_s.max(1e-9),
+            s.crank_hz,
+            s.peak_acc_g,
+            s.state.name()
+        );
+        let _ = e.flush();
+    }
+
+    fn finish(&self) {
+        if self.enabled && self.last_s > 0.0 {
+            eprintln!();
+        }
+    }
+}
+
+fn write_plots(dir: &std::path::Path, s: &[Sample], target: f64) -> anyhow::Result<()> {
+    use crate::tools::plot::{figure, Chart, Series};
+    std::fs::create_dir_all(dir)?;
+    let pts = |f: &dyn Fn(&Sample) -> f64| -> Vec<(f64, f64)> {
+        s.iter()
+            .filter(|x| f(x).is_finite())
+            .map(|x| (x.t_s, f(x)))
+            .collect()
+    };
+    let (reference, est, truth) = (
+        pts(&|x| x.speed_ref),
+        pts(&|x| x.speed_est),
+        pts(&|x| x.speed_plant),
+    );
+    let tgt: Vec<(f64, f64)> = s.iter().map(|x| (x.t_s, target)).collect();
+    figure(
+        &dir.join("speed.svg"),
+        "Crank speed against target",
+        &[Chart {
+            title: "crank speed",
+            x_label: "t (s)",
+            y_label: "rad/s",
+            series: &[
+                Series {
+                    name: "target",
+                    points: &tgt,
+                },
+                Series {
+                    name: "reference (ramp)",
+                    points: &reference,
+                },
+                Series {
+                    name: "estimated (controller)",
+                    points: &est,
+                },
+                Series {
+                    name: "plant (true)",
+                    points: &truth,
+                },
+            ],
+        }],
+    )?;
+    let torque = pts(&|x| x.torque);
+    figure(
+        &dir.join("torque.svg"),
+        "Torque at R1",
+        &[Chart {
+            title: "commanded torque",
+            x_label: "t (s)",
+            y_label: "N*m",
+            series: &[Series {
+                name: "torque",
+                points: &torque,
+            }],
+        }],
+    )?;
+    let (z, a, b, g) = (
+        pts(&|x| x.z_mm),
+        pts(&|x| x.alpha_deg),
+        pts(&|x| x.beta_deg),
+        pts(&|x| x.acc_g),
+    );
+    figure(
+        &dir.join("platform.svg"),
+        "Predicted platform motion",
+        &[
+            Chart {
+                title: "heave z",
+                x_label: "t (s)",
+                y_label: "mm",
+                series: &[Series {
+                    name: "z",
+                    points: &z,
+                }],
+            },
+            Chart {
+                title: "rotation alpha (about x)",
+                x_label: "t (s)",
+                y_label: "deg",
+                series: &[Series {
+                    name: "alpha",
+                    points: &a,
+                }],
+            },
+            Chart {
+                title: "rotation beta (about R5)",
+                x_label: "t (s)",
+                y_label: "deg",
+                series: &[Series {
+                    name: "beta",
+                    points: &b,
+                }],
+            },
+            Chart {
+                title: "acceleration",
+                x_label: "t (s)",
+                y_label: "g",
+                series: &[Series {
+                    name: "|a|",
+                    points: &g,
+                }],
+            },
+        ],
+    )?;
+    let (qdd, res) = (pts(&|x| x.qdd_pred), pts(&|x| x.residual));
+    figure(
+        &dir.join("model.svg"),
+        "Model prediction against the plant",
+        &[
+            Chart {
+                title: "crank speed: controller estimate vs plant",
+                x_label: "t (s)",
+                y_label: "rad/s",
+                series: &[
+                    Series {
+                        name: "estimated",
+                        points: &est,
+                    },
+                    Series {
+                        name: "plant (true)",
+                        points: &truth,
+                    },
+                ],
+            },
+            Chart {
+                title: "predicted crank acceleration",
+                x_label: "t (s)",
+                y_label: "rad/s^2",
+                series: &[Series {
+                    name: "qdd predicted",
+                    points: &qdd,
+                }],
+            },
+            Chart {
+                title: "residual (measured - predicted speed)",
+                x_label: "t (s)",
+                y_label: "rad/s",
+                series: &[Series {
+                    name: "residual",
+                    points: &res,
+                }],
+            },
+        ],
+    )?;
+    Ok(())
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 * 1e-3
+}
+
+/// Run the command.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if crate::operator::journal::init(log::LevelFilter::Warn).is_err() {
+        // A logger is already installed (tests): fine.
+    }
+    let s = run_demo(&args)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+        return Ok(());
+    }
+    println!(
+        "vscreen demo: {:.1} s at {} Hz, speed-hold {} Hz on the virtual prototype",
+        s.duration_s, s.rate_hz, s.target_hz
+    );
+    println!(
+        "  clock         {}: {:.1} s of it in {:.2} s of wall time (x{:.1} real time)",
+        s.clock, s.duration_s, s.wall_s, s.real_time_factor
+    );
+    println!(
+        "  tracking      RMS {:.3} % of target ({:.3} rad/s), max {:.3} rad/s during the hold",
+        s.tracking_rms_percent, s.tracking_rms_rad_s, s.tracking_max_rad_s
+    );
+    println!(
+        "  torque        {:.4} .. {:.4} N*m; peak platform acceleration {:.2} g",
+        s.torque_min_nm, s.torque_max_nm, s.peak_acc_g
+    );
+    println!(
+        "  jitter        p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+        us(s.jitter.p50_ns),
+        us(s.jitter.p99_ns),
+        us(s.jitter.p999_ns),
+        us(s.jitter.max_ns)
+    );
+    println!(
+        "  tick exec     p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+        us(s.exec.p50_ns),
+        us(s.exec.p99_ns),
+        us(s.exec.max_ns)
+    );
+    println!(
+        "  ticks         {} (expected {}), overruns {}",
+        s.ticks, s.expected_ticks, s.overruns
+    );
+    if s.faults.is_empty() {
+        println!("  faults        none; final state {}", s.final_state.name());
+    } else {
+        let names: Vec<&str> = s.faults.iter().map(|f| f.fault.name()).collect();
+        println!(
+            "  faults        {}; final state {}",
+            names.join(", "),
+            s.final_state.name()
+        );
+    }
+    println!(
+        "  frames        tx {}, rx {}, rejected {}",
+        s.frames_tx, s.frames_rx, s.frames_rejected
+    );
+    println!("  bus load      {:.1} % of 1 Mbit/s", s.bus_load_percent);
+    println!("  memory        VmRSS {:.1} MiB", s.rss_kib as f64 / 1024.0);
+    if let Some(p) = &args.capture {
+        println!(
+            "  capture       {} frames in {}",
+            s.captured_frames,
+            p.display()
+        );
+    }
+    if let Some(d) = &args.plot {
+        println!(
+            "  plots         {}/{{speed,torque,platform,model}}.svg",
+            d.display()
+        );
+    }
+    for l in &s.rt {
+        println!("  real-time     {l}");
+    }
+    Ok(())
+}
