@@ -44,7 +44,10 @@ fn main() -> std::process::ExitCode {
         Err(e) => {
             // `{:#}`: the whole context chain on one line (which file, field or
             // interface, then why), and no backtrace: this is an operator's tool.
-            eprintln!("vscreen: error: {e:#}");
+            eprintln!(
+                "vscreen: error: {}",
+                vscreen::operator::cli::error_chain(&e)
+            );
             std::process::ExitCode::FAILURE
         }
     }

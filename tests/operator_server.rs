@@ -137,6 +137,7 @@ fn config(dir: &Path) -> ServerConfig {
     cfg.io_timeout = Duration::from_millis(400);
     cfg.loop_timeout = Duration::from_millis(300);
     cfg.max_clients = 4;
+    cfg.reserved_slots = 1;
     cfg
 }
 
@@ -542,8 +543,11 @@ fn authorization_by_peer_credentials() {
             operator_gid: None,
         }
     });
+    // issue 10 item 1: refused at accept, before it has sent anything (so it
+    // cannot hold a slot): one refusal line, then the connection is closed
     let mut c = Conn::open(&f.socket());
-    let r = c.ask(&json!({"cmd": "status"}));
+    let r = c.read().expect("a refusal at accept");
+    assert_eq!(r["reason"], "not-authorized", "{r}");
     assert!(
         r["message"]
             .as_str()
@@ -551,21 +555,12 @@ fn authorization_by_peer_credentials() {
             .contains(&format!("uid {uid} may not read status")),
         "{r}"
     );
-    let r = c.ask(&apply_req(&profile_text("speed-hold.toml")));
-    assert!(
-        r["message"].as_str().unwrap().contains("may not change"),
-        "{r}"
-    );
+    assert!(c.closed());
+    assert_eq!(f.server().clients(), 0);
+    assert_eq!(f.server().pool_threads(), 0, "a stranger got a thread");
     assert!(f.state.applied.lock().unwrap().is_empty());
-    // the refused change is in the audit trail with the uid and the profile's hash
-    let log = std::fs::read_to_string(f.dir.join(persist::CHANGE_LOG_FILE)).unwrap();
-    let rec: Value = serde_json::from_str(log.lines().last().unwrap()).unwrap();
-    assert_eq!(
-        (rec["uid"].as_u64(), rec["ok"].as_bool()),
-        (Some(u64::from(uid)), Some(false))
-    );
-    assert_eq!(rec["change"], "profile-apply");
-    assert!(rec["hash"].is_string());
+    // issue 10 item 2: refusals are not changes; nothing in the change log
+    assert!(!f.dir.join(persist::CHANGE_LOG_FILE).exists());
     drop(f);
     // in the status group: may read, may not change
     let f = start("auth2", |c| {
@@ -589,6 +584,7 @@ fn authorization_by_peer_credentials() {
         f.state.commands.lock().unwrap().is_empty(),
         "the loop saw a refused command"
     );
+    assert!(!f.dir.join(persist::CHANGE_LOG_FILE).exists());
     drop(f);
     // in the operator group: may change
     let f = start("auth3", |c| {

@@ -1,8 +1,12 @@
 //! Who may do what on the control socket.
 //!
 //! The kernel tells a Unix-socket server who is on the other end
-//! (SO_PEERCRED: the peer's pid, uid and gid at connect time); nothing the
-//! client sends can change that. Reading status needs membership of the
+//! (SO_PEERCRED: the peer's pid, uid and gid at connect time; SO_PEERGROUPS,
+//! Linux 4.13+: its supplementary groups at connect time); nothing the client
+//! sends can change that. Membership is decided on those credentials of the
+//! connecting process, never on the user database: a process that dropped
+//! its groups (`setpriv --clear-groups`) has dropped its rights, and one
+//! given a group (`setpriv --groups vscreen-operator`) has it. Reading status needs membership of the
 //! configured status group; changing anything (start, stop, fault reset,
 //! profile apply) needs a privileged uid (root) or membership of the operator
 //! group. An operator may also read. A policy without a status group lets
@@ -76,7 +80,36 @@ pub enum AuthError {
     },
 }
 
+/// What a peer may do at most, decided once at accept, before anything it
+/// sends is read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum PeerClass {
+    /// Neither read nor change: closed at once.
+    Nobody,
+    /// Read only (the status group, or anyone if no status group is set).
+    Reader,
+    /// Read and change (a privileged uid or the operator group); may use the
+    /// connection slots kept for operators.
+    Operator,
+}
+
 impl AccessPolicy {
+    /// The most a peer may do (see [`PeerClass`]).
+    pub fn class(&self, cred: &PeerCred, groups: &[u32]) -> PeerClass {
+        if self.authorize(cred, groups, Access::Change).is_ok() {
+            PeerClass::Operator
+        } else if self.authorize(cred, groups, Access::Read).is_ok() {
+            PeerClass::Reader
+        } else {
+            PeerClass::Nobody
+        }
+    }
+
+    /// True for a uid that may do anything (root).
+    pub fn is_privileged(&self, uid: u32) -> bool {
+        self.privileged_uids.contains(&uid)
+    }
+
     /// Decides whether a peer with `cred` and supplementary `groups` may
     /// perform a request needing `access`. Pure: the policy's core.
     pub fn authorize(
@@ -132,8 +165,45 @@ pub fn peer_cred(stream: &UnixStream) -> io::Result<PeerCred> {
     })
 }
 
-/// The supplementary groups of user `uid` (from the user database, with
-/// `gid` as the primary group); empty if the user is unknown.
+/// Most supplementary groups read from a peer (Linux's NGROUPS_MAX is 65536;
+/// a process in more than 1024 groups is not an operator's CLI).
+const MAX_PEER_GROUPS: usize = 1024;
+
+/// The supplementary groups of the process on the other end of `stream`, as
+/// they were when it connected (SO_PEERGROUPS, Linux 4.13+).
+pub fn peer_groups(stream: &UnixStream) -> io::Result<Vec<u32>> {
+    let mut buf: Vec<libc::gid_t> = vec![0; 64];
+    loop {
+        let mut len = (buf.len() * std::mem::size_of::<libc::gid_t>()) as libc::socklen_t;
+        // SAFETY: `buf` is valid for writes of `len` bytes; the fd is open for
+        // the lifetime of `stream`.
+        let rc = unsafe {
+            libc::getsockopt(
+                stream.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_PEERGROUPS,
+                buf.as_mut_ptr().cast(),
+                &mut len,
+            )
+        };
+        let n = len as usize / std::mem::size_of::<libc::gid_t>();
+        if rc == 0 {
+            buf.truncate(n.min(buf.len()));
+            return Ok(buf);
+        }
+        let e = io::Error::last_os_error();
+        // ERANGE: `len` now says how much room the list needs
+        if e.raw_os_error() == Some(libc::ERANGE) && n > buf.len() && n <= MAX_PEER_GROUPS {
+            buf.resize(n, 0);
+            continue;
+        }
+        return Err(e);
+    }
+}
+
+/// The supplementary groups of user `uid` in the user database, with `gid`
+/// as the primary group; empty if the user is unknown. Not used to authorize
+/// (see [`peer_groups`]); kept for tools that ask what a user's groups are.
 pub fn groups_of(uid: u32, gid: u32) -> Vec<u32> {
     let Some(name) = user_name(uid) else {
         return Vec::new();
@@ -284,6 +354,29 @@ mod tests {
         let c = peer_cred(&a).unwrap();
         assert_eq!(c.pid as u32, std::process::id());
         assert_eq!(c.uid, unsafe { libc::geteuid() });
+    }
+
+    #[test]
+    fn peer_groups_of_a_socketpair_are_ours() {
+        let (a, _b) = UnixStream::pair().unwrap();
+        let mut ours: Vec<u32> = {
+            let n = unsafe { libc::getgroups(0, std::ptr::null_mut()) };
+            let mut g = vec![0; n.max(0) as usize];
+            let n = unsafe { libc::getgroups(n, g.as_mut_ptr()) };
+            g.truncate(n.max(0) as usize);
+            g
+        };
+        let mut theirs = peer_groups(&a).unwrap();
+        ours.sort_unstable();
+        theirs.sort_unstable();
+        assert_eq!(theirs, ours);
+    }
+
+    #[test]
+    fn classes_follow_the_policy() {
+        assert_eq!(POLICY.class(&cred(1, 1), &[200]), PeerClass::Operator);
+        assert_eq!(POLICY.class(&cred(1, 100), &[]), PeerClass::Reader);
+        assert_eq!(POLICY.class(&cred(1, 1), &[5]), PeerClass::Nobody);
     }
 
     #[test]

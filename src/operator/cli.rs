@@ -166,6 +166,25 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
     }
 }
 
+/// The whole context chain of `e` on one line (which file, field or
+/// interface, then why), each cause once: a library error that shows its
+/// source in its own text (`"read x: Is a directory (os error 21)"`) is not
+/// followed by that source again.
+pub fn error_chain(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.contains(text.as_str()) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
+}
+
 fn unexpected(what: &str, reply: &Response) -> anyhow::Result<()> {
     bail!("the daemon answered {what} with an unexpected reply: {reply:?}")
 }
@@ -410,6 +429,24 @@ mod tests {
         ] {
             assert!(text.contains(want), "missing {want:?} in:\n{text}");
         }
+    }
+
+    /// Issue 10 item 13: "Is a directory (os error 21): Is a directory (os
+    /// error 21)".
+    #[test]
+    fn error_chains_show_each_cause_once() {
+        let io = std::io::Error::from_raw_os_error(21);
+        let e = anyhow::Error::new(crate::operator::client::ClientError::Io {
+            path: "/x".into(),
+            source: io,
+        })
+        .context("asking the daemon");
+        let text = error_chain(&e);
+        assert_eq!(text.matches("os error 21").count(), 1, "{text}");
+        assert!(
+            text.starts_with("asking the daemon: talking to the daemon at /x"),
+            "{text}"
+        );
     }
 
     /// Issue 10 item 13: a latched axis error was shown as

@@ -75,15 +75,26 @@ pub fn request(socket: &Path, cmd: &Command, timeout: Duration) -> Result<Respon
     let mut stream = UnixStream::connect(socket).map_err(connect)?;
     stream.set_read_timeout(Some(timeout)).map_err(io_err)?;
     stream.set_write_timeout(Some(timeout)).map_err(io_err)?;
-    stream
-        .write_all(encode_request(cmd).as_bytes())
-        .map_err(io_err)?;
+    // a daemon that refuses us at accept answers and closes before reading:
+    // then the write fails, but its answer is waiting to be read
+    let written = stream.write_all(encode_request(cmd).as_bytes());
+    if let Err(e) = &written {
+        if !matches!(
+            e.kind(),
+            io::ErrorKind::BrokenPipe | io::ErrorKind::ConnectionReset
+        ) {
+            return Err(io_err(written.unwrap_err()));
+        }
+    }
     let mut reader = BufReader::new(stream.take(MAX_REPLY_BYTES));
     let mut reply = String::new();
-    let n = reader.read_line(&mut reply).map_err(io_err)?;
-    if n == 0 {
-        return Err(ClientError::NoReply(socket.to_path_buf()));
-    }
+    let n = match (reader.read_line(&mut reply), written) {
+        (Ok(n), _) if n > 0 => n,
+        (_, Err(e)) => return Err(io_err(e)),
+        (Ok(_), Ok(())) => return Err(ClientError::NoReply(socket.to_path_buf())),
+        (Err(e), Ok(())) => return Err(io_err(e)),
+    };
+    debug_assert!(n > 0);
     decode_reply(reply.trim_end_matches('\n')).map_err(|source| ClientError::BadReply {
         path: socket.to_path_buf(),
         source,

@@ -223,6 +223,17 @@ fn remove_leftover_temps(state_dir: &Path) {
     }
 }
 
+/// Longest `detail` of a change record, characters: with it a record is
+/// under 1 KiB (up to 4 bytes a character, some 200 bytes of other fields),
+/// so a rotated log of [`CHANGE_LOG_MAX_BYTES`] holds at least
+/// [`CHANGES_KEPT`] records, and the live one more.
+pub const CHANGE_DETAIL_MAX_CHARS: usize = 200;
+
+/// Authorized changes the change log keeps whatever happens (the issue's
+/// 1,000). Only authorized requests are recorded (refusals are counted in
+/// the journal), so nobody else can push records out.
+pub const CHANGES_KEPT: usize = 1000;
+
 /// Size at which the change log is rotated to `changes.log.1` (the previous
 /// `.1` is dropped): 1 MiB is some 5000 changes, years of operator activity,
 /// and bounds the state directory on a small controller's flash.
@@ -297,6 +308,39 @@ mod tests {
         assert!(
             main < CHANGE_LOG_MAX_BYTES && rotated >= CHANGE_LOG_MAX_BYTES,
             "{main} {rotated}"
+        );
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    /// Issue 10 item 2: whatever is appended, the last CHANGES_KEPT records
+    /// survive rotation.
+    #[test]
+    fn rotation_keeps_the_last_thousand_changes() {
+        let dir = std::env::temp_dir().join(format!("vscreen-changekeep-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        // the largest record the server writes: a detail of the maximum
+        // length in 4-byte characters
+        let detail = "\u{1F600}".repeat(CHANGE_DETAIL_MAX_CHARS);
+        let n = 4 * CHANGES_KEPT;
+        for k in 0..n {
+            let rec = serde_json::json!({"time_unix_s": u64::MAX, "uid": u32::MAX, "pid": i32::MIN,
+                "change": "profile-apply", "ok": true, "detail": detail, "hash": "0123456789abcdef", "k": k});
+            append_change(&dir, &rec).unwrap();
+        }
+        let mut ks: Vec<usize> = Vec::new();
+        for f in [format!("{CHANGE_LOG_FILE}.1"), CHANGE_LOG_FILE.to_string()] {
+            for l in fs::read_to_string(dir.join(f)).unwrap_or_default().lines() {
+                let v: serde_json::Value = serde_json::from_str(l).unwrap();
+                ks.push(v["k"].as_u64().unwrap() as usize);
+            }
+        }
+        assert!(ks.len() >= CHANGES_KEPT, "only {} kept", ks.len());
+        // the newest ones, in order, none missing
+        assert_eq!(ks.last(), Some(&(n - 1)));
+        assert!(
+            ks.windows(2).all(|w| w[1] == w[0] + 1),
+            "a gap in the kept records"
         );
         let _ = fs::remove_dir_all(&dir);
     }

@@ -6,33 +6,43 @@
 //! versioned, unknown fields and duplicate keys refused). Refusals are
 //! answered too (a `refused` reply with a reason and a message).
 //!
-//! What keeps a bad client from hurting the daemon: a line over 64 KiB is
-//! refused and the connection closed; a client idle (or trickling bytes) past
-//! the I/O timeout, or not reading its replies, is dropped; at most
-//! `max_clients` connections are served at once and extra ones get an error
-//! and are closed; each connection has its own thread, so one slow client
-//! delays nobody else. The real-time loop never waits on any of this: requests
-//! reach it over a bounded channel with `send_timeout`, and it answers at a
-//! tick boundary; the server waits for the answer, the loop does not wait.
+//! Who may connect at all is decided at accept, before a byte is read: the
+//! peer's uid, gid and groups come from the kernel (SO_PEERCRED,
+//! SO_PEERGROUPS), and a peer that may neither read nor change is closed at
+//! once (one refusal line, written without waiting). So no stranger can hold
+//! a connection slot. The slots themselves are bounded three ways:
+//! `max_clients` in all, `reserved_slots` of which only operators (root, the
+//! operator group) may take, and `per_uid_limit` per unprivileged uid. A
+//! client must send its first line within `first_line_timeout` and each later
+//! one within `io_timeout`; a line over [`MAX_LINE_BYTES`] is refused and the
+//! connection closed; a client that does not read its replies is dropped.
+//! Connections are served by a pool of at most `max_clients` threads that
+//! live as long as the server (no thread is created per connection, so a
+//! flood of connects costs no memory). Refusals are counted and summarized
+//! in the log at most once a second; only authorized changes go into the
+//! change log. The real-time loop never waits on any of this: requests reach
+//! it over a bounded channel with `send_timeout`, and it answers at a tick
+//! boundary; the server waits for the answer, the loop does not wait.
 //!
 //! A profile apply is validated here (with file, line and field in the
 //! errors), then by the loop again; only a profile the loop acknowledged is
 //! persisted (see [`super::persist`]) and becomes the one `profile-show`
 //! reports. A refused profile leaves the running one untouched.
 
+use std::collections::HashMap;
 use std::io::{self, BufRead, BufReader, Write};
 use std::os::fd::AsRawFd;
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, SendTimeoutError, Sender};
 
-use super::auth::{group_id, groups_of, peer_cred, Access, AccessPolicy, PeerCred};
+use super::auth::{group_id, peer_cred, peer_groups, Access, AccessPolicy, PeerClass, PeerCred};
 use super::persist;
 use super::profile_file::{parse_profile, InverseDynamics};
 use crate::can::cansimple::ProtocolVersion;
@@ -67,9 +77,12 @@ pub struct LoopHandle {
 pub struct ServerConfig {
     /// The socket's path (`/run/vscreen/control.sock`).
     pub socket_path: PathBuf,
-    /// The socket file's permission bits. Authorization is by peer
-    /// credentials, so the default lets every local user connect (0o666).
+    /// The socket file's permission bits: 0o660 with `socket_group` set (as
+    /// systemd's own sockets are), so users in neither group cannot even
+    /// connect; 0o666 without (then authorization at accept is all there is).
     pub socket_mode: u32,
+    /// The socket file's group (the status group); `None`: left as created.
+    pub socket_group: Option<u32>,
     /// Where the active profile and the change log live (`/var/lib/vscreen`).
     pub state_dir: PathBuf,
     /// Who may read and who may change.
@@ -82,8 +95,19 @@ pub struct ServerConfig {
     /// `status` (the config's `drive.protocol`).
     pub firmware: ProtocolVersion,
     /// Most connections served at once (16: a handful of operators and
-    /// monitoring scripts, far below what a thread each costs).
+    /// monitoring scripts; each is a pooled thread with a
+    /// [`CLIENT_STACK_BYTES`] stack).
     pub max_clients: usize,
+    /// Of those, slots only operators (root, the operator group) may take,
+    /// so readers filling theirs cannot keep an operator out (4).
+    pub reserved_slots: usize,
+    /// Most connections one unprivileged uid may hold at once (4: a CLI, a
+    /// monitor, a web page and a spare).
+    pub per_uid_limit: usize,
+    /// A client must send its first complete line this soon after connecting
+    /// (2 s: a CLI sends at once; a connection that says nothing is dropped
+    /// long before the operator's own command would time out).
+    pub first_line_timeout: Duration,
     /// A connection idle this long, or whose reply cannot be written in this
     /// time, is dropped (10 s: ample for a human-driven CLI).
     pub io_timeout: Duration,
@@ -111,12 +135,16 @@ impl ServerConfig {
         ServerConfig {
             socket_path,
             socket_mode: 0o666,
+            socket_group: None,
             state_dir,
             access: AccessPolicy::default(),
             limits,
             model,
             firmware: ProtocolVersion::V0_6,
             max_clients: 16,
+            reserved_slots: 4,
+            per_uid_limit: 4,
+            first_line_timeout: Duration::from_secs(2),
             io_timeout: Duration::from_secs(10),
             loop_timeout: Duration::from_secs(1),
             restore_profile: true,
@@ -149,6 +177,13 @@ impl ServerConfig {
             cfg.limits,
             model,
         );
+        // with a status group, only its members (and the operators, who are
+        // members too: see systemd/sysusers.d) can open the socket at all
+        let status_gid = gid("operator.status_group", &op.status_group)?;
+        if let Some(g) = status_gid {
+            s.socket_mode = 0o660;
+            s.socket_group = Some(g);
+        }
         s.access = AccessPolicy {
             privileged_uids: vec![0],
             status_gid: gid("operator.status_group", &op.status_group)?,
@@ -238,8 +273,70 @@ struct Shared {
     port: Mutex<LoopPort>,
     status: Arc<dyn StatusSource>,
     active: Mutex<Option<ActiveProfile>>,
-    clients: AtomicUsize,
+    slots: Mutex<Slots>,
+    refusals: RefusalLog,
+    pool: (Sender<Job>, Receiver<Job>),
+    workers: AtomicUsize,
     shutdown: AtomicBool,
+}
+
+/// Connections in service, in all and per uid.
+#[derive(Default)]
+struct Slots {
+    total: usize,
+    /// At most `max_clients` entries (removed when their count falls to 0).
+    per_uid: HashMap<u32, usize>,
+}
+
+/// Refused connections and requests, counted and summarized in the log at
+/// most once a second (a flood of refusals must not become a flood of log).
+struct RefusalLog {
+    count: AtomicU64,
+    last_uid: AtomicU32,
+    last_summary: Mutex<Instant>,
+}
+
+impl RefusalLog {
+    fn new() -> RefusalLog {
+        RefusalLog {
+            count: AtomicU64::new(0),
+            last_uid: AtomicU32::new(0),
+            last_summary: Mutex::new(Instant::now()),
+        }
+    }
+
+    fn count(&self, uid: u32) {
+        self.count.fetch_add(1, Ordering::Relaxed);
+        self.last_uid.store(uid, Ordering::Relaxed);
+    }
+
+    /// Logs the refusals since the last summary, if any, and if a second has passed.
+    fn summarize(&self) {
+        let mut last = lock(&self.last_summary);
+        let dt = last.elapsed();
+        if dt < REFUSAL_SUMMARY_INTERVAL || self.count.load(Ordering::Relaxed) == 0 {
+            return;
+        }
+        let n = self.count.swap(0, Ordering::Relaxed);
+        *last = Instant::now();
+        log::warn!(
+            "control socket: refused {n} connection(s) or request(s) in the last {:.1} s (the last from uid {})",
+            dt.as_secs_f64(),
+            self.last_uid.load(Ordering::Relaxed)
+        );
+    }
+}
+
+/// At most one refusal summary per this interval.
+const REFUSAL_SUMMARY_INTERVAL: Duration = Duration::from_secs(1);
+
+/// An admitted connection, waiting for a pool thread.
+struct Job {
+    stream: UnixStream,
+    cred: PeerCred,
+    groups: Vec<u32>,
+    /// Released when the job is done (or dropped unserved).
+    _slot: ClientSlot,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -273,7 +370,13 @@ impl ServerHandle {
 
     /// Connections being served now.
     pub fn clients(&self) -> usize {
-        self.shared.clients.load(Ordering::Relaxed)
+        lock(&self.shared.slots).total
+    }
+
+    /// Threads in the connection pool (at most `max_clients`; they live as
+    /// long as the server).
+    pub fn pool_threads(&self) -> usize {
+        self.shared.workers.load(Ordering::Relaxed)
     }
 
     /// Stops accepting, removes the socket file and waits for the accept
@@ -305,7 +408,7 @@ impl Drop for ServerHandle {
 /// or invalid file is logged and the daemon stays without a profile), then,
 /// if `cfg.autostart` and a profile is active, starts the screen.
 pub fn spawn(cfg: ServerConfig, lp: LoopHandle) -> Result<ServerHandle, ServerError> {
-    let listener = bind(&cfg.socket_path, cfg.socket_mode)?;
+    let listener = bind(&cfg.socket_path, cfg.socket_mode, cfg.socket_group)?;
     let shared = Arc::new(Shared {
         port: Mutex::new(LoopPort {
             requests: lp.requests,
@@ -314,7 +417,10 @@ pub fn spawn(cfg: ServerConfig, lp: LoopHandle) -> Result<ServerHandle, ServerEr
         }),
         status: lp.status,
         active: Mutex::new(None),
-        clients: AtomicUsize::new(0),
+        slots: Mutex::new(Slots::default()),
+        refusals: RefusalLog::new(),
+        pool: crossbeam_channel::bounded(cfg.max_clients.max(1)),
+        workers: AtomicUsize::new(0),
         shutdown: AtomicBool::new(false),
         cfg,
     });
@@ -342,7 +448,7 @@ pub fn spawn(cfg: ServerConfig, lp: LoopHandle) -> Result<ServerHandle, ServerEr
     })
 }
 
-fn bind(path: &Path, mode: u32) -> Result<UnixListener, ServerError> {
+fn bind(path: &Path, mode: u32, group: Option<u32>) -> Result<UnixListener, ServerError> {
     let io = |op| {
         move |source| ServerError::Io {
             op,
@@ -366,6 +472,9 @@ fn bind(path: &Path, mode: u32) -> Result<UnixListener, ServerError> {
         std::fs::create_dir_all(dir).map_err(io("create socket directory"))?;
     }
     let listener = UnixListener::bind(path).map_err(io("bind"))?;
+    if let Some(g) = group {
+        std::os::unix::fs::lchown(path, None, Some(g)).map_err(io("set the socket's group"))?;
+    }
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
         .map_err(io("set permissions"))?;
     Ok(listener)
@@ -532,48 +641,155 @@ fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
                 continue;
             }
         };
-        let n = shared.clients.fetch_add(1, Ordering::SeqCst);
-        if n >= shared.cfg.max_clients {
-            shared.clients.fetch_sub(1, Ordering::SeqCst);
-            let who = peer_cred(&stream).map_or_else(
-                |_| "unknown".into(),
-                |c| format!("uid {} pid {}", c.uid, c.pid),
-            );
-            log::warn!(
-                "control socket: refusing {who}: {} clients already connected",
-                shared.cfg.max_clients
-            );
-            // a short write timeout: a refused client cannot hold the accept thread
-            let _ = stream.set_write_timeout(Some(Duration::from_millis(100)));
-            let msg = format!(
-                "too many clients (limit {}); try again later",
-                shared.cfg.max_clients
-            );
-            let _ = write_reply(&stream, &refusal(Refusal::TooManyClients, &msg));
-            continue;
+        admit(stream, &shared);
+        shared.refusals.summarize();
+    }
+}
+
+/// Writes one refusal line without waiting (the peer may not be reading)
+/// and closes the connection.
+fn refuse_now(stream: UnixStream, reason: Refusal, msg: &str) {
+    if stream.set_nonblocking(true).is_ok() {
+        let _ = (&stream).write_all(encode_reply(&refusal(reason, msg)).as_bytes());
+    }
+}
+
+/// Identifies the peer and gives it a slot and a pool thread, or closes it.
+/// Runs on the accept thread: nothing here waits on the peer.
+fn admit(stream: UnixStream, shared: &Arc<Shared>) {
+    let cfg = &shared.cfg;
+    let Ok(cred) = peer_cred(&stream) else {
+        shared.refusals.count(u32::MAX);
+        return;
+    };
+    let groups = match peer_groups(&stream) {
+        Ok(g) => g,
+        Err(e) => {
+            // without the peer's groups only a privileged uid can be trusted
+            if !cfg.access.is_privileged(cred.uid) {
+                shared.refusals.count(cred.uid);
+                refuse_now(
+                    stream,
+                    Refusal::NotAuthorized,
+                    &format!("cannot read your groups (SO_PEERGROUPS: {e})"),
+                );
+                return;
+            }
+            Vec::new()
         }
-        let s = Arc::clone(&shared);
+    };
+    let class = cfg.access.class(&cred, &groups);
+    if class == PeerClass::Nobody {
+        shared.refusals.count(cred.uid);
+        let why = cfg
+            .access
+            .authorize(&cred, &groups, Access::Read)
+            .err()
+            .map_or_else(|| "permission denied".to_string(), |e| e.to_string());
+        refuse_now(stream, Refusal::NotAuthorized, &why);
+        return;
+    }
+    let privileged = cfg.access.is_privileged(cred.uid);
+    let refused = {
+        let mut slots = lock(&shared.slots);
+        let general = cfg.max_clients.saturating_sub(cfg.reserved_slots);
+        let mine = slots.per_uid.get(&cred.uid).copied().unwrap_or(0);
+        let why = if slots.total >= cfg.max_clients {
+            Some(format!(
+                "too many clients (limit {}); try again later",
+                cfg.max_clients
+            ))
+        } else if class == PeerClass::Reader && slots.total >= general {
+            Some(format!(
+                "too many clients (limit {general} for readers; {} kept for operators); try again later",
+                cfg.reserved_slots
+            ))
+        } else if !privileged && mine >= cfg.per_uid_limit {
+            Some(format!(
+                "too many connections from uid {} (limit {} per user); close one first",
+                cred.uid, cfg.per_uid_limit
+            ))
+        } else {
+            slots.total += 1;
+            *slots.per_uid.entry(cred.uid).or_insert(0) += 1;
+            None
+        };
+        why.map(|w| (w, slots.total))
+    };
+    if let Some((why, _)) = refused {
+        shared.refusals.count(cred.uid);
+        refuse_now(stream, Refusal::TooManyClients, &why);
+        return;
+    }
+    let job = Job {
+        stream,
+        cred,
+        groups,
+        _slot: ClientSlot {
+            shared: Arc::clone(shared),
+            uid: cred.uid,
+        },
+    };
+    // one pool thread per slot in use at most; they never exit before the server
+    let in_use = lock(&shared.slots).total;
+    while shared.workers.load(Ordering::SeqCst) < in_use {
+        let s = Arc::clone(shared);
         let spawned = std::thread::Builder::new()
             .name("vscreen-ctl-client".into())
             .stack_size(CLIENT_STACK_BYTES)
-            .spawn(move || {
-                // the slot is released even if serving panics
-                let slot = ClientSlot(s);
-                serve_client(stream, &slot.0);
-            });
-        if let Err(e) = spawned {
-            shared.clients.fetch_sub(1, Ordering::SeqCst);
-            log::error!("control socket: cannot start a client thread: {e}");
+            .spawn(move || worker(&s));
+        match spawned {
+            Ok(_) => {
+                shared.workers.fetch_add(1, Ordering::SeqCst);
+            }
+            Err(e) => {
+                log::error!("control socket: cannot start a client thread: {e}");
+                break;
+            }
+        }
+    }
+    // the channel holds max_clients jobs and at most max_clients are admitted
+    if let Err(e) = shared.pool.0.try_send(job) {
+        log::error!("control socket: no room to serve a connection ({e})");
+    }
+}
+
+/// A pool thread: serves admitted connections one after another until the
+/// server shuts down.
+fn worker(shared: &Shared) {
+    let rx = shared.pool.1.clone();
+    loop {
+        match rx.recv_timeout(Duration::from_millis(ACCEPT_POLL_MS as u64)) {
+            Ok(job) => {
+                serve_client(&job.stream, &job.cred, &job.groups, shared);
+                drop(job);
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                if shared.shutdown.load(Ordering::SeqCst) {
+                    return;
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => return,
         }
     }
 }
 
 /// One counted connection; releases its slot when dropped.
-struct ClientSlot(Arc<Shared>);
+struct ClientSlot {
+    shared: Arc<Shared>,
+    uid: u32,
+}
 
 impl Drop for ClientSlot {
     fn drop(&mut self) {
-        self.0.clients.fetch_sub(1, Ordering::SeqCst);
+        let mut slots = lock(&self.shared.slots);
+        slots.total = slots.total.saturating_sub(1);
+        if let Some(n) = slots.per_uid.get_mut(&self.uid) {
+            *n -= 1;
+            if *n == 0 {
+                slots.per_uid.remove(&self.uid);
+            }
+        }
     }
 }
 
@@ -650,16 +866,9 @@ fn read_line(reader: &mut BufReader<UnixStream>, max: usize, timeout: Duration) 
     }
 }
 
-fn serve_client(stream: UnixStream, shared: &Shared) {
+fn serve_client(stream: &UnixStream, cred: &PeerCred, groups: &[u32], shared: &Shared) {
     let cfg = &shared.cfg;
-    let cred = match peer_cred(&stream) {
-        Ok(c) => c,
-        Err(e) => {
-            log::warn!("control socket: no peer credentials ({e}); closing");
-            return;
-        }
-    };
-    let groups = groups_of(cred.uid, cred.gid);
+    let cred = *cred;
     if stream.set_write_timeout(Some(cfg.io_timeout)).is_err() {
         return;
     }
@@ -667,10 +876,14 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
         return;
     };
     let mut reader = BufReader::with_capacity(8192, read_half);
+    let mut timeout = cfg.first_line_timeout.min(cfg.io_timeout);
     loop {
-        let reply = match read_line(&mut reader, MAX_LINE_BYTES, cfg.io_timeout) {
+        let reply = match read_line(&mut reader, MAX_LINE_BYTES, timeout) {
             Line::Text(t) if t.trim().is_empty() => continue,
-            Line::Text(t) => handle_line(shared, &cred, &groups, &t),
+            Line::Text(t) => {
+                timeout = cfg.io_timeout;
+                handle_line(shared, &cred, groups, &t)
+            }
             Line::Eof => return,
             Line::TooLong => {
                 log::warn!(
@@ -678,7 +891,7 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
                     cred.uid
                 );
                 let _ = write_reply(
-                    &stream,
+                    stream,
                     &refusal(
                         Refusal::LineTooLong,
                         &format!("request line over {MAX_LINE_BYTES} bytes (the protocol's line limit); closing"),
@@ -688,15 +901,14 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
             }
             Line::TimedOut => {
                 log::info!(
-                    "control socket: uid {} idle for {:?}; closing",
+                    "control socket: uid {} idle for {timeout:?}; closing",
                     cred.uid,
-                    cfg.io_timeout
                 );
                 let _ = write_reply(
-                    &stream,
+                    stream,
                     &refusal(
                         Refusal::Timeout,
-                        &format!("no complete request within {:?}; closing", cfg.io_timeout),
+                        &format!("no complete request within {timeout:?}; closing"),
                     ),
                 );
                 return;
@@ -707,7 +919,7 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
                 return;
             }
         };
-        if let Err(e) = write_reply(&stream, &reply) {
+        if let Err(e) = write_reply(stream, &reply) {
             // a client that does not read its replies is dropped here
             log::info!(
                 "control socket: cannot answer uid {} ({e}); closing",
@@ -733,25 +945,9 @@ fn handle_line(shared: &Shared, cred: &PeerCred, groups: &[u32], line: &str) -> 
         Access::Read
     };
     if let Err(e) = shared.cfg.access.authorize(cred, groups, access) {
-        log::warn!(
-            "control socket: refused \"{}\" from uid {} pid {}: {e}",
-            cmd.name(),
-            cred.uid,
-            cred.pid
-        );
-        if access == Access::Change {
-            // attempted changes are part of the audit trail, refused or not
-            let hash = match &cmd {
-                Command::ProfileApply { toml, .. } => {
-                    Some(super::profile_file::content_hash(toml.as_bytes()))
-                }
-                _ => None,
-            };
-            let rec = change_record(cred, cmd.name(), false, &e.to_string(), hash);
-            if let Err(e) = persist::append_change(&shared.cfg.state_dir, &rec) {
-                log::warn!("{e}");
-            }
-        }
+        // counted, not logged one by one, and never in the change log: only
+        // authorized changes go there, so refusals cannot push them out
+        shared.refusals.count(cred.uid);
         return refusal(Refusal::NotAuthorized, &e.to_string());
     }
     match cmd {
@@ -782,7 +978,7 @@ fn status(shared: &Shared) -> Response {
     Response::Status(Box::new(StatusReply {
         status: LoopStatus::from_snapshot(&snap, shared.cfg.firmware),
         active_profile: lock(&shared.active).as_ref().map(|p| p.info(false)),
-        clients: u32::try_from(shared.clients.load(Ordering::Relaxed)).unwrap_or(u32::MAX),
+        clients: u32::try_from(lock(&shared.slots).total).unwrap_or(u32::MAX),
     }))
 }
 
@@ -793,6 +989,13 @@ fn change_record(
     detail: &str,
     hash: Option<u64>,
 ) -> serde_json::Value {
+    // bounded, so the change log's rotation keeps at least
+    // persist::CHANGES_KEPT records (a refused profile's errors can be long;
+    // the whole text went back to the client that sent it)
+    let detail: String = detail
+        .chars()
+        .take(persist::CHANGE_DETAIL_MAX_CHARS)
+        .collect();
     serde_json::json!({
         "time_unix_s": now_unix_s(),
         "uid": cred.uid,

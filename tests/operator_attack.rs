@@ -1,0 +1,558 @@
+//! Issue 10's attacks on the control socket, each kept as a test that
+//! reproduces it: a hostile local user (uid 65534, or a throwaway user made
+//! with useradd) against the real server on a fake loop.
+//!
+//! These need root (to run the attacker as another uid, and `useradd`,
+//! `groupadd`, `setpriv`). Without them a test says why and returns; under
+//! `CI=true` it fails instead, so CI never passes without running them.
+//! `VSCREEN_ATTACK_S` sets how long the lock-out attack lasts (default 6 s;
+//! the issue's acceptance run is 15).
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::net::UnixStream;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::bounded;
+use vscreen::config::Limits;
+use vscreen::control::safety::SafetyState;
+use vscreen::daemon::handoff::{LoopCommand, LoopReply, LoopRequest, StatusSource};
+use vscreen::daemon::status::StatusSnapshot;
+use vscreen::operator::auth::AccessPolicy;
+use vscreen::operator::model_adapter::reference_model;
+use vscreen::operator::persist;
+use vscreen::operator::server::{spawn, LoopHandle, ServerConfig, ServerHandle};
+
+const STRANGER: u32 = 65534;
+/// Gids no real user has, for policies the attacker is not in.
+const STATUS_GID: u32 = 42_4243;
+const OPERATOR_GID: u32 = 42_4242;
+
+fn in_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| v == "true")
+}
+
+/// Returns false (after saying why) if the test cannot run here; panics
+/// instead under CI=true.
+fn can_run(what: &str, ok: bool) -> bool {
+    if !ok {
+        assert!(!in_ci(), "CI=true: this test needs {what}");
+        eprintln!("skipped: needs {what}");
+    }
+    ok
+}
+
+fn have(tool: &str) -> bool {
+    Command::new("sh")
+        .args(["-c", &format!("command -v {tool}")])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+fn is_root() -> bool {
+    unsafe { libc::geteuid() == 0 }
+}
+
+/// A process of this test binary running `helper` as `uid` (groups cleared).
+fn helper_as(uid: u32, helper: &str, env: &[(&str, String)]) -> Option<Child> {
+    let exe = std::env::current_exe().unwrap();
+    let mut cmd = Command::new(&exe);
+    cmd.args([helper, "--exact", "--nocapture", "--include-ignored"])
+        .env("VSCREEN_ATTACK_HELPER", helper)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .uid(uid)
+        .gid(uid);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd.spawn().ok()
+}
+
+static DIR_COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let n = DIR_COUNTER.fetch_add(1, Ordering::SeqCst);
+    let d = std::env::temp_dir().join(format!("vscreen-atk-{tag}-{}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&d, std::fs::Permissions::from_mode(0o755)).unwrap();
+    d
+}
+
+struct FakeStatus;
+impl StatusSource for FakeStatus {
+    fn snapshot(&self) -> StatusSnapshot {
+        StatusSnapshot {
+            state: SafetyState::Running,
+            ..StatusSnapshot::default()
+        }
+    }
+}
+
+/// A loop that acknowledges everything at its own pace.
+fn fake_loop(stop: Arc<AtomicBool>, seen: Arc<AtomicU64>) -> LoopHandle {
+    let (req_tx, req_rx) = bounded::<LoopRequest>(4);
+    let (rep_tx, rep_rx) = bounded::<LoopReply>(4);
+    std::thread::spawn(move || {
+        while !stop.load(Ordering::SeqCst) {
+            let Ok(req) = req_rx.recv_timeout(Duration::from_millis(50)) else {
+                continue;
+            };
+            seen.fetch_add(1, Ordering::SeqCst);
+            let message = match req.command {
+                LoopCommand::ApplyProfile(_) => "switching at the next tick",
+                _ => "done",
+            };
+            let _ = rep_tx.try_send(LoopReply {
+                id: req.id,
+                ok: true,
+                message,
+            });
+        }
+    });
+    LoopHandle {
+        requests: req_tx,
+        replies: rep_rx,
+        status: Arc::new(FakeStatus),
+    }
+}
+
+struct Fixture {
+    dir: PathBuf,
+    stop: Arc<AtomicBool>,
+    seen: Arc<AtomicU64>,
+    server: Option<ServerHandle>,
+}
+
+impl Fixture {
+    fn socket(&self) -> PathBuf {
+        self.dir.join("control.sock")
+    }
+}
+
+impl Drop for Fixture {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(s) = self.server.take() {
+            s.shutdown();
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn start_in(dir: PathBuf, access: AccessPolicy) -> Fixture {
+    let mut cfg = ServerConfig::new(
+        dir.join("control.sock"),
+        dir.clone(),
+        Limits::default(),
+        reference_model().unwrap(),
+    );
+    cfg.access = access;
+    let stop = Arc::new(AtomicBool::new(false));
+    let seen = Arc::new(AtomicU64::new(0));
+    let server = spawn(cfg, fake_loop(Arc::clone(&stop), Arc::clone(&seen))).unwrap();
+    Fixture {
+        dir,
+        stop,
+        seen,
+        server: Some(server),
+    }
+}
+
+fn strict_policy() -> AccessPolicy {
+    AccessPolicy {
+        privileged_uids: vec![0],
+        status_gid: Some(STATUS_GID),
+        operator_gid: Some(OPERATOR_GID),
+    }
+}
+
+fn vscreen(args: &[&str], sock: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_vscreen"));
+    c.args(args).arg("--socket").arg(sock);
+    c
+}
+
+/// The attacker: holds `VSCREEN_ATTACK_CONNS` connections to the socket and
+/// reconnects as soon as one is dropped, for `VSCREEN_ATTACK_S` seconds;
+/// prints how many connects it made. Runs only as a helper process.
+#[test]
+#[ignore = "a helper process of the other tests"]
+fn helper_hold_connections() {
+    if std::env::var("VSCREEN_ATTACK_HELPER").as_deref() != Ok("helper_hold_connections") {
+        return;
+    }
+    let sock = PathBuf::from(std::env::var("VSCREEN_ATTACK_SOCKET").unwrap());
+    let n: usize = std::env::var("VSCREEN_ATTACK_CONNS")
+        .unwrap()
+        .parse()
+        .unwrap();
+    let secs: f64 = std::env::var("VSCREEN_ATTACK_S").unwrap().parse().unwrap();
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    let mut held: Vec<Option<UnixStream>> = (0..n).map(|_| None).collect();
+    let mut connects = 0u64;
+    let mut buf = [0u8; 4096];
+    while Instant::now() < end {
+        for slot in held.iter_mut() {
+            // a refusal line or EOF: dropped by the server; WouldBlock: held
+            let dead = match slot {
+                None => true,
+                Some(s) => {
+                    !matches!(s.read(&mut buf), Err(e) if e.kind() == std::io::ErrorKind::WouldBlock)
+                }
+            };
+            if dead {
+                *slot = UnixStream::connect(&sock).ok().inspect(|s| {
+                    connects += 1;
+                    let _ = s.set_nonblocking(true);
+                });
+            }
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    eprintln!("attacker: {connects} connects");
+}
+
+/// Issue 10 item 1: 16 idle connections from a user in neither group filled
+/// every slot, and root's `vscreen stop` failed 9 times of 9 for 30 s. Now a
+/// stranger is closed at accept and root is answered at once.
+#[test]
+fn a_stranger_holding_64_connections_cannot_lock_root_out() {
+    if !can_run("root (to run the attacker as uid 65534)", is_root()) {
+        return;
+    }
+    let f = start_in(temp_dir("lockout"), strict_policy());
+    let secs: f64 = std::env::var("VSCREEN_ATTACK_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(6.0);
+    let mut attacker = helper_as(
+        STRANGER,
+        "helper_hold_connections",
+        &[
+            ("VSCREEN_ATTACK_SOCKET", f.socket().display().to_string()),
+            ("VSCREEN_ATTACK_CONNS", "64".into()),
+            ("VSCREEN_ATTACK_S", secs.to_string()),
+        ],
+    )
+    .expect("start the attacker");
+    std::thread::sleep(Duration::from_millis(500));
+    let t_end = Instant::now() + Duration::from_secs_f64(secs - 1.0);
+    let mut worst = Duration::ZERO;
+    let mut tries = 0;
+    while tries < 6 {
+        for args in [&["status"][..], &["stop"][..]] {
+            let t0 = Instant::now();
+            let out = vscreen(args, &f.socket())
+                .args(["--timeout-s", "3"])
+                .output()
+                .unwrap();
+            let dt = t0.elapsed();
+            worst = worst.max(dt);
+            assert!(
+                out.status.success() && dt < Duration::from_secs(3),
+                "root's `vscreen {}` during the attack, try {}: {dt:?}, {}",
+                args[0],
+                tries + 1,
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        tries += 1;
+        if tries < 6 {
+            let left = t_end.saturating_duration_since(Instant::now());
+            std::thread::sleep(left / (6 - tries));
+        }
+    }
+    let still_attacking = attacker.try_wait().unwrap().is_none();
+    let _ = attacker.wait();
+    assert!(
+        still_attacking,
+        "the attacker ended before root's tries did"
+    );
+    eprintln!("6 of 6 status and stop answered during a {secs} s attack; slowest {worst:?}");
+    assert!(
+        f.seen.load(Ordering::SeqCst) >= 6,
+        "root's stops reached the loop"
+    );
+}
+
+/// A process of ours in a group it is given and one that dropped its groups.
+fn setpriv(uid: &str, groups: &[&str], args: &[&str], sock: &Path) -> std::process::Output {
+    let mut c = Command::new("setpriv");
+    c.args(["--reuid", uid, "--regid", "65534"]);
+    if groups.is_empty() {
+        c.arg("--clear-groups");
+    } else {
+        c.args(["--groups", &groups.join(",")]);
+    }
+    c.arg("--")
+        .arg(env!("CARGO_BIN_EXE_vscreen"))
+        .args(args)
+        .arg("--socket")
+        .arg(sock);
+    c.output().unwrap()
+}
+
+/// A throwaway user and group, removed on drop.
+struct Throwaway {
+    user: String,
+    group: String,
+}
+
+impl Throwaway {
+    fn create() -> Throwaway {
+        let tag = format!("vst{}", std::process::id() % 100_000);
+        let t = Throwaway {
+            user: format!("{tag}u"),
+            group: format!("{tag}g"),
+        };
+        let ok = |c: &mut Command| c.status().is_ok_and(|s| s.success());
+        assert!(ok(Command::new("groupadd").arg(&t.group)), "groupadd");
+        assert!(
+            ok(Command::new("useradd").args([
+                "-M",
+                "-N",
+                "-s",
+                "/usr/sbin/nologin",
+                "-G",
+                &t.group,
+                &t.user
+            ])),
+            "useradd"
+        );
+        t
+    }
+    fn gid(&self) -> u32 {
+        vscreen::operator::auth::group_id(&self.group).unwrap()
+    }
+}
+
+impl Drop for Throwaway {
+    fn drop(&mut self) {
+        let _ = Command::new("userdel").arg(&self.user).status();
+        let _ = Command::new("groupdel").arg(&self.group).status();
+    }
+}
+
+/// Issue 10 item 8: `setpriv --reuid OP --clear-groups -- vscreen stop` was
+/// allowed (the user database says OP is an operator) and `setpriv --reuid U
+/// --groups vscreen-operator -- vscreen stop` was denied. The connecting
+/// process's own groups (SO_PEERGROUPS) decide now.
+#[test]
+fn authorization_follows_the_peers_real_groups_not_the_user_database() {
+    let tools = is_root()
+        && ["setpriv", "useradd", "groupadd", "userdel"]
+            .iter()
+            .all(|t| have(t));
+    if !can_run("root, setpriv, useradd, groupadd and userdel", tools) {
+        return;
+    }
+    let op = Throwaway::create();
+    let policy = AccessPolicy {
+        privileged_uids: vec![0],
+        status_gid: Some(STATUS_GID),
+        operator_gid: Some(op.gid()),
+    };
+    let f = start_in(temp_dir("groups"), policy);
+    // an operator by the user database, but the process dropped its groups
+    let out = setpriv(&op.user, &[], &["stop"], &f.socket());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "allowed with cleared groups: {err}");
+    assert!(err.contains("may not read status"), "{err}");
+    // a user the database knows nothing about, given the operator group
+    let gid = op.gid().to_string();
+    let out = setpriv(&STRANGER.to_string(), &[&gid], &["stop"], &f.socket());
+    assert!(
+        out.status.success(),
+        "denied with the operator group: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // and the real operator, with the groups the database gives
+    let out = setpriv(&op.user, &[&gid], &["status"], &f.socket());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Counts what the server logs (the daemon's journal in production).
+struct ByteLogger {
+    bytes: AtomicU64,
+    lines: Mutex<Vec<String>>,
+}
+
+impl log::Log for ByteLogger {
+    fn enabled(&self, _: &log::Metadata) -> bool {
+        true
+    }
+    fn log(&self, record: &log::Record) {
+        let line = format!("{}", record.args());
+        self.bytes
+            .fetch_add(line.len() as u64 + 1, Ordering::Relaxed);
+        let mut l = self.lines.lock().unwrap();
+        if l.len() < 1000 {
+            l.push(line);
+        }
+    }
+    fn flush(&self) {}
+}
+
+static LOGGER: ByteLogger = ByteLogger {
+    bytes: AtomicU64::new(0),
+    lines: Mutex::new(Vec::new()),
+};
+
+/// The attacker of item 2: connects and closes as fast as it can (each
+/// connection is refused at accept), for `VSCREEN_ATTACK_S` seconds.
+#[test]
+#[ignore = "a helper process of the other tests"]
+fn helper_connect_flood() {
+    if std::env::var("VSCREEN_ATTACK_HELPER").as_deref() != Ok("helper_connect_flood") {
+        return;
+    }
+    let sock = PathBuf::from(std::env::var("VSCREEN_ATTACK_SOCKET").unwrap());
+    let secs: f64 = std::env::var("VSCREEN_ATTACK_S").unwrap().parse().unwrap();
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    let mut n = 0u64;
+    while Instant::now() < end {
+        if let Ok(mut s) = UnixStream::connect(&sock) {
+            let _ = s.write_all(b"{\"version\":1,\"request\":{\"cmd\":\"stop\"}}\n");
+            n += 1;
+        }
+    }
+    eprintln!("flood: {n} connects in {secs} s");
+}
+
+/// Issue 10 item 2: 10,000 refused `stop`s rotated root's profile-apply
+/// record out of the change log in 0.2 s, and refused connections wrote
+/// 110 MB of log in 30 s. Now refusals are counted, summarized at most once
+/// a second, and never written to the change log.
+#[test]
+fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
+    let _ = log::set_logger(&LOGGER);
+    log::set_max_level(log::LevelFilter::Info);
+    let dir = temp_dir("record");
+    let me = unsafe { libc::geteuid() };
+    let gid = unsafe { libc::getegid() };
+    // an operator applies a profile
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-5hz.toml"),
+    )
+    .unwrap();
+    {
+        let f = start_in(
+            dir.clone(),
+            AccessPolicy {
+                privileged_uids: vec![me],
+                status_gid: None,
+                operator_gid: None,
+            },
+        );
+        let file = f.dir.join("p.toml");
+        std::fs::write(&file, &text).unwrap();
+        let out = vscreen(&["profile", "apply", file.to_str().unwrap()], &f.socket())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut f = f;
+        f.server.take().unwrap().shutdown();
+        f.dir = temp_dir("record-unused");
+    }
+    let record_of = |dir: &Path| -> usize {
+        [persist::CHANGE_LOG_FILE, "changes.log.1"]
+            .iter()
+            .filter_map(|n| std::fs::read_to_string(dir.join(n)).ok())
+            .flat_map(|t| t.lines().map(str::to_string).collect::<Vec<_>>())
+            .filter(|l| l.contains("\"change\":\"profile-apply\"") && l.contains("\"ok\":true"))
+            .count()
+    };
+    assert_eq!(record_of(&dir), 1);
+    // now a reader (status group, not operator) sends 10,000 refused stops
+    let f = start_in(
+        dir.clone(),
+        AccessPolicy {
+            privileged_uids: vec![],
+            status_gid: Some(gid),
+            operator_gid: Some(OPERATOR_GID),
+        },
+    );
+    let log0 = LOGGER.bytes.load(Ordering::Relaxed);
+    let t0 = Instant::now();
+    let mut s = UnixStream::connect(f.socket()).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut line = String::new();
+    for k in 0..10_000 {
+        s.write_all(b"{\"version\":1,\"request\":{\"cmd\":\"stop\"}}\n")
+            .unwrap();
+        line.clear();
+        r.read_line(&mut line).unwrap();
+        assert!(line.contains("not-authorized"), "request {k}: {line}");
+    }
+    drop((s, r));
+    // and, if we can, a stranger floods connections for a few seconds
+    let mut flood_s = 0.0;
+    if is_root() {
+        flood_s = 3.0;
+        let mut flood = helper_as(
+            STRANGER,
+            "helper_connect_flood",
+            &[
+                ("VSCREEN_ATTACK_SOCKET", f.socket().display().to_string()),
+                ("VSCREEN_ATTACK_S", flood_s.to_string()),
+            ],
+        )
+        .expect("start the flood");
+        let _ = flood.wait();
+    } else {
+        assert!(!in_ci(), "CI=true: the connection flood needs root");
+        eprintln!("connection flood skipped: needs root to run as uid 65534");
+    }
+    // the summary of the last refusals is written by the accept thread
+    std::thread::sleep(Duration::from_millis(1200));
+    let elapsed = t0.elapsed().as_secs_f64();
+    let logged = LOGGER.bytes.load(Ordering::Relaxed) - log0;
+    assert_eq!(record_of(&dir), 1, "the apply record is gone");
+    // the one request the loop saw is the restore of the saved profile at start
+    assert_eq!(
+        f.seen.load(Ordering::SeqCst),
+        1,
+        "a refused stop reached the loop"
+    );
+    // at most one summary line (~130 bytes) per second, plus a little slack
+    let bound = (elapsed.ceil() as u64 + 2) * 200;
+    assert!(
+        logged <= bound,
+        "{logged} bytes of log in {elapsed:.1} s (bound {bound}): {:?}",
+        LOGGER
+            .lines
+            .lock()
+            .unwrap()
+            .iter()
+            .rev()
+            .take(5)
+            .collect::<Vec<_>>()
+    );
+    let summaries = LOGGER
+        .lines
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|l| l.contains("refused") && l.contains("connection(s) or request(s)"))
+        .count();
+    assert!(summaries >= 1, "refusals were not summarized at all");
+    eprintln!(
+        "10000 refused stops + {flood_s} s of refused connects: {logged} bytes of log over {elapsed:.1} s, record kept"
+    );
+}
