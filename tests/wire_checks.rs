@@ -329,3 +329,90 @@ fn age_compensation_matters_when_the_sample_is_old() {
     // (The speed is the drive's own estimate, which has its own lag; no bound on it here.)
     assert_eq!(r.ctl.core().state(), SafetyState::Running);
 }
+
+/// The closed-loop consequence of the sample's age: a torque table is a function of the
+/// crank angle, so the torque the controller commands at each tick (what it sends in
+/// Set_Input_Torque: motor torque = crank torque here) must be the table at the crank's
+/// TRUE angle at that tick. With a 4 ms encoder period at ~30 rad/s an uncompensated
+/// angle lags by up to 0.09 rad, i.e. 0.03 N*m/rad * 0.09 rad = 2.7e-3 N*m of torque
+/// error; the bound is 1e-3 N*m (measured with compensation: 2.4e-4). Without the
+/// compensation the run does not even get there: the model residual sees the lagging
+/// angle and latches ModelResidual before the measurement starts.
+#[test]
+fn table_torque_follows_the_true_angle_with_a_4_ms_encoder_period() {
+    let mut cfg = daemon_config_for_sim(1000);
+    cfg.faults.encoder_silent_periods = 20;
+    let mut plant = mismatched_plant();
+    plant.can.encoder_msg_rate_ms = 4;
+    // A damped screen (as in control_closed_loop.rs's table test), its friction
+    // identified and given to the controller's model so the residual stays quiet.
+    plant.model.friction.viscous_nm_s_per_rad = 1e-3;
+    let mut params = vscreen_model::Params::reference();
+    params.friction = plant.model.friction;
+    let model = vscreen::control::dynamics::ModelDynamics::with_extra_inertia(
+        vscreen_model::Model::new(params).unwrap(),
+        cfg.model.rotor_inertia_kg_m2,
+    );
+    let mut r =
+        SimRig::with_model(&cfg, model, plant, FaultPlan::none(), Links::default()).unwrap();
+    let mut angle_rad = heapless::Vec::new();
+    let mut torque_nm = heapless::Vec::new();
+    for k in 0..12 {
+        let a = TAU * k as f64 / 12.0;
+        angle_rad.push(a).unwrap();
+        torque_nm.push(0.035 + 0.03 * a.sin()).unwrap();
+    }
+    let table = TorqueProfile {
+        name: heapless::String::try_from("table").unwrap(),
+        mode: vscreen::control::profile::ProfileMode::Table {
+            angle_rad: angle_rad.clone(),
+            torque_nm: torque_nm.clone(),
+        },
+        ramp_s: 0.5,
+        limits: LIMITS,
+        content_hash: 1,
+    };
+    start(
+        &mut r,
+        TorqueProfile::speed_hold("spin-up", 4.0, 1.0, LIMITS),
+    );
+    r.run_for(2.0, |_, _| {});
+    let now = r.clock.now_ns();
+    r.ctl.core_mut().apply_profile(table, now).unwrap();
+    r.run_for(3.0, |_, _| {});
+    assert_eq!(
+        r.ctl.core().state(),
+        SafetyState::Running,
+        "{:?}",
+        r.ctl.core().fault()
+    );
+    let (mut max_dev, mut max_age_ns, mut min_qd) = (0.0f64, 0u64, f64::INFINITY);
+    r.run_for(2.0, |rep, plant| {
+        let want = vscreen::control::law::table_torque_nm(
+            &angle_rad,
+            &torque_nm,
+            plant.mechanism().q_rad(),
+        );
+        max_dev = max_dev.max((rep.motor_torque_nm - want).abs());
+        max_age_ns = max_age_ns.max(rep.step.crank.age_ns);
+        min_qd = min_qd.min(plant.mechanism().qd_rad_s());
+        assert_eq!(
+            rep.step.limits.0, 0,
+            "no limit acts: the table is followed as written"
+        );
+    });
+    eprintln!(
+        "table at 4 ms sample age (up to {:.2} ms, crank >= {min_qd:.1} rad/s): \
+         max |torque - table(q_true)| = {max_dev:.2e} N*m",
+        max_age_ns as f64 * 1e-6
+    );
+    assert!(
+        max_age_ns >= 2_900_000,
+        "the sample age is real: {max_age_ns} ns"
+    );
+    assert!(min_qd > 20.0, "the crank runs: {min_qd} rad/s");
+    assert!(
+        max_dev < 1e-3,
+        "commanded torque deviates from table(q) by {max_dev} N*m"
+    );
+}
