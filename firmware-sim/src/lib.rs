@@ -80,4 +80,6 @@ pub mod prng;
 
 pub use config::PlantConfig;
 pub use fault::{Fault, FaultKind, FaultPlan};
-pub use plant::{run_realtime, spawn_realtime, Plant, PlantError, PlantStats, RealtimeStats};
+pub use plant::{
+    run_realtime, run_realtime_with, spawn_realtime, Plant, PlantError, PlantStats, RealtimeStats,
+};

@@ -30,7 +30,7 @@ use vscreen_can::cansimple::{
     self, AxisError, CmdId, EncoderEstimates, Heartbeat, HeartbeatV05, Message, NodeId,
     ProtocolVersion, RebootAction, Version,
 };
-use vscreen_can::{BusEvent, CanBus, CanId, Clock, Frame, Rx};
+use vscreen_can::{BusEvent, CanBus, CanId, Clock, Deadlines, Frame, Rx};
 
 /// Capacity of each delay queue (transmit, receive), frames. Allocated once; a delay fault that
 /// would hold more frames drops the excess (counted), as a full driver queue would.
@@ -737,8 +737,9 @@ impl<B: CanBus> Plant<B> {
 pub struct RealtimeStats {
     /// Service deadlines met or run late.
     pub periods: u64,
-    /// Deadlines whose work started more than one period late (the lost time is caught
-    /// up by running the missed ticks at once; phase is kept).
+    /// Deadlines missed: a service ended at or after the next deadline (the one overrun
+    /// rule of [`vscreen_can::Deadlines`]). The plant's simulated time never falls
+    /// behind: the next service runs every tick due; the phase is kept.
     pub overruns: u64,
     /// Worst lateness of a wake-up, µs.
     pub max_late_us: f64,
@@ -747,40 +748,47 @@ pub struct RealtimeStats {
 }
 
 /// Run `plant` in real time on `clock` until `stop` is set or `max_s` seconds have
-/// passed (None: until stopped). Absolute deadlines `start + k·period`: sleep error does
-/// not accumulate; a late wake-up runs every tick due, so simulated time never drifts
-/// from the clock.
+/// passed (None: until stopped). Absolute deadlines `start + k·period`
+/// ([`vscreen_can::Deadlines`]): sleep error does not accumulate; a late wake-up runs
+/// every tick due, so simulated time never drifts from the clock.
 pub fn run_realtime<B: CanBus, C: Clock>(
     plant: &mut Plant<B>,
     clock: &C,
     stop: &AtomicBool,
     max_s: Option<f64>,
 ) -> RealtimeStats {
-    let period = plant.tick_ns();
+    run_realtime_with(plant, clock, stop, max_s, |_| {})
+}
+
+/// As [`run_realtime`], calling `after_service` with the plant after each service (the
+/// demo publishes the true crank state from there).
+pub fn run_realtime_with<B: CanBus, C: Clock, F: FnMut(&Plant<B>)>(
+    plant: &mut Plant<B>,
+    clock: &C,
+    stop: &AtomicBool,
+    max_s: Option<f64>,
+    mut after_service: F,
+) -> RealtimeStats {
     let start = clock.now_ns();
     plant.set_epoch_ns(start);
+    let mut deadlines = Deadlines::starting_at(start, plant.tick_ns());
     let end = max_s.map(|s| start + (s.max(0.0) * 1e9) as u64);
     let mut stats = RealtimeStats::default();
     let mut late_sum_ns = 0.0;
-    let mut k: u64 = 0;
     while !stop.load(Ordering::Relaxed) {
-        let deadline = start + k * period;
-        if end.is_some_and(|e| deadline > e) {
+        if end.is_some_and(|e| deadlines.next_ns() > e) {
             break;
         }
-        clock.sleep_until_ns(deadline);
-        let now = clock.now_ns();
-        let late = now.saturating_sub(deadline);
-        late_sum_ns += late as f64;
-        stats.max_late_us = stats.max_late_us.max(late as f64 * 1e-3);
-        if late > period {
+        let wake = deadlines.wait(clock);
+        late_sum_ns += wake.late_ns as f64;
+        stats.max_late_us = stats.max_late_us.max(wake.late_ns as f64 * 1e-3);
+        // Never run past the end: a late last wake-up must not add ticks beyond `max_s`.
+        plant.advance_to(end.map_or(wake.wake_ns, |e| wake.wake_ns.min(e)));
+        after_service(plant);
+        stats.periods += 1;
+        if deadlines.complete(clock.now_ns()).is_some() {
             stats.overruns += 1;
         }
-        // Never run past the end: a late last wake-up must not add ticks beyond `max_s`.
-        plant.advance_to(end.map_or(now, |e| now.min(e)));
-        stats.periods += 1;
-        // Next deadline after `now` keeps the phase; ticks in between were just run.
-        k = (now - start) / period + 1;
     }
     if stats.periods > 0 {
         stats.mean_late_us = late_sum_ns / stats.periods as f64 * 1e-3;

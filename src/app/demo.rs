@@ -489,18 +489,11 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
                         mlockall: false,
                     })
                 });
-                let period = plant.tick_ns();
-                let start = clock.now_ns();
-                plant.set_epoch_ns(start);
-                let mut k = 0u64;
-                while !stop.load(Ordering::Relaxed) {
-                    clock.sleep_until_ns(start + k * period);
-                    let now = clock.now_ns();
-                    plant.advance_to(now);
-                    pq.store(plant.mechanism().q_rad().to_bits(), Ordering::Relaxed);
-                    pqd.store(plant.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
-                    k = (now - start) / period + 1;
-                }
+                // the plant's own real-time service; it publishes its true crank state
+                vscreen_plant::run_realtime_with(&mut plant, &clock, &stop, None, |p| {
+                    pq.store(p.mechanism().q_rad().to_bits(), Ordering::Relaxed);
+                    pqd.store(p.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
+                });
                 (
                     plant.stats(),
                     plant.drive().counters().watchdog_expiries,

@@ -3,9 +3,10 @@
 //! Each iteration sleeps to the absolute deadline `start + k * period` (never a
 //! relative sleep, so sleep error does not accumulate), records how late it woke
 //! (period jitter), runs [`Controller::tick`], and records the execution time.
-//! When a tick ends after the next deadline, the missed deadlines are counted as
-//! overruns and the schedule is re-anchored on the same phase, skipping them:
-//! there is never a burst of catch-up ticks.
+//! The schedule is a [`crate::can::Deadlines`], with its one overrun rule: when a
+//! tick ends at or after the next deadline, that is one overrun, the missed
+//! deadlines are skipped and the schedule re-anchored on the same phase: there
+//! is never a burst of catch-up ticks.
 //!
 //! Stopping: a stop request (SIGTERM, SIGINT, or the caller's flag) puts the
 //! safety state machine into Stopping (ramp to rest, axis idle) and the loop
@@ -13,7 +14,8 @@
 //! second signal exits at once. Every exit path, a panic inside a tick
 //! included, ends with [`Controller::shutdown`], whose last frame is zero torque.
 
-use crate::can::{CanBus, Clock};
+use crate::can::clock::Wake;
+use crate::can::{CanBus, Clock, Deadlines};
 use crate::control::core::Command;
 use crate::control::dynamics::CrankDynamics;
 use crate::control::safety::SafetyState;
@@ -116,13 +118,15 @@ where
     let mut stopping_since: Option<u64> = None;
     let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
     let mut forced = false;
-    let mut next = clock.now_ns() + period;
+    let mut deadlines = Deadlines::starting_at(clock.now_ns() + period, period);
     // A panic anywhere in a tick must still leave the bus with zero torque: catch
     // it, shut down, then let it continue.
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| loop {
-        clock.sleep_until_ns(next);
-        let wake = clock.now_ns();
-        let late = wake.saturating_sub(next);
+        let Wake {
+            wake_ns: wake,
+            late_ns: late,
+            ..
+        } = deadlines.wait(clock);
 
         // Graceful stop: one Stop command, then wait for Idle/Fault.
         let sigs = if stop.watch_signals {
@@ -158,12 +162,8 @@ where
             break;
         }
 
-        next += period;
-        if end >= next {
-            let skipped = (end - next) / period + 1;
-            let missed_deadline = next;
-            next += skipped * period;
-            ctl.account_overrun(end, end - missed_deadline, skipped);
+        if let Some(o) = deadlines.complete(end) {
+            ctl.account_overrun(end, o.late_ns, o.skipped);
         }
     }));
     let now = clock.now_ns();

@@ -47,6 +47,6 @@ pub mod telemetry;
 pub mod vbus;
 
 pub use bus::{BusError, BusEvent, BusStats, CanBus, Received, Rx};
-pub use clock::{Clock, MonotonicClock, SimClock};
+pub use clock::{Clock, Deadlines, MonotonicClock, SimClock};
 pub use frame::{CanId, Frame, FrameError};
 pub use vbus::{VbusConfig, VbusConfigError, VbusEndpoint, VirtualBus};
