@@ -170,6 +170,10 @@ pub struct DemoSummary {
     pub drive_start_turns: f64,
     /// The daemon's crank angle against the plant's true one, every tick of the hold.
     pub estimator: EstimatorSummary,
+    /// Frames each side sent against what the other received or dropped, at the
+    /// end with nothing left on the wire (simulated time only: in real time the
+    /// plant's thread still sends while the counters are read).
+    pub bus: Option<BusCounters>,
     /// The clock the run used: "monotonic" (real time) or "simulated".
     pub clock: &'static str,
     /// Wall-clock time the run took, s (the loop and its shutdown).
@@ -177,6 +181,42 @@ pub struct DemoSummary {
     /// Simulated (or real) seconds run per wall-clock second: about 1 in real
     /// time, as much as the CPU allows with `--simulated`.
     pub real_time_factor: f64,
+}
+
+/// Frames sent by each side and received or dropped by the other, from the two
+/// endpoints' own counters.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct BusCounters {
+    /// Frames the daemon sent.
+    pub daemon_tx: u64,
+    /// Frames the daemon's endpoint received (all of them, the drive's broadcasts
+    /// from before the daemon started included).
+    pub daemon_rx: u64,
+    /// Frames dropped because the daemon's receive queue was full.
+    pub daemon_rx_dropped: u64,
+    /// Frames the drive sent.
+    pub drive_tx: u64,
+    /// Frames the drive's endpoint received.
+    pub drive_rx: u64,
+    /// Frames dropped because the drive's receive queue was full.
+    pub drive_rx_dropped: u64,
+    /// daemon_tx = drive_rx + drive_rx_dropped and drive_tx = daemon_rx + daemon_rx_dropped.
+    pub consistent: bool,
+}
+
+impl BusCounters {
+    fn new(daemon: crate::can::BusStats, drive: crate::can::BusStats) -> BusCounters {
+        BusCounters {
+            daemon_tx: daemon.tx_frames,
+            daemon_rx: daemon.rx_frames,
+            daemon_rx_dropped: daemon.rx_dropped,
+            drive_tx: drive.tx_frames,
+            drive_rx: drive.rx_frames,
+            drive_rx_dropped: drive.rx_dropped,
+            consistent: daemon.tx_frames == drive.rx_frames + drive.rx_dropped
+                && drive.tx_frames == daemon.rx_frames + daemon.rx_dropped,
+        }
+    }
 }
 
 /// The daemon's crank angle (its estimate, carried to the tick's time) against the
@@ -422,6 +462,7 @@ struct RunOutcome<'a> {
     rt_lines: Vec<String>,
     plant_ticks: u64,
     drive_watchdog_expiries: u64,
+    bus: Option<BusCounters>,
 }
 
 fn summarize(o: RunOutcome<'_>) -> DemoSummary {
@@ -466,6 +507,7 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
         drive_watchdog_expiries: o.drive_watchdog_expiries,
         drive_start_turns: o.args.drive_start_turns,
         estimator: o.rec.estimator(),
+        bus: o.bus,
         clock: o.clock,
         wall_s: o.wall_s,
         real_time_factor: if o.wall_s > 0.0 {
@@ -689,6 +731,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         rt_lines,
         plant_ticks: plant_stats.ticks,
         drive_watchdog_expiries,
+        bus: None,
     });
     drop(ctl);
     logger.join();
@@ -787,16 +830,23 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     );
     progress.finish();
     let t_end = clock.now_ns();
+    // The shutdown's last frames are still on the wire (the bus model delivers a
+    // frame at its end of frame): let 5 ms of bus time pass, the plant serviced as
+    // before (it reads them), then 5 ms more without it, and read what it sent, so
+    // every frame sent is accounted for as received or dropped.
+    for _ in 0..5 {
+        clock.advance_ns(1_000_000);
+        plant.advance_to(clock.now_ns());
+        if let Some((w, tap)) = capture.as_mut() {
+            drain_capture(w, tap, wall0_ns)?;
+        }
+    }
+    clock.advance_ns(5_000_000);
+    discard_backlog(&mut ctl_bus);
+    let bus_counters = BusCounters::new(ctl_bus.stats(), plant.bus().stats());
     let captured = match capture.as_mut() {
         Some((w, tap)) => {
-            // The shutdown's last frames are still on the wire (the bus model
-            // delivers a frame at its end of frame): let 5 ms of bus time pass,
-            // the plant serviced as before, so the capture holds them.
-            for _ in 0..5 {
-                clock.advance_ns(1_000_000);
-                plant.advance_to(clock.now_ns());
-                drain_capture(w, tap, wall0_ns)?;
-            }
+            drain_capture(w, tap, wall0_ns)?;
             if let Some(e) = capture_err {
                 return Err(anyhow::Error::new(e).context("writing the capture"));
             }
@@ -818,6 +868,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
         rt_lines: vec!["simulated time: no real-time scheduling asked for".into()],
         plant_ticks: plant.stats().ticks,
         drive_watchdog_expiries: plant.drive().counters().watchdog_expiries,
+        bus: Some(bus_counters),
     });
     drop(ctl);
     logger.join();
