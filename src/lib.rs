@@ -13,6 +13,8 @@
 //! - [`daemon`]: the real-time loop and its threads (the edges: bus, clock, logger).
 //! - [`operator`]: profile files, the control socket, systemd integration.
 //! - [`protocol`]: the control socket's typed, versioned requests and replies (every client's).
+//! - [`hmi`]: the operators' web page and Prometheus metrics (`vscreen hmi`), a
+//!   separate process and a client of the control socket.
 //! - [`tools`]: the engineering commands (simulate, efficiency, optimize) and plots.
 //! - [`app`]: the composition roots (`vscreen run`, `vscreen demo`, the start-up
 //!   sequence): the only module that wires daemon, operator and tools together.
@@ -25,6 +27,7 @@ pub mod app;
 pub mod config;
 pub mod control;
 pub mod daemon;
+pub mod hmi;
 pub mod operator;
 pub mod protocol;
 pub mod tools;

@@ -1,6 +1,6 @@
 //! `vscreen`: the daemon, the operator's client and the engineering tools, one binary.
 use clap::{Parser, Subcommand};
-use vscreen::{app, operator, tools};
+use vscreen::{app, hmi, operator, tools};
 
 #[derive(Parser)]
 #[command(
@@ -25,6 +25,10 @@ enum Command {
     Run(app::run::Args),
     /// Daemon and virtual prototype together on the in-process bus, in real time.
     Demo(app::demo::Args),
+    /// The operators' web page and Prometheus metrics, a client of the control socket.
+    Hmi(hmi::Args),
+    /// Print a users-file line for the HMI (the password is read from standard input).
+    HmiPasswd(hmi::PasswdArgs),
     #[command(flatten)]
     Operator(operator::cli::Command),
 }
@@ -37,6 +41,8 @@ fn main() -> std::process::ExitCode {
         Command::Optimize(a) => tools::optimize::run(a),
         Command::Run(a) => app::run::run(a),
         Command::Demo(a) => app::demo::run(a),
+        Command::Hmi(a) => hmi::run(a),
+        Command::HmiPasswd(a) => hmi::passwd(a),
         Command::Operator(c) => operator::cli::run(c),
     };
     match result {

@@ -48,7 +48,7 @@ use crate::daemon::status::StatusSnapshot;
 
 /// The protocol's version. Raise it whenever a type in this module changes
 /// shape (a field added, renamed or removed, a variant added).
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Longest line accepted on the socket, either way, bytes (64 KiB; a
 /// 256-point table profile is about 4 KiB). A profile file's text must fit in
@@ -70,7 +70,15 @@ pub struct Request {
     pub version: u32,
     /// What the client asks.
     pub request: Command,
+    /// The person a front end acts for (the operators' web page sends its
+    /// logged-in user's name). Recorded in the change record beside the peer's
+    /// uid; it grants nothing: authorization is the connecting process's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub on_behalf_of: Option<String>,
 }
+
+/// Longest `on_behalf_of` name, bytes.
+pub const MAX_ACTOR_BYTES: usize = 64;
 
 /// What a client asks the daemon.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -297,7 +305,15 @@ pub struct Latency {
     pub max_ns: u64,
     /// Mean, ns.
     pub mean_ns: u64,
+    /// Sum of all samples, ns.
+    pub sum_ns: u64,
+    /// Samples at or below each bound of [`LATENCY_LE_BOUNDS_NS`], cumulative
+    /// (a Prometheus histogram's buckets; the last bound is +Inf).
+    pub le_counts: [u64; LATENCY_LE_BOUNDS_NS.len()],
 }
+
+/// Upper bounds of [`Latency::le_counts`], ns (the last, `u64::MAX`, is +Inf).
+pub const LATENCY_LE_BOUNDS_NS: [u64; 14] = crate::control::histogram::LE_BOUNDS_NS;
 
 /// The loop's bus counters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -417,6 +433,8 @@ impl LoopStatus {
             p999_ns: p.p999_ns,
             max_ns: p.max_ns,
             mean_ns: p.mean_ns,
+            sum_ns: p.sum_ns,
+            le_counts: p.le_counts,
         };
         let pm = &s.platform;
         let f = &s.frames;
@@ -610,7 +628,35 @@ fn has_key(line: &str, key: &str) -> bool {
 /// Decodes one request line (without its newline). Refuses malformed JSON,
 /// unknown commands and fields, duplicate keys and other versions.
 pub fn decode_request(line: &str) -> Result<Command, ProtocolError> {
-    decode::<Request>(line, "malformed request", "client", |r| r.version, "cmd").map(|r| r.request)
+    decode_request_envelope(line).map(|r| r.request)
+}
+
+/// Decodes one request line with its envelope (the `on_behalf_of` name too).
+/// A name that is empty, longer than [`MAX_ACTOR_BYTES`] or not printable
+/// ASCII-alphanumeric, `-`, `_`, `.` or `@` is refused (it goes into the
+/// change record and the journal verbatim).
+pub fn decode_request_envelope(line: &str) -> Result<Request, ProtocolError> {
+    let r = decode::<Request>(line, "malformed request", "client", |r| r.version, "cmd")?;
+    if let Some(name) = &r.on_behalf_of {
+        if !valid_actor(name) {
+            return Err(ProtocolError::Malformed {
+                what: "malformed request",
+                detail: format!(
+                    "on_behalf_of must be 1 to {MAX_ACTOR_BYTES} characters of A-Z a-z 0-9 - _ . @"
+                ),
+            });
+        }
+    }
+    Ok(r)
+}
+
+/// True for a name a front end may put in `on_behalf_of`.
+pub fn valid_actor(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= MAX_ACTOR_BYTES
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.' | b'@'))
 }
 
 /// Decodes one reply line (without its newline).
@@ -620,9 +666,15 @@ pub fn decode_reply(line: &str) -> Result<Response, ProtocolError> {
 
 /// One request line for `command`, with its newline.
 pub fn encode_request(command: &Command) -> String {
+    encode_request_for(command, None)
+}
+
+/// One request line for `command` made on behalf of the person `actor`.
+pub fn encode_request_for(command: &Command, actor: Option<&str>) -> String {
     encode(&Request {
         version: PROTOCOL_VERSION,
         request: command.clone(),
+        on_behalf_of: actor.map(str::to_string),
     })
 }
 

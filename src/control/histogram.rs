@@ -37,6 +37,27 @@ impl Default for Histogram {
     }
 }
 
+/// Upper bounds of the cumulative buckets a summary reports ([`Percentiles::le_counts`]),
+/// ns: 10 us to 100 ms in 1-2-5 steps, the range that separates a healthy 1 kHz
+/// loop (tens of us) from a host that steals milliseconds. Prometheus's histogram
+/// (`vscreen_loop_jitter_seconds` on the operators' page) is exported on these.
+pub const LE_BOUNDS_NS: [u64; 14] = [
+    10_000,
+    20_000,
+    50_000,
+    100_000,
+    200_000,
+    500_000,
+    1_000_000,
+    2_000_000,
+    5_000_000,
+    10_000_000,
+    20_000_000,
+    50_000_000,
+    100_000_000,
+    u64::MAX,
+];
+
 /// Percentile summary of a histogram, ns.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Percentiles {
@@ -52,6 +73,12 @@ pub struct Percentiles {
     pub max_ns: u64,
     /// Mean, ns.
     pub mean_ns: u64,
+    /// Sum of all samples, ns (saturating).
+    pub sum_ns: u64,
+    /// Samples at or below each bound of [`LE_BOUNDS_NS`] (cumulative). A sample
+    /// is counted under a bound when its bucket's upper edge is at or below it, so
+    /// a count is exact to the histogram's resolution (1/32 of the bound).
+    pub le_counts: [u64; LE_BOUNDS_NS.len()],
 }
 
 fn bucket_of(v: u64) -> usize {
@@ -131,10 +158,25 @@ impl Histogram {
         self.max_ns
     }
 
-    /// p50, p99, p99.9, max and mean. Scans the buckets: call it off the hot path
-    /// or at a low rate (the status publisher does, every few ticks).
+    /// Samples whose bucket lies at or below `bound_ns` (see [`Percentiles::le_counts`]).
+    pub fn count_le(&self, bound_ns: u64) -> u64 {
+        if bound_ns == u64::MAX {
+            return self.count;
+        }
+        self.counts
+            .iter()
+            .enumerate()
+            .take_while(|&(b, _)| bucket_upper(b) <= bound_ns)
+            .map(|(_, &c)| c as u64)
+            .sum()
+    }
+
+    /// p50, p99, p99.9, max, mean and the cumulative counts. Scans the buckets:
+    /// call it off the hot path or at a low rate (the status reader does).
     pub fn percentiles(&self) -> Percentiles {
         Percentiles {
+            sum_ns: u64::try_from(self.sum_ns).unwrap_or(u64::MAX),
+            le_counts: LE_BOUNDS_NS.map(|b| self.count_le(b)),
             count: self.count,
             p50_ns: self.quantile_ns(0.50),
             p99_ns: self.quantile_ns(0.99),
@@ -198,6 +240,23 @@ mod tests {
         assert_eq!((p.p50_ns, p.p99_ns, p.max_ns), (7, 7, 7));
         h.reset();
         assert_eq!(h.count(), 0);
+    }
+
+    #[test]
+    fn cumulative_counts_at_the_bounds() {
+        let mut h = Histogram::new();
+        // 3 samples of 5 us, 2 of 150 us, 1 of 3 ms, 1 of 1 s
+        for v in [5_000, 5_000, 5_000, 150_000, 150_000, 3_000_000, 1_000_000_000] {
+            h.record(v);
+        }
+        let p = h.percentiles();
+        assert_eq!(p.le_counts, [3, 3, 3, 3, 5, 5, 5, 5, 6, 6, 6, 6, 6, 7]);
+        assert_eq!(p.sum_ns, 1_003_315_000);
+        // a sample just above a bound is not counted under it
+        let mut h = Histogram::new();
+        h.record(100_500);
+        assert_eq!(h.count_le(100_000), 0);
+        assert_eq!(h.count_le(200_000), 1);
     }
 
     #[test]

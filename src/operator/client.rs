@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::protocol::{
-    decode_reply, encode_request, Command, ProtocolError, Response, MAX_LINE_BYTES,
+    decode_reply, encode_request_for, Command, ProtocolError, Response, MAX_LINE_BYTES,
 };
 
 /// The default socket path (systemd's RuntimeDirectory=vscreen).
@@ -64,6 +64,17 @@ fn hint(e: &io::Error) -> &'static str {
 /// Sends one request and returns the daemon's typed reply (a refusal is a
 /// reply too: [`Response::Refused`]).
 pub fn request(socket: &Path, cmd: &Command, timeout: Duration) -> Result<Response, ClientError> {
+    request_for(socket, cmd, None, timeout)
+}
+
+/// As [`request`], made on behalf of the person `actor` (a front end's
+/// logged-in user, recorded in the daemon's change record).
+pub fn request_for(
+    socket: &Path,
+    cmd: &Command,
+    actor: Option<&str>,
+    timeout: Duration,
+) -> Result<Response, ClientError> {
     let connect = |source| ClientError::Connect {
         path: socket.to_path_buf(),
         source,
@@ -76,7 +87,7 @@ pub fn request(socket: &Path, cmd: &Command, timeout: Duration) -> Result<Respon
     stream.set_read_timeout(Some(timeout)).map_err(io_err)?;
     stream.set_write_timeout(Some(timeout)).map_err(io_err)?;
     stream
-        .write_all(encode_request(cmd).as_bytes())
+        .write_all(encode_request_for(cmd, actor).as_bytes())
         .map_err(io_err)?;
     let mut reader = BufReader::new(stream.take(MAX_REPLY_BYTES));
     let mut reply = String::new();
