@@ -60,18 +60,10 @@ impl PlantConfigError {
     }
 }
 
-/// Which CANSimple dialect the drive speaks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-pub enum Protocol {
-    /// ODrive firmware 0.6.x (S1, Pro, Micro): heartbeat carries procedure result and
-    /// trajectory-done, 0.6 error bits.
-    #[default]
-    #[serde(rename = "0.6")]
-    V06,
-    /// ODrive firmware 0.5.x (v3.x boards): the older heartbeat and axis error bits.
-    #[serde(rename = "0.5")]
-    V05,
-}
+/// Which CANSimple dialect the drive speaks: the codec's own enum, `"0.6"` (S1, Pro, Micro:
+/// heartbeat with procedure result and trajectory-done, 0.6 error bits) or `"0.5"` (v3.x
+/// boards: the older heartbeat and axis error bits) in the file.
+pub use vscreen_can::cansimple::ProtocolVersion;
 
 /// CAN settings (`axis0.config.can.*` on an ODrive). Rates in ms; 0 disables a message.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -80,7 +72,7 @@ pub struct CanConfig {
     /// CANSimple node id, 0..=63 (ODrive default 0).
     pub node_id: u8,
     /// Protocol dialect (default "0.6").
-    pub protocol: Protocol,
+    pub protocol: ProtocolVersion,
     /// Heartbeat period, ms. ODrive default 100.
     pub heartbeat_msg_rate_ms: u32,
     /// Encoder estimates period, ms. ODrive default 10; set 1 for a 1 kHz master.
@@ -99,7 +91,7 @@ impl Default for CanConfig {
     fn default() -> Self {
         CanConfig {
             node_id: 0,
-            protocol: Protocol::V06,
+            protocol: ProtocolVersion::V0_6,
             heartbeat_msg_rate_ms: 100,
             encoder_msg_rate_ms: 10,
             iq_msg_rate_ms: 0,
@@ -155,6 +147,15 @@ pub struct DriveConfig {
     pub enable_watchdog: bool,
     /// Watchdog timeout, s (must be > 0 when the watchdog is enabled). Default 0.1.
     pub watchdog_timeout_s: f64,
+    /// Check the watchdog in every axis state, IDLE included, not only in closed loop.
+    /// fw-v0.5.6 does (`Firmware/MotorControl/main.cpp:416` calls `watchdog_check()`
+    /// for every axis on every control loop, `axis.cpp:171-181` latches
+    /// WATCHDOG_TIMER_EXPIRED when it has counted down; `axis.cpp:80` feeds it once at
+    /// boot), so a 0.5.x drive that no master talks to for `watchdog_timeout_s` after
+    /// boot sits in IDLE with the error latched. Unset: the firmware's behaviour
+    /// (0.5.x: true, and false is refused; 0.6.x: false, unverified as the 0.6
+    /// firmware is closed, so settable).
+    pub watchdog_checked_in_every_state: Option<bool>,
     /// Time a Reboot takes before the node is back (IDLE, errors cleared), s. Default 0.5:
     /// an ODrive S1 is back on the bus in roughly half a second.
     pub reboot_time_s: f64,
@@ -180,6 +181,7 @@ impl Default for DriveConfig {
             input_mode: InputModeConfig::Passthrough,
             enable_watchdog: false,
             watchdog_timeout_s: 0.1,
+            watchdog_checked_in_every_state: None,
             reboot_time_s: 0.5,
             bus_voltage_v: 24.0,
             phase_resistance_ohm: 0.04,
@@ -394,6 +396,13 @@ impl PlantConfig {
                 "> 0 s when drive.enable_watchdog is true",
             ));
         }
+        if c.protocol == ProtocolVersion::V0_5 && d.watchdog_checked_in_every_state == Some(false) {
+            return Err(PlantConfigError::invalid(
+                "drive.watchdog_checked_in_every_state",
+                false,
+                "true or unset with can.protocol = \"0.5\" (fw-v0.5.6 main.cpp:416 checks the watchdog in every state)",
+            ));
+        }
         finite_in(
             "drive.reboot_time_s",
             d.reboot_time_s,
@@ -533,7 +542,7 @@ mod tests {
         let text = "[can]\nnode_id = 3\nencoder_msg_rate_ms = 1\nprotocol = \"0.5\"\n[drive]\nenable_watchdog = true\nwatchdog_timeout_s = 0.05\ninput_mode = \"torque_ramp\"\n[model]\nmasses_kg = [0.013, 0.083, 0.065, 0.090, 0.044]\n[model.friction]\ncoulomb_nm = 0.002\n[[load_schedule]]\nat_s = 2.0\nmass_kg = 0.05\n";
         let c = PlantConfig::from_toml_str(text).unwrap();
         assert_eq!(c.can.node_id, 3);
-        assert_eq!(c.can.protocol, Protocol::V05);
+        assert_eq!(c.can.protocol, ProtocolVersion::V0_5);
         assert_eq!(c.drive.input_mode, InputModeConfig::TorqueRamp);
         assert_eq!(c.model.friction.coulomb_nm, 0.002);
         assert_eq!(

@@ -123,7 +123,7 @@ fn axis_state(s: AxisState) -> DriveState {
     match s {
         AxisState::Idle => DriveState::Idle,
         AxisState::ClosedLoopControl => DriveState::ClosedLoop,
-        other => DriveState::Other(other as u8),
+        other => DriveState::Other(other.into()),
     }
 }
 
@@ -349,6 +349,8 @@ impl<D: CrankDynamics> Controller<D> {
                         self.core.on_heartbeat(Heartbeat {
                             state: axis_state(h.axis_state),
                             axis_error: h.axis_error.bits(),
+                            watchdog_only: h.axis_error
+                                == cansimple::axis_error_v0_6::WATCHDOG_TIMER_EXPIRED,
                             rx_ns,
                         });
                     }
@@ -357,6 +359,8 @@ impl<D: CrankDynamics> Controller<D> {
                         self.core.on_heartbeat(Heartbeat {
                             state: axis_state(h.axis_state),
                             axis_error: h.axis_error.bits(),
+                            watchdog_only: h.axis_error
+                                == cansimple::axis_error_v0_5::WATCHDOG_TIMER_EXPIRED,
                             rx_ns,
                         });
                     }
@@ -577,6 +581,13 @@ impl<D: CrankDynamics> Controller<D> {
                 fault: f,
             });
         }
+        if let Some(bits) = step.watchdog_cleared {
+            self.emit(LogEvent::DriveWatchdogCleared {
+                t_ns: now_ns,
+                axis_error: bits,
+                count: self.core.watchdog_clears(),
+            });
+        }
         self.retry_reclaim();
         self.last = Some(step);
 
@@ -685,8 +696,8 @@ impl<D: CrankDynamics> Controller<D> {
             exec: Default::default(),
             frames: self.frames,
             drive_axis_state: hb.map_or(255, |h| match h.state {
-                DriveState::Idle => AxisState::Idle as u8,
-                DriveState::ClosedLoop => AxisState::ClosedLoopControl as u8,
+                DriveState::Idle => AxisState::Idle.into(),
+                DriveState::ClosedLoop => AxisState::ClosedLoopControl.into(),
                 DriveState::Other(v) => v,
             }),
             drive_axis_error: hb.map_or(0, |h| h.axis_error),
