@@ -10,10 +10,10 @@
 //! ## On the wire
 //!
 //! ```text
-//! -> {"version":1,"request":{"cmd":"status"}}
-//! <- {"version":1,"reply":{"kind":"status","status":{..},"active_profile":null,"clients":1}}
-//! -> {"version":1,"request":{"cmd":"profile-apply","toml":"..","file":"a.toml"}}
-//! <- {"version":1,"reply":{"kind":"refused","reason":"profile-refused","message":".."}}
+//! -> {"version":2,"request":{"cmd":"status"}}
+//! <- {"version":2,"reply":{"kind":"status","status":{..},"active_profile":null,"clients":1}}
+//! -> {"version":2,"request":{"cmd":"profile-apply","toml":"..","file":"a.toml"}}
+//! <- {"version":2,"reply":{"kind":"refused","reason":"profile-refused","message":".."}}
 //! ```
 //!
 //! | request (`cmd`) | needs | reply (`kind`) |
@@ -732,10 +732,10 @@ mod tests {
         }
         assert_eq!(
             encode_request(&Command::Status {}),
-            "{\"version\":1,\"request\":{\"cmd\":\"status\"}}\n"
+            "{\"version\":2,\"request\":{\"cmd\":\"status\"}}\n"
         );
         assert_eq!(
-            req(r#"{"version":1,"request":{"cmd":"fault-reset"}}"#).unwrap(),
+            req(r#"{"version":2,"request":{"cmd":"fault-reset"}}"#).unwrap(),
             Command::FaultReset {}
         );
     }
@@ -744,10 +744,10 @@ mod tests {
     #[test]
     fn duplicate_keys_are_refused_at_every_level() {
         for line in [
-            r#"{"version":1,"request":{"cmd":"status","cmd":"start"}}"#,
-            r#"{"version":1,"version":1,"request":{"cmd":"status"}}"#,
-            r#"{"version":1,"request":{"cmd":"stop"},"request":{"cmd":"start"}}"#,
-            r#"{"version":1,"request":{"cmd":"profile-apply","toml":"a","toml":"b"}}"#,
+            r#"{"version":2,"request":{"cmd":"status","cmd":"start"}}"#,
+            r#"{"version":2,"version":2,"request":{"cmd":"status"}}"#,
+            r#"{"version":2,"request":{"cmd":"stop"},"request":{"cmd":"start"}}"#,
+            r#"{"version":2,"request":{"cmd":"profile-apply","toml":"a","toml":"b"}}"#,
         ] {
             let e = req(line).unwrap_err();
             assert!(e.to_string().contains("duplicate field"), "{line}: {e}");
@@ -758,20 +758,20 @@ mod tests {
     #[test]
     fn unknown_commands_and_fields_are_refused_by_name() {
         let cases = [
-            (r#"{"version":1,"request":{"cmd":"reboot"}}"#, "reboot"),
+            (r#"{"version":2,"request":{"cmd":"reboot"}}"#, "reboot"),
             (
-                r#"{"version":1,"request":{"cmd":"stop","force":true}}"#,
+                r#"{"version":2,"request":{"cmd":"stop","force":true}}"#,
                 "force",
             ),
-            (r#"{"version":1,"request":{"cmd":"status"},"x":1}"#, "x"),
+            (r#"{"version":2,"request":{"cmd":"status"},"x":1}"#, "x"),
             (
-                r#"{"version":1,"request":{"cmd":"profile-apply","toml":"","fil":"a"}}"#,
+                r#"{"version":2,"request":{"cmd":"profile-apply","toml":"","fil":"a"}}"#,
                 "fil",
             ),
-            (r#"{"version":1,"request":{"cmd":"profile-apply"}}"#, "toml"),
-            (r#"{"version":1,"request":{"cmd":7}}"#, "variant identifier"),
-            (r#"{"version":1,"request":{}}"#, "cmd"),
-            (r#"{"version":1}"#, "request"),
+            (r#"{"version":2,"request":{"cmd":"profile-apply"}}"#, "toml"),
+            (r#"{"version":2,"request":{"cmd":7}}"#, "variant identifier"),
+            (r#"{"version":2,"request":{}}"#, "cmd"),
+            (r#"{"version":2}"#, "request"),
             (r#"[1,2]"#, "expected a JSON object"),
             (r#"[1,{"cmd":"stop"}]"#, "expected a JSON object"),
             ("not json", "expected"),
@@ -786,16 +786,16 @@ mod tests {
     #[test]
     fn other_versions_are_named_not_misread() {
         // a newer client with a shape we do not know: the version is what is wrong
-        let e = req(r#"{"version":2,"request":{"cmd":"status","verbose":true}}"#).unwrap_err();
+        let e = req(r#"{"version":3,"request":{"cmd":"status","verbose":true}}"#).unwrap_err();
         assert_eq!(
             e,
             ProtocolError::VersionMismatch {
-                ours: 1,
-                theirs: Some(2),
+                ours: 2,
+                theirs: Some(3),
                 peer: "client"
             }
         );
-        assert!(e.to_string().contains("version 2"), "{e}");
+        assert!(e.to_string().contains("version 3"), "{e}");
         // a well-formed request of another version
         let e = req(r#"{"version":0,"request":{"cmd":"status"}}"#).unwrap_err();
         assert_eq!(e.refusal(), Refusal::VersionMismatch);
@@ -856,7 +856,7 @@ mod tests {
         let line = encode_reply(&Response::refused(Refusal::LineTooLong, "long"));
         assert_eq!(
             line,
-            "{\"version\":1,\"reply\":{\"kind\":\"refused\",\"reason\":\"line-too-long\",\"message\":\"long\"}}\n"
+            "{\"version\":2,\"reply\":{\"kind\":\"refused\",\"reason\":\"line-too-long\",\"message\":\"long\"}}\n"
         );
     }
 

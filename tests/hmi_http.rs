@@ -165,12 +165,20 @@ fn operator_runs_the_screen_from_the_page() {
     assert!(js.len() > 40_000, "uPlot is served whole");
     assert_eq!(get(&a, &format!("{base}/assets/../Cargo.toml")).0, 404);
 
-    wait_until("the HMI to see the daemon", || status(&a, &base)["up"] == true);
+    wait_until("the HMI to see the daemon", || {
+        status(&a, &base)["up"] == true
+    });
     let s = status(&a, &base);
     assert_eq!(s["status"]["state"], "idle");
 
     // a change without a login is refused, and nothing happens
-    let (code, r, _) = post(&a, &format!("{base}/api/command/start"), None, None, &json!({}));
+    let (code, r, _) = post(
+        &a,
+        &format!("{base}/api/command/start"),
+        None,
+        None,
+        &json!({}),
+    );
     assert_eq!(code, 401, "{r}");
     assert!(r["message"].as_str().unwrap().contains("log in"));
     // a wrong password is refused
@@ -193,7 +201,10 @@ fn operator_runs_the_screen_from_the_page() {
     );
     assert_eq!(code, 200, "{r}");
     let cookie = cookie.expect("a session cookie");
-    assert!(cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"), "{cookie}");
+    assert!(
+        cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"),
+        "{cookie}"
+    );
     let session = cookie
         .split(';')
         .next()
@@ -219,7 +230,11 @@ fn operator_runs_the_screen_from_the_page() {
         &json!({}),
     );
     assert_eq!(code, 403);
-    assert_eq!(status(&a, &base)["status"]["state"], "idle", "refusals changed nothing");
+    assert_eq!(
+        status(&a, &base)["status"]["state"],
+        "idle",
+        "refusals changed nothing"
+    );
 
     // apply a shipped profile from the directory, then start
     let (code, r, _) = post(
@@ -284,7 +299,10 @@ fn operator_runs_the_screen_from_the_page() {
         }
     }
     let rate_hz = 19.0 / t0.elapsed().as_secs_f64();
-    eprintln!("/events: 20 updates at {rate_hz:.1} Hz (poll rate {} Hz)", vscreen::hmi::POLL_HZ);
+    eprintln!(
+        "/events: 20 updates at {rate_hz:.1} Hz (poll rate {} Hz)",
+        vscreen::hmi::POLL_HZ
+    );
     assert!(
         ticks.windows(2).all(|w| w[1] >= w[0]) && ticks.last() > ticks.first(),
         "the loop's tick count moves on in the live updates: {ticks:?}"
@@ -324,10 +342,13 @@ fn operator_runs_the_screen_from_the_page() {
         .collect();
     let whats: Vec<&str> = by_alice
         .iter()
-        .filter_map(|v| v["what"].as_str())
+        .filter_map(|v| v["change"].as_str())
         .collect();
     for w in ["profile-apply", "start", "stop"] {
-        assert!(whats.contains(&w), "{w} by alice not in the change record:\n{log}");
+        assert!(
+            whats.contains(&w),
+            "{w} by alice not in the change record:\n{log}"
+        );
     }
 
     // logout ends the session

@@ -356,35 +356,35 @@ fn bad_requests_get_clear_errors_and_the_connection_lives_on() {
         ("{not json", "malformed request"),
         ("[1,2]", "malformed request"),
         (
-            "{\"version\":1,\"request\":{\"command\":\"status\"}}",
+            "{\"version\":2,\"request\":{\"command\":\"status\"}}",
             "missing field `cmd`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"reboot\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"reboot\"}}",
             "unknown variant `reboot`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"status\",\"x\":1}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"status\",\"x\":1}}",
             "unknown field `x`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"profile-apply\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"profile-apply\"}}",
             "missing field `toml`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"profile-apply\",\"toml\":\"mode = 3\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"profile-apply\",\"toml\":\"mode = 3\"}}",
             "profile refused",
         ),
         // issue 10 item 13: the second "cmd" used to win and run start
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"status\",\"cmd\":\"start\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"status\",\"cmd\":\"start\"}}",
             "duplicate field `cmd`",
         ),
         // the CLI from before protocol versions is told so
         ("{\"cmd\":\"stop\"}", "unversioned protocol"),
         (
-            "{\"version\":2,\"request\":{\"cmd\":\"stop\"}}",
-            "the client speaks protocol version 2",
+            "{\"version\":3,\"request\":{\"cmd\":\"stop\"}}",
+            "the client speaks protocol version 3",
         ),
     ];
     for (line, want) in cases {
@@ -411,7 +411,7 @@ fn a_line_over_64_kib_is_refused_and_the_connection_closed() {
     let f = start("long", |_| {});
     let mut c = Conn::open(&f.socket());
     let big = format!(
-        "{{\"version\":1,\"request\":{{\"cmd\":\"profile-apply\",\"toml\":\"{}\"}}}}\n",
+        "{{\"version\":2,\"request\":{{\"cmd\":\"profile-apply\",\"toml\":\"{}\"}}}}\n",
         "x".repeat(70 * 1024)
     );
     // the server may close before reading it all; a broken pipe here is fine
@@ -424,9 +424,9 @@ fn a_line_over_64_kib_is_refused_and_the_connection_closed() {
     assert!(c.closed());
     // exactly 64 KiB of line is still served (here: refused as a profile, but answered)
     let mut c = Conn::open(&f.socket());
-    let pad = 64 * 1024 - "{\"version\":1,\"request\":{\"cmd\":\"status\",\"\":\"\"}}".len();
+    let pad = 64 * 1024 - "{\"version\":2,\"request\":{\"cmd\":\"status\",\"\":\"\"}}".len();
     let line = format!(
-        "{{\"version\":1,\"request\":{{\"cmd\":\"status\",\"{}\":\"\"}}}}\n",
+        "{{\"version\":2,\"request\":{{\"cmd\":\"status\",\"{}\":\"\"}}}}\n",
         "k".repeat(pad)
     );
     c.send_raw(&line);
@@ -474,7 +474,7 @@ fn a_client_that_never_reads_is_dropped() {
     let w = UnixStream::connect(f.socket()).unwrap();
     w.set_write_timeout(Some(Duration::from_secs(5))).unwrap();
     // requests whose replies fill the socket buffers; we never read them
-    let req = "{\"version\":1,\"request\":{\"cmd\":\"status\"}}\n".repeat(512);
+    let req = "{\"version\":2,\"request\":{\"cmd\":\"status\"}}\n".repeat(512);
     for _ in 0..200 {
         if (&w).write_all(req.as_bytes()).is_err() {
             break; // the server gave up on us and closed
@@ -844,7 +844,7 @@ fn deeply_nested_input_is_refused_not_a_crash() {
     let n = 30_000;
     let json_bomb = format!(
         // buffered whole before the tag is looked at: the deepest parse
-        "{{\"version\":1,\"request\":{{\"cmd\":\"status\",\"x\":{}{}}}}}\n",
+        "{{\"version\":2,\"request\":{{\"cmd\":\"status\",\"x\":{}{}}}}}\n",
         "[".repeat(n),
         "]".repeat(n)
     );

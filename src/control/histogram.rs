@@ -246,7 +246,15 @@ mod tests {
     fn cumulative_counts_at_the_bounds() {
         let mut h = Histogram::new();
         // 3 samples of 5 us, 2 of 150 us, 1 of 3 ms, 1 of 1 s
-        for v in [5_000, 5_000, 5_000, 150_000, 150_000, 3_000_000, 1_000_000_000] {
+        for v in [
+            5_000,
+            5_000,
+            5_000,
+            150_000,
+            150_000,
+            3_000_000,
+            1_000_000_000,
+        ] {
             h.record(v);
         }
         let p = h.percentiles();

@@ -49,7 +49,10 @@ mod tests {
                 }
             }
         }
-        assert!(!INDEX_HTML.contains("<script>"), "inline script (the CSP forbids it)");
+        assert!(
+            !INDEX_HTML.contains("<script>"),
+            "inline script (the CSP forbids it)"
+        );
         assert!(UPLOT_JS.contains("uPlot"));
     }
 

@@ -90,9 +90,9 @@ impl Users {
                 continue;
             }
             let err = |why: String| AuthError::Syntax { line: k + 1, why };
-            let (name, hash) = line
-                .split_once(':')
-                .ok_or_else(|| err("expected NAME:HASH (make one with `vscreen hmi-passwd NAME`)".into()))?;
+            let (name, hash) = line.split_once(':').ok_or_else(|| {
+                err("expected NAME:HASH (make one with `vscreen hmi-passwd NAME`)".into())
+            })?;
             if !valid_name(name) {
                 return Err(err(format!(
                     "user name {name:?}: 1 to 32 characters of A-Z a-z 0-9 - _ . @"
@@ -337,7 +337,7 @@ mod tests {
             (format!("a:{h}\na:{h}"), "appears twice"),
             ("a:plaintext".to_string(), "not a PHC string"),
             (
-                "a:$pbkdf2-sha256$i=1000$c2FsdA$aGFzaA".to_string(),
+                "a:$pbkdf2-sha256$i=1000$c2FsdHNhbHQ$aGFzaGhhc2hoYXNoaGFzaA".to_string(),
                 "only argon2",
             ),
         ] {
@@ -356,7 +356,10 @@ mod tests {
         std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o640)).unwrap();
         assert_eq!(Users::load(&f).unwrap().len(), 1);
         std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o666)).unwrap();
-        assert!(Users::load(&f).unwrap_err().to_string().contains("chmod 0640"));
+        assert!(Users::load(&f)
+            .unwrap_err()
+            .to_string()
+            .contains("chmod 0640"));
         let link = dir.join("link");
         let _ = std::fs::remove_file(&link);
         std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
@@ -394,7 +397,10 @@ mod tests {
         assert_ne!(sess.csrf, id);
         assert!(s.get(&id, later).is_some());
         assert!(s.get("not-a-session", later).is_none());
-        assert!(s.get(&id, later + SESSION_IDLE).is_none(), "idle session expires");
+        assert!(
+            s.get(&id, later + SESSION_IDLE).is_none(),
+            "idle session expires"
+        );
     }
 
     #[test]

@@ -203,7 +203,10 @@ mod tests {
         assert_eq!(value(&t, "vscreen_crank_hz"), Some(5.0));
         assert_eq!(value(&t, "vscreen_state{state=\"idle\"}"), Some(1.0));
         assert_eq!(value(&t, "vscreen_state{state=\"running\"}"), Some(0.0));
-        assert_eq!(value(&t, "vscreen_faults_total{kind=\"bus_off\"}"), Some(1.0));
+        assert_eq!(
+            value(&t, "vscreen_faults_total{kind=\"bus_off\"}"),
+            Some(1.0)
+        );
         assert_eq!(
             value(&t, "vscreen_faults_total{kind=\"overspeed\"}"),
             Some(0.0)

@@ -151,7 +151,9 @@ impl Running {
     /// Blocks until the server ends (it ends on its own only on an error).
     pub fn wait(mut self) -> anyhow::Result<()> {
         let r = match self.server.take() {
-            Some(h) => h.join().unwrap_or_else(|_| anyhow::bail!("the HTTP server panicked")),
+            Some(h) => h
+                .join()
+                .unwrap_or_else(|_| anyhow::bail!("the HTTP server panicked")),
             None => Ok(()),
         };
         self.halt()?;

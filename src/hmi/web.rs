@@ -101,7 +101,10 @@ fn harden(mut r: Response) -> Response {
         header::X_CONTENT_TYPE_OPTIONS,
         HeaderValue::from_static("nosniff"),
     );
-    h.insert(header::REFERRER_POLICY, HeaderValue::from_static("no-referrer"));
+    h.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
     r
 }
 
@@ -257,7 +260,10 @@ fn authorize_change(app: &App, headers: &HeaderMap) -> Result<Session, Response>
             .and_then(|o| o.split_once("://"))
             .is_some_and(|(_, rest)| Some(rest) == host.to_str().ok());
         if !same {
-            return Err(refuse(StatusCode::FORBIDDEN, "cross-origin request refused"));
+            return Err(refuse(
+                StatusCode::FORBIDDEN,
+                "cross-origin request refused",
+            ));
         }
     }
     Ok(sess)
@@ -290,7 +296,8 @@ async fn login(State(app): State<Arc<App>>, Json(form): Json<LoginForm>) -> Resp
         Ok(Ok((id, sess))) => {
             log::info!("hmi: {} logged in", sess.user);
             let cookie = format!("{COOKIE}={id}; HttpOnly; SameSite=Strict; Path=/");
-            let mut r = Json(json!({"ok": true, "user": sess.user, "csrf": sess.csrf})).into_response();
+            let mut r =
+                Json(json!({"ok": true, "user": sess.user, "csrf": sess.csrf})).into_response();
             if let Ok(v) = HeaderValue::from_str(&cookie) {
                 r.headers_mut().insert(header::SET_COOKIE, v);
             }
@@ -332,13 +339,18 @@ async fn forward(app: &Arc<App>, cmd: Command, user: String) -> Response {
     })
     .await;
     match res {
-        Ok(Ok(Reply::Done { message })) => harden(Json(json!({"ok": true, "message": message})).into_response()),
+        Ok(Ok(Reply::Done { message })) => {
+            harden(Json(json!({"ok": true, "message": message})).into_response())
+        }
         Ok(Ok(Reply::Applied {
             message, warning, ..
-        })) => harden(Json(json!({"ok": true, "message": message, "warning": warning})).into_response()),
-        Ok(Ok(Reply::Refused { message, .. })) => {
-            refuse(StatusCode::CONFLICT, &format!("the daemon refused {what}: {message}"))
-        }
+        })) => harden(
+            Json(json!({"ok": true, "message": message, "warning": warning})).into_response(),
+        ),
+        Ok(Ok(Reply::Refused { message, .. })) => refuse(
+            StatusCode::CONFLICT,
+            &format!("the daemon refused {what}: {message}"),
+        ),
         Ok(Ok(other)) => refuse(
             StatusCode::BAD_GATEWAY,
             &format!("unexpected answer to {what}: {other:?}"),
@@ -388,7 +400,9 @@ fn read_profile(path: &Path) -> Result<String, String> {
         .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK | libc::O_CLOEXEC)
         .open(path)
         .map_err(|e| format!("{}: {e}", path.display()))?;
-    let meta = f.metadata().map_err(|e| format!("{}: {e}", path.display()))?;
+    let meta = f
+        .metadata()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     if !meta.is_file() {
         return Err(format!("{}: not a regular file", path.display()));
     }
@@ -438,8 +452,7 @@ async fn profiles(State(app): State<Arc<App>>) -> Response {
         names.truncate(256);
         for n in names {
             let p = app2.profiles_dir.join(&n);
-            let checked =
-                read_profile(&p).and_then(|t| check_profile(&app2.config, &n, &t));
+            let checked = read_profile(&p).and_then(|t| check_profile(&app2.config, &n, &t));
             out.push(match checked {
                 Ok(summary) => json!({"name": n, "ok": true, "summary": summary}),
                 Err(e) => json!({"name": n, "ok": false, "message": e}),
@@ -546,7 +559,14 @@ mod tests {
     fn profile_names_cannot_leave_the_directory() {
         let d = Path::new("/etc/vscreen/profiles");
         assert!(profile_path(d, "speed-5hz.toml").is_some());
-        for bad in ["../x.toml", "a/b.toml", ".hidden.toml", "x.txt", "", "a b.toml"] {
+        for bad in [
+            "../x.toml",
+            "a/b.toml",
+            ".hidden.toml",
+            "x.txt",
+            "",
+            "a b.toml",
+        ] {
             assert!(profile_path(d, bad).is_none(), "{bad}");
         }
     }

@@ -39,7 +39,8 @@ use crate::can::cansimple::ProtocolVersion;
 use crate::config::{DaemonConfig, Limits};
 use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest, StatusSource};
 use crate::protocol::{
-    decode_request, encode_reply, Command, LoopStatus, ProfileInfo, Refusal, Response, StatusReply,
+    decode_request_envelope, encode_reply, Command, LoopStatus, ProfileInfo, Refusal, Response,
+    StatusReply,
 };
 
 pub use crate::protocol::MAX_LINE_BYTES;
@@ -720,10 +721,15 @@ fn serve_client(stream: UnixStream, shared: &Shared) {
 
 /// Answers one request line (parsed, authorized, executed).
 fn handle_line(shared: &Shared, cred: &PeerCred, groups: &[u32], line: &str) -> Response {
-    let cmd = match decode_request(line) {
-        Ok(c) => c,
+    let (cmd, on_behalf_of) = match decode_request_envelope(line) {
+        Ok(r) => (r.request, r.on_behalf_of),
         Err(e) => return refusal(e.refusal(), &e.to_string()),
     };
+    let who = Who {
+        cred: *cred,
+        on_behalf_of: on_behalf_of.as_deref(),
+    };
+    let cred = &who;
     let access = if cmd.changes_state() {
         Access::Change
     } else {
@@ -783,8 +789,23 @@ fn status(shared: &Shared) -> Response {
     }))
 }
 
+/// Who asked: the connecting process, and the person a front end (the
+/// operators' web page) says it acts for. Only the process is authorized; the
+/// name goes into the change record so it says which operator did what.
+struct Who<'a> {
+    cred: PeerCred,
+    on_behalf_of: Option<&'a str>,
+}
+
+impl std::ops::Deref for Who<'_> {
+    type Target = PeerCred;
+    fn deref(&self) -> &PeerCred {
+        &self.cred
+    }
+}
+
 fn change_record(
-    cred: &PeerCred,
+    cred: &Who<'_>,
     what: &str,
     ok: bool,
     detail: &str,
@@ -794,6 +815,7 @@ fn change_record(
         "time_unix_s": now_unix_s(),
         "uid": cred.uid,
         "pid": cred.pid,
+        "on_behalf_of": cred.on_behalf_of,
         "change": what,
         "ok": ok,
         "detail": detail,
@@ -808,7 +830,7 @@ fn log_change(shared: &Shared, record: &serde_json::Value) {
     }
 }
 
-fn simple(shared: &Shared, cred: &PeerCred, what: &str, command: LoopCommand) -> Response {
+fn simple(shared: &Shared, cred: &Who<'_>, what: &str, command: LoopCommand) -> Response {
     let reply = match ask_loop(shared, command) {
         Ok(r) => r,
         Err(e) => {
@@ -829,7 +851,7 @@ fn simple(shared: &Shared, cred: &PeerCred, what: &str, command: LoopCommand) ->
     }
 }
 
-fn apply(shared: &Shared, cred: &PeerCred, file: &str, text: &str) -> Response {
+fn apply(shared: &Shared, cred: &Who<'_>, file: &str, text: &str) -> Response {
     let cfg = &shared.cfg;
     let hash = super::profile_file::content_hash(text.as_bytes());
     let checked = match parse_profile(file, text, &cfg.limits, cfg.model.as_ref()) {
