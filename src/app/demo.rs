@@ -33,7 +33,7 @@ use crate::daemon::rt;
 use crate::daemon::runner::{
     install_signal_handlers, run_loop, run_loop_with, LoopExit, StopControl,
 };
-use crate::daemon::sim::{daemon_config_for_sim, drive_link, model_for, plant_config_for_daemon};
+use crate::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon};
 use crate::daemon::status::StatusCell;
 use anyhow::Context;
 use serde::Serialize;
@@ -334,14 +334,7 @@ fn demo_controller(
     cfg: &DaemonConfig,
     links: Links,
 ) -> anyhow::Result<(Controller<ModelDynamics>, f64)> {
-    let mut ctl = Controller::new(
-        cfg.control_params(),
-        model_for(cfg)?,
-        drive_link(cfg),
-        cfg.loop_.telemetry_hz,
-        cfg.loop_.status_hz,
-        links,
-    );
+    let mut ctl = Controller::from_config(cfg, links)?;
     let limits = ProfileLimits {
         torque_nm: cfg.limits.torque_nm,
         speed_rad_s: cfg.limits.speed_rad_s,
@@ -496,18 +489,11 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
                         mlockall: false,
                     })
                 });
-                let period = plant.tick_ns();
-                let start = clock.now_ns();
-                plant.set_epoch_ns(start);
-                let mut k = 0u64;
-                while !stop.load(Ordering::Relaxed) {
-                    clock.sleep_until_ns(start + k * period);
-                    let now = clock.now_ns();
-                    plant.advance_to(now);
-                    pq.store(plant.mechanism().q_rad().to_bits(), Ordering::Relaxed);
-                    pqd.store(plant.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
-                    k = (now - start) / period + 1;
-                }
+                // the plant's own real-time service; it publishes its true crank state
+                vscreen_plant::run_realtime_with(&mut plant, &clock, &stop, None, |p| {
+                    pq.store(p.mechanism().q_rad().to_bits(), Ordering::Relaxed);
+                    pqd.store(p.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
+                });
                 (
                     plant.stats(),
                     plant.drive().counters().watchdog_expiries,
