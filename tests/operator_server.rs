@@ -624,7 +624,19 @@ fn another_user_is_refused_through_the_cli() {
             operator_gid: None,
         }
     });
-    let exe = env!("CARGO_BIN_EXE_vscreen");
+    // A copy of the binary in a directory anyone may enter, so that uid 65534 can run
+    // it wherever the checkout lives (a CI checkout under /root is not traversable).
+    let exe_dir = std::env::temp_dir().join(format!("vscreen-cli-uid-{}", std::process::id()));
+    std::fs::create_dir_all(&exe_dir).unwrap();
+    let exe_copy = exe_dir.join("vscreen");
+    std::fs::copy(env!("CARGO_BIN_EXE_vscreen"), &exe_copy).unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        for p in [&exe_dir, &exe_copy] {
+            std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o755)).unwrap();
+        }
+    }
+    let exe = exe_copy.to_str().unwrap();
     let sock = f.socket();
     let run_as = |uid: Option<u32>, args: &[&str]| {
         use std::os::unix::process::CommandExt;
@@ -639,7 +651,7 @@ fn another_user_is_refused_through_the_cli() {
         }
         cmd.output().unwrap()
     };
-    // nobody must be able to execute the binary where this checkout lives
+    // nobody must be able to execute the copy (not so if the temp dir is mounted noexec)
     let probe = {
         use std::os::unix::process::CommandExt;
         std::process::Command::new(exe)
@@ -652,8 +664,8 @@ fn another_user_is_refused_through_the_cli() {
     if support::require(
         runnable,
         &format!(
-            "uid 65534 cannot run {exe} here ({probe:?}): the checkout must be readable by \
-             others (the policy itself is covered by authorization_by_peer_credentials)"
+            "uid 65534 cannot run {exe} here ({probe:?}): the temp dir must allow others to \
+             execute (the policy itself is covered by authorization_by_peer_credentials)"
         ),
     )
     .is_err()
@@ -691,6 +703,7 @@ fn another_user_is_refused_through_the_cli() {
             .any(|l| l.contains("\"uid\":0") && l.contains("\"ok\":true")),
         "{log}"
     );
+    let _ = std::fs::remove_dir_all(&exe_dir);
 }
 
 #[test]
