@@ -45,6 +45,8 @@
 //! autostart = false
 //! [model]
 //! params_file = "/etc/vscreen/model.toml"   # vscreen_model::Params overrides; absent: reference
+//! masses_kg = [0.013, 0.083, 0.065, 0.082, 0.044]   # inline overrides (vscreen identify writes these)
+//! friction = { viscous_nm_s_per_rad = 2e-4, coulomb_nm = 4.5e-3 }
 //! rotor_inertia_kg_m2 = 4e-5
 //! ```
 
@@ -276,6 +278,17 @@ pub struct ModelSection {
     pub params_file: Option<PathBuf>,
     /// Rotor inertia reflected to the crank (`J_rotor * gear_ratio^2`), kg*m^2.
     pub rotor_inertia_kg_m2: f64,
+    /// Inline link masses, kg (over `params_file` or the reference), e.g. as written by
+    /// `vscreen identify`.
+    pub masses_kg: Option<[f64; 5]>,
+    /// Inline geometry (a partial table keeps the reference's other lengths).
+    pub geometry: Option<vscreen_model::Geometry>,
+    /// Inline gravity, m/s^2.
+    pub gravity_m_s2: Option<f64>,
+    /// Inline R1 friction.
+    pub friction: Option<vscreen_model::Friction>,
+    /// Inline material load.
+    pub load: Option<vscreen_model::MaterialLoad>,
 }
 
 /// The whole daemon configuration.
@@ -327,10 +340,46 @@ impl DaemonConfig {
 
     /// The mechanism model: `[model] params_file`'s parameters, else the reference
     /// prototype's. Start-up only (reads the file).
+    ///
+    /// Inline fields of `[model]` (`masses_kg`, `geometry`, `gravity_m_s2`, `friction`,
+    /// `load`) override the file's (or the reference's) values.
     pub fn mechanism_model(&self) -> Result<vscreen_model::Model, ConfigError> {
+        let m = &self.model;
+        let inline = m.masses_kg.is_some()
+            || m.geometry.is_some()
+            || m.gravity_m_s2.is_some()
+            || m.friction.is_some()
+            || m.load.is_some();
+        let overlay = |mut p: vscreen_model::Params| {
+            if let Some(v) = m.masses_kg {
+                p.masses_kg = v;
+            }
+            if let Some(v) = m.geometry {
+                p.geometry = v;
+            }
+            if let Some(v) = m.gravity_m_s2 {
+                p.gravity_m_s2 = v;
+            }
+            if let Some(v) = m.friction {
+                p.friction = v;
+            }
+            if m.load.is_some() {
+                p.load = m.load;
+            }
+            p
+        };
         let Some(path) = &self.model.params_file else {
-            return vscreen_model::Model::new(vscreen_model::Params::reference())
-                .map_err(|e| ConfigError::ReferenceModel(e.to_string()));
+            let p = overlay(vscreen_model::Params::reference());
+            return vscreen_model::Model::new(p).map_err(|e| {
+                if inline {
+                    ConfigError::ModelParams {
+                        path: "[model] (inline)".into(),
+                        message: e.to_string(),
+                    }
+                } else {
+                    ConfigError::ReferenceModel(e.to_string())
+                }
+            });
         };
         let text =
             std::fs::read_to_string(path).map_err(|source| ConfigError::ModelParamsRead {
@@ -342,7 +391,7 @@ impl DaemonConfig {
             message,
         };
         let params = vscreen_model::Params::from_toml_str(&text).map_err(|e| bad(e.to_string()))?;
-        vscreen_model::Model::new(params).map_err(|e| bad(e.to_string()))
+        vscreen_model::Model::new(overlay(params)).map_err(|e| bad(e.to_string()))
     }
 
     /// The controller's model: [`DaemonConfig::mechanism_model`] plus the motor's rotor

@@ -21,6 +21,8 @@ enum Command {
     Efficiency(tools::efficiency::Args),
     /// Optimize the link masses by differential evolution (paper section 5).
     Optimize(tools::optimize::Args),
+    /// Fit the model to the machine as built from a candump -L capture.
+    Identify(tools::identify::Args),
     /// Run the control daemon (the real-time loop) on a CAN bus.
     Run(app::run::Args),
     /// Daemon and virtual prototype together on the in-process bus, in real time.
@@ -35,6 +37,7 @@ fn main() -> std::process::ExitCode {
         Command::Simulate(a) => tools::simulate::run(a),
         Command::Efficiency(a) => tools::efficiency::run(a),
         Command::Optimize(a) => tools::optimize::run(a),
+        Command::Identify(a) => tools::identify::run(a),
         Command::Run(a) => app::run::run(a),
         Command::Demo(a) => app::demo::run(a),
         Command::Operator(c) => operator::cli::run(c),

@@ -27,8 +27,8 @@
 //! pole_pairs = 7
 //! current_bandwidth_hz = 1500  # current loop as a first-order lag
 //! [build.coupling]
-//! stiffness_nm_per_rad = 40.0  # 0: rigid shaft
-//! damping_ratio = 0.05
+//! stiffness_nm_per_rad = 250.0 # 0: rigid shaft
+//! damping_ratio = 0.1
 //! [build.encoder]
 //! eccentricity_rad = 1.5e-3
 //! eccentricity_phase_rad = 0.7
@@ -199,9 +199,12 @@ impl Default for TorqueBuild {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CouplingBuild {
-    /// Torsional stiffness, N·m/rad; 0 is a rigid shaft. Default 40: with the 4e-5
-    /// kg·m² rotor the two-mass resonance sits near 160 Hz, fifty times the screen's
-    /// 3 Hz (a small jaw coupling with a stiff spider).
+    /// Torsional stiffness, N·m/rad; 0 is a rigid shaft. Default 250: with the 4e-5
+    /// kg·m² rotor the two-mass resonance sits near 400 Hz, over a hundred times the
+    /// screen's 3 Hz (a small jaw coupling with a stiff spider). Found with `vscreen
+    /// demo --plant-config`: a softer 40 N·m/rad (160 Hz) coupling, with the encoder on
+    /// the rotor and the default speed gains, rings against the speed loop (tracking
+    /// 4.2 % RMS instead of 1.4 %).
     pub stiffness_nm_per_rad: f64,
     /// Damping ratio of the rotor on the coupling (against a locked crank).
     pub damping_ratio: f64,
@@ -210,8 +213,8 @@ pub struct CouplingBuild {
 impl Default for CouplingBuild {
     fn default() -> Self {
         CouplingBuild {
-            stiffness_nm_per_rad: 40.0,
-            damping_ratio: 0.05,
+            stiffness_nm_per_rad: 250.0,
+            damping_ratio: 0.1,
         }
     }
 }

@@ -80,6 +80,19 @@ pub struct Args {
     /// every state; 0.6: 0.6.x).
     #[arg(long, default_value = "0.6", value_parser = ["0.5", "0.6"])]
     pub protocol: String,
+    /// The virtual machine to run (a `plant.toml`; the drive settings the daemon needs,
+    /// encoder 1 ms, heartbeat 10 ms, watchdog 50 ms, are set on top as a commissioned
+    /// ODrive has them). Default: the demo's mildly mismatched drawing.
+    #[arg(long, value_name = "FILE")]
+    pub plant_config: Option<PathBuf>,
+    /// The daemon's config (vscreen.toml: its [model], [limits], [faults], [loop]); the
+    /// bus is the in-process one whatever it says. Default: the simulation defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Run this profile file instead of the speed-hold at --target-hz (a speed
+    /// profile's target replaces --target-hz for the tracking figures).
+    #[arg(long, value_name = "FILE")]
+    pub profile: Option<PathBuf>,
 }
 
 impl Default for Args {
@@ -95,6 +108,9 @@ impl Default for Args {
             no_rt: false,
             simulated: false,
             protocol: "0.6".into(),
+            plant_config: None,
+            config: None,
+            profile: None,
         }
     }
 }
@@ -120,6 +136,8 @@ pub struct DemoSummary {
     pub tracking_rms_rad_s: f64,
     /// Largest |plant speed - target| during the hold, rad/s.
     pub tracking_max_rad_s: f64,
+    /// The model residual (measured minus predicted crank speed) over the hold.
+    pub residual: ResidualStats,
     /// Torque commanded, smallest and largest, N*m.
     pub torque_min_nm: f64,
     /// Largest torque commanded, N*m.
@@ -166,6 +184,15 @@ pub struct DemoSummary {
     pub real_time_factor: f64,
 }
 
+/// The model residual over the hold phase, per tick.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct ResidualStats {
+    /// RMS, rad/s.
+    pub rms_rad_s: f64,
+    /// Largest |residual|, rad/s.
+    pub max_rad_s: f64,
+}
+
 #[derive(Clone, Copy, Default)]
 struct Sample {
     t_s: f64,
@@ -204,6 +231,8 @@ struct Recorder {
     sq_sum: f64,
     count: u64,
     err_max_rad_s: f64,
+    res_sq_sum: f64,
+    res_max_rad_s: f64,
     samples: Vec<Sample>,
 }
 
@@ -227,6 +256,8 @@ impl Recorder {
             sq_sum: 0.0,
             count: 0,
             err_max_rad_s: 0.0,
+            res_sq_sum: 0.0,
+            res_max_rad_s: 0.0,
             samples: Vec::with_capacity(keep as usize),
         }
     }
@@ -246,6 +277,9 @@ impl Recorder {
             self.sq_sum += e * e;
             self.count += 1;
             self.err_max_rad_s = self.err_max_rad_s.max(e.abs());
+            let r = s.residual_rad_s;
+            self.res_sq_sum += r * r;
+            self.res_max_rad_s = self.res_max_rad_s.max(r.abs());
         }
         if self.n % self.decim == 0 && self.samples.len() < self.samples.capacity() {
             self.samples.push(Sample {
@@ -311,21 +345,37 @@ fn demo_protocol(args: &Args) -> crate::can::cansimple::ProtocolVersion {
 }
 
 /// The daemon's configuration for the demo (protocol from `--protocol`).
-fn demo_daemon_config(args: &Args) -> DaemonConfig {
-    let mut cfg = daemon_config_for_sim(args.rate_hz);
+fn demo_daemon_config(args: &Args) -> anyhow::Result<DaemonConfig> {
+    let mut cfg = match &args.config {
+        Some(path) => {
+            let mut c = DaemonConfig::load(path)?;
+            c.bus.iface = "virtual".into();
+            c
+        }
+        None => daemon_config_for_sim(args.rate_hz),
+    };
     cfg.drive.protocol = demo_protocol(args);
-    cfg
+    Ok(cfg)
 }
 
 /// The prototype as built differs from the model on purpose: a platform 5 %
 /// heavier than drawn, and bearing friction the model does not know.
-fn demo_plant_config(args: &Args) -> PlantConfig {
+fn demo_plant_config(args: &Args) -> anyhow::Result<PlantConfig> {
+    if let Some(path) = &args.plant_config {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("--plant-config {}", path.display()))?;
+        let mut p = vscreen_plant::PlantConfig::from_toml_str(&text)
+            .with_context(|| format!("--plant-config {}", path.display()))?;
+        p = crate::daemon::sim::with_daemon_drive_settings(p);
+        p.can.protocol = demo_protocol(args);
+        return Ok(p);
+    }
     let mut plant_cfg = plant_config_for_daemon();
     plant_cfg.can.protocol = demo_protocol(args);
     plant_cfg.model.masses_kg[3] *= 1.05;
     plant_cfg.model.friction.coulomb_nm = 0.003;
     plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
-    plant_cfg
+    Ok(plant_cfg)
 }
 
 /// The controller with the demo's speed-hold profile applied; returns it with the ramp time, s.
@@ -340,11 +390,60 @@ fn demo_controller(
         speed_rad_s: cfg.limits.speed_rad_s,
     };
     let ramp_s = 3.0f64.min(args.seconds / 4.0);
-    let profile = TorqueProfile::speed_hold("demo speed-hold", args.target_hz, ramp_s, limits);
+    let profile = match &args.profile {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("--profile {}", path.display()))?;
+            let model = cfg.model().context("the controller's model")?;
+            let checked = crate::operator::profile_file::parse_profile(
+                &path.display().to_string(),
+                &text,
+                &cfg.limits,
+                &model,
+            )
+            .map_err(|e| anyhow::anyhow!("--profile {}: {e}", path.display()))?;
+            let p = checked.profile;
+            return apply_demo_profile(ctl, p);
+        }
+        None => TorqueProfile::speed_hold("demo speed-hold", args.target_hz, ramp_s, limits),
+    };
     ctl.core_mut()
         .apply_profile(profile, 0)
         .map_err(|e| anyhow::anyhow!("demo profile: {e}"))?;
     Ok((ctl, ramp_s))
+}
+
+fn apply_demo_profile(
+    mut ctl: Controller<ModelDynamics>,
+    profile: TorqueProfile,
+) -> anyhow::Result<(Controller<ModelDynamics>, f64)> {
+    let ramp_s = profile.ramp_s;
+    ctl.core_mut()
+        .apply_profile(profile, 0)
+        .map_err(|e| anyhow::anyhow!("demo profile: {e}"))?;
+    Ok((ctl, ramp_s))
+}
+
+/// A speed profile file's target replaces `--target-hz` (tracking and stop timing).
+fn effective_args(args: &Args) -> anyhow::Result<Args> {
+    let mut a = args.clone();
+    if let Some(path) = &args.config {
+        a.rate_hz = DaemonConfig::load(path)?.loop_.rate_hz;
+    }
+    if let Some(path) = &args.profile {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("--profile {}", path.display()))?;
+        let v: toml::Table = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("--profile {}: {e}", path.display()))?;
+        if let Some(t) = v
+            .get("speed")
+            .and_then(|s| s.get("target_hz"))
+            .and_then(|t| t.as_float())
+        {
+            a.target_hz = t;
+        }
+    }
+    Ok(a)
 }
 
 /// When the demo's stop is requested, s after the start: late enough that the
@@ -383,6 +482,14 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
         tracking_rms_percent: rms / o.rec.target_rad_s * 100.0,
         tracking_rms_rad_s: rms,
         tracking_max_rad_s: o.rec.err_max_rad_s,
+        residual: ResidualStats {
+            rms_rad_s: if o.rec.count > 0 {
+                (o.rec.res_sq_sum / o.rec.count as f64).sqrt()
+            } else {
+                f64::NAN
+            },
+            max_rad_s: o.rec.res_max_rad_s,
+        },
         torque_min_nm: if o.rec.torque_min_nm.is_finite() {
             o.rec.torque_min_nm
         } else {
@@ -422,6 +529,7 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
 /// Run the demo; returns the summary (the CLI prints it).
 pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     validate_args(args)?;
+    let args = &effective_args(args)?;
     if args.simulated {
         return run_demo_simulated(args);
     }
@@ -442,7 +550,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         }
     }
     let rt_granted = rt_lines.iter().any(|l| l.contains("SCHED_FIFO priority"));
-    let mut cfg = demo_daemon_config(args);
+    let mut cfg = demo_daemon_config(args)?;
     // The demo runs on whatever machine it is given, often a shared one: a plant
     // thread preempted for 10-20 ms happens there even with SCHED_FIFO (a VM's
     // host steals CPU), and far more without it. Tolerate 25 ms of encoder
@@ -456,8 +564,8 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     vcfg.rx_queue_len = 8192;
     let vbus = VirtualBus::new(vcfg, clock);
     let mut ctl_bus = vbus.endpoint("vscreen");
-    let mut plant =
-        Plant::new(demo_plant_config(args), vbus.endpoint("plant")).context("virtual prototype")?;
+    let mut plant = Plant::new(demo_plant_config(args)?, vbus.endpoint("plant"))
+        .context("virtual prototype")?;
     plant.attach_vbus(vbus.clone());
 
     let (logger, sink) = Logger::spawn().context("logger thread")?;
@@ -658,14 +766,14 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     let wall_start = std::time::Instant::now();
     // Simulated time has no preemption: the daemon's own encoder-silence
     // tolerance (5 encoder periods) applies unchanged.
-    let cfg = demo_daemon_config(args);
+    let cfg = demo_daemon_config(args)?;
     let clock = SimClock::new();
     let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
     vcfg.rx_queue_len = 8192;
     let vbus = VirtualBus::new(vcfg, clock.clone());
     let mut ctl_bus = vbus.endpoint("vscreen");
-    let mut plant =
-        Plant::new(demo_plant_config(args), vbus.endpoint("plant")).context("virtual prototype")?;
+    let mut plant = Plant::new(demo_plant_config(args)?, vbus.endpoint("plant"))
+        .context("virtual prototype")?;
     plant.attach_vbus(vbus.clone());
     let mut capture = match &args.capture {
         Some(path) => Some((

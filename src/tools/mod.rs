@@ -6,6 +6,8 @@
 //! - [`efficiency`]: the global energy transfer efficiency f_p of a mass set (Eq. 19).
 //! - [`optimize`]: the paper's Sec. 5 mass optimization by differential evolution,
 //!   printed as Table 3 with the convergence history (Fig. 9).
+//! - [`identify`]: fit the model's masses, rotor inertia and friction to a capture of the
+//!   machine as built (energy-form regression), with the residual thresholds that follow.
 //! - [`plot`]: the SVG line-chart helper every figure in the project goes through.
 //!
 //! These are edges: they parse and validate the command line, load the configuration,
@@ -13,6 +15,7 @@
 //! N*mm appear only here, at the human boundary; everything passed to the model is SI.
 mod common;
 pub mod efficiency;
+pub mod identify;
 pub mod optimize;
 pub mod plot;
 pub mod simulate;

@@ -1,0 +1,764 @@
+//! `vscreen identify`: fit the controller's model to the screen as built, from a
+//! `candump -L` capture of the controller driving it (torque commands out, encoder
+//! estimates in).
+//!
+//! # The regression
+//!
+//! The mechanism's dynamics are linear in its masses, the rotor inertia and the friction
+//! coefficients: with per-unit-mass kinetic coefficients `k_i(q)` and COM heights
+//! `z_i(q)` of each link (from the model's kinematics, which the fit keeps),
+//! `H = Σ m_i k_i(q) + J`, `V = g Σ m_i z_i(q)`. The **energy form** of the equation of
+//! motion over a window `[a, b]` of the capture is then
+//!
+//! ```text
+//! ∫ τ dq  =  Σ m_i [½ k_i q̇² + g z_i]_a^b  +  J [½ q̇²]_a^b  +  b ∫ q̇² dt  +  c ∫ |q̇| dt
+//! ```
+//!
+//! one linear equation `y = Y θ` per window in `θ = (m_1..m_5, J, b, c)`. The left side is
+//! exact for a torque held between commands (`Σ τ_k Δq_k`, raw encoder positions); the
+//! speeds at the ends come from a local quadratic (Savitzky-Golay) fit of the positions,
+//! so no acceleration is ever differentiated out of the noise. Windows are 0.1 s of
+//! running (|q̇| > 2 rad/s throughout, past the Stribeck region).
+//!
+//! **Identifiable combinations.** Columns are scaled to unit norm and the scaled
+//! regressor's SVD `U Σ Vᵀ` tells which combinations of θ the data determine: the
+//! right singular vectors with `σ_k ≥ σ_max / MAX_COND`. Only those are fitted (starting
+//! from the base model's θ); the others stay at the base value (a truncated-SVD fit,
+//! as robot identification does with its base parameters). The report lists each kept
+//! combination, the standard error of every parameter (`σ² S⁻¹ V_k Σ_k⁻² V_kᵀ S⁻¹`, with
+//! `σ²` the residual variance), R² before and after, and the residual.
+//!
+//! **Refusal.** Inertia, viscous and Coulomb friction must be told apart, which needs
+//! the speed to change (a ramp) and to run at several speeds. When the scaled columns
+//! `(J, b, c)` have a condition number above [`MAX_COND`] the capture is refused,
+//! naming the combination it could not see and the speed range it covered.
+//!
+//! **Residual thresholds.** The fitted model then replays the daemon's residual
+//! monitor ([`crate::control::residual`]) over the capture: the bound on the residual's
+//! RMS is [`RESIDUAL_BOUND_FACTOR`] times the largest healthy RMS it saw (never below
+//! [`RESIDUAL_BOUND_FLOOR_RAD_S`]), speed-independent; the load bound likewise from the
+//! largest learned load, never below the base config's; the persistence is shortened to
+//! at most [`FITTED_PERSISTENCE_S`] (the margin allows it).
+//!
+//! Known bias: the delivered torque is the commanded one times the motor's true torque
+//! constant over the configured one; the fit cannot tell that factor from a uniform
+//! scale of every parameter, so it returns parameters in commanded-torque units (what
+//! the controller needs), i.e. the plant's divided by that ratio.
+
+use crate::can::candump::CandumpReader;
+use crate::can::cansimple::{self, Message, ProtocolVersion};
+use crate::config::DaemonConfig;
+use crate::control::dynamics::{CrankDynamics, InverseDynamics, ModelDynamics};
+use crate::control::residual::{ResidualMonitor, ResidualSettings};
+use anyhow::Context;
+use nalgebra::{DMatrix, DVector};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use vscreen_model::{Model, Params};
+
+/// Largest condition number (scaled columns) of the fitted subspace, and of the
+/// inertia/friction columns below which a capture is refused.
+pub const MAX_COND: f64 = 100.0;
+/// Window length of one energy equation, s.
+pub const WINDOW_S: f64 = 0.1;
+/// Slowest crank speed a window may contain, rad/s (above Stribeck and stick-slip).
+pub const MIN_SPEED_RAD_S: f64 = 2.0;
+/// Half-width of the Savitzky-Golay window for speeds, samples (±20 ms at 1 kHz).
+pub const SG_HALF: usize = 20;
+/// Residual bound = this × the largest healthy residual RMS of the fitted model.
+pub const RESIDUAL_BOUND_FACTOR: f64 = 3.0;
+/// Smallest residual bound written, rad/s.
+pub const RESIDUAL_BOUND_FLOOR_RAD_S: f64 = 0.05;
+
+/// Persistence written with the fitted bounds, s (at most; a shorter base value is kept).
+/// The healthy residual of a fitted model stays a factor [`RESIDUAL_BOUND_FACTOR`] below
+/// its bound, so a shorter confirmation is safe, and it is what brings a broken strut's
+/// detection under 200 ms (302 ms with the default 0.1 s on the as-built default plant).
+pub const FITTED_PERSISTENCE_S: f64 = 0.03;
+
+/// The parameters in θ, as they are named in the written config.
+pub const PARAM_NAMES: [&str; 8] = [
+    "masses_kg[0]",
+    "masses_kg[1]",
+    "masses_kg[2]",
+    "masses_kg[3]",
+    "masses_kg[4]",
+    "rotor_inertia_kg_m2",
+    "friction.viscous_nm_s_per_rad",
+    "friction.coulomb_nm",
+];
+
+/// Command-line arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// The `candump -L` capture of a run (e.g. `vscreen demo --capture`, or candump on can0).
+    #[arg(long, value_name = "FILE")]
+    pub capture: PathBuf,
+    /// The daemon config the capture was taken with (its [model] is the starting point).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Write the base config with the fitted [model] and residual thresholds here.
+    #[arg(long, value_name = "FITTED.toml")]
+    pub out: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Write measured vs predicted torque over the crank angle (before, after) as SVG here.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+}
+
+/// The capture as time series at the encoder's rate.
+#[derive(Debug, Clone, Default)]
+pub struct Series {
+    /// Sample time, s from the first sample.
+    pub t_s: Vec<f64>,
+    /// Crank angle, rad (raw encoder estimate).
+    pub q_rad: Vec<f64>,
+    /// The drive's velocity estimate, rad/s.
+    pub vel_est_rad_s: Vec<f64>,
+    /// Crank torque commanded and in force when the sample was taken, N*m.
+    pub tau_nm: Vec<f64>,
+    /// Smoothed crank speed (Savitzky-Golay), rad/s; NaN near the ends.
+    pub qd_rad_s: Vec<f64>,
+    /// Smoothed crank acceleration (Savitzky-Golay), rad/s^2; NaN near the ends.
+    pub qdd_rad_s2: Vec<f64>,
+}
+
+/// Read a capture: encoder estimates of the drive's node and the torque commands to it.
+pub fn read_capture(path: &Path, cfg: &DaemonConfig) -> anyhow::Result<Series> {
+    let mut r = CandumpReader::open(path).with_context(|| format!("capture {}", path.display()))?;
+    let version: ProtocolVersion = cfg.drive.protocol;
+    let node = cfg.drive.node_id;
+    let enc = cfg.encoder;
+    let mut s = Series::default();
+    let mut tau_motor = 0.0f64;
+    let mut t0 = None;
+    while let Some(rec) = r
+        .next_record()
+        .with_context(|| format!("capture {}", path.display()))?
+    {
+        let Ok((n, msg)) = cansimple::decode(&rec.frame, version) else {
+            continue; // telemetry and other nodes' frames
+        };
+        if n.get() != node {
+            continue;
+        }
+        match msg {
+            Message::SetInputTorque { torque_nm } => tau_motor = torque_nm as f64,
+            Message::EncoderEstimates(e) => {
+                let t = rec.timestamp_ns;
+                let t0 = *t0.get_or_insert(t);
+                let (q, qd) = enc.crank_from_motor(e.pos_turns as f64, e.vel_turns_per_s as f64);
+                s.t_s.push((t - t0) as f64 * 1e-9);
+                s.q_rad.push(q);
+                s.vel_est_rad_s.push(qd);
+                s.tau_nm
+                    .push(tau_motor * enc.gear_ratio * enc.direction as f64);
+            }
+            _ => {}
+        }
+    }
+    anyhow::ensure!(
+        s.t_s.len() > 4 * SG_HALF,
+        "capture {}: only {} encoder estimates of node {node}: nothing to fit",
+        path.display(),
+        s.t_s.len()
+    );
+    smooth(&mut s);
+    Ok(s)
+}
+
+/// Savitzky-Golay (local quadratic) speed and acceleration from the positions.
+fn smooth(s: &mut Series) {
+    let n = s.t_s.len();
+    let w = SG_HALF as isize;
+    let (mut s2, mut s4) = (0.0, 0.0);
+    for k in -w..=w {
+        let k = k as f64;
+        s2 += k * k;
+        s4 += k * k * k * k;
+    }
+    let m = (2 * w + 1) as f64;
+    s.qd_rad_s = vec![f64::NAN; n];
+    s.qdd_rad_s2 = vec![f64::NAN; n];
+    for i in SG_HALF..n.saturating_sub(SG_HALF) {
+        let dt = (s.t_s[i + SG_HALF] - s.t_s[i - SG_HALF]) / (2 * SG_HALF) as f64;
+        if dt.is_nan() || dt <= 0.0 {
+            continue;
+        }
+        let (mut b, mut c) = (0.0, 0.0);
+        for k in -w..=w {
+            let q = s.q_rad[(i as isize + k) as usize];
+            let kf = k as f64;
+            b += kf * q;
+            c += (kf * kf - s2 / m) * q;
+        }
+        s.qd_rad_s[i] = b / s2 / dt;
+        s.qdd_rad_s2[i] = 2.0 * c / (s4 - s2 * s2 / m) / (dt * dt);
+    }
+}
+
+/// One energy equation per window: regressor rows and left sides.
+fn energy_rows(s: &Series, model: &Model) -> anyhow::Result<(DMatrix<f64>, DVector<f64>, f64)> {
+    let n = s.t_s.len();
+    let g = model.params().gravity_m_s2;
+    let load_mass = model.params().load.map(|l| l.mass_kg).unwrap_or(0.0);
+    let mut rows: Vec<[f64; 8]> = Vec::new();
+    let mut ys = Vec::new();
+    let mut i = SG_HALF;
+    let mut max_len = 0.0f64;
+    while i + SG_HALF < n {
+        // Grow the window while the crank runs, up to WINDOW_S.
+        let a = i;
+        let mut b = a;
+        while b + 1 + SG_HALF < n
+            && s.t_s[b + 1] - s.t_s[a] <= WINDOW_S
+            && s.qd_rad_s[b + 1].abs() > MIN_SPEED_RAD_S
+            && s.qd_rad_s[b + 1].signum() == s.qd_rad_s[a].signum()
+        {
+            b += 1;
+        }
+        if b == a || s.qd_rad_s[a].abs() <= MIN_SPEED_RAD_S || s.t_s[b] - s.t_s[a] < 0.5 * WINDOW_S
+        {
+            i = b + 1;
+            continue;
+        }
+        let unit = |k: usize| -> anyhow::Result<([f64; 5], [f64; 5], f64, f64)> {
+            let t = model
+                .terms(s.q_rad[k])
+                .map_err(|e| anyhow::anyhow!("model at q = {} rad: {e}", s.q_rad[k]))?;
+            Ok((
+                t.bodies.map(|b| b.k_m2),
+                t.bodies.map(|b| b.com_m[2]),
+                t.load.k_m2,
+                t.load.com_m[2],
+            ))
+        };
+        let (ka, za, kla, zla) = unit(a)?;
+        let (kb, zb, klb, zlb) = unit(b)?;
+        let (va, vb) = (s.qd_rad_s[a], s.qd_rad_s[b]);
+        let mut row = [0.0; 8];
+        for j in 0..5 {
+            row[j] = 0.5 * (kb[j] * vb * vb - ka[j] * va * va) + g * (zb[j] - za[j]);
+        }
+        row[5] = 0.5 * (vb * vb - va * va);
+        let (mut work, mut v2, mut vabs) = (0.0, 0.0, 0.0);
+        for k in a..b {
+            let dq = s.q_rad[k + 1] - s.q_rad[k];
+            let dt = s.t_s[k + 1] - s.t_s[k];
+            work += s.tau_nm[k] * dq;
+            let v = 0.5 * (s.qd_rad_s[k] + s.qd_rad_s[k + 1]);
+            v2 += v * v * dt;
+            vabs += dq.abs();
+        }
+        row[6] = v2;
+        row[7] = vabs;
+        // The base config's material load is known: take its share off the left side.
+        let load_part = load_mass * (0.5 * (klb * vb * vb - kla * va * va) + g * (zlb - zla));
+        rows.push(row);
+        ys.push(work - load_part);
+        max_len = max_len.max(s.t_s[b] - s.t_s[a]);
+        i = b;
+    }
+    let y = DVector::from_vec(ys);
+    let m = DMatrix::from_fn(rows.len(), 8, |r, c| rows[r][c]);
+    Ok((m, y, max_len))
+}
+
+/// One kept (identifiable) combination of parameters.
+#[derive(Debug, Clone, Serialize)]
+pub struct Combination {
+    /// Singular value relative to the largest (1 = best determined).
+    pub relative_singular_value: f64,
+    /// Weights on the parameters (scaled units, unit norm), largest first: (name, weight).
+    pub weights: Vec<(String, f64)>,
+}
+
+/// One fitted parameter.
+#[derive(Debug, Clone, Serialize)]
+pub struct Fitted {
+    /// Name as in the config.
+    pub name: String,
+    /// Base (unfitted) value.
+    pub base: f64,
+    /// Fitted value.
+    pub value: f64,
+    /// Standard error (from the residual variance; windows assumed independent).
+    pub std_error: f64,
+    /// False when the data did not determine it and it was kept at the base value.
+    pub fitted: bool,
+}
+
+/// The fit's report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Energy equations (windows) used.
+    pub windows: usize,
+    /// Crank speed range over them, rad/s.
+    pub speed_min_rad_s: f64,
+    /// Largest crank speed, rad/s.
+    pub speed_max_rad_s: f64,
+    /// Condition number of the scaled (inertia, viscous, Coulomb) columns.
+    pub cond_inertia_friction: f64,
+    /// Condition number of the whole scaled regressor.
+    pub cond_all: f64,
+    /// The combinations the data determine (base parameters).
+    pub identifiable: Vec<Combination>,
+    /// Every parameter.
+    pub params: Vec<Fitted>,
+    /// R^2 of the energy equations with the base model.
+    pub r2_base: f64,
+    /// R^2 with the fitted model.
+    pub r2: f64,
+    /// RMS residual of the energy equations, as mean torque over each window's angle, N*m.
+    pub residual_rms_nm: f64,
+    /// Same with the base model, N*m.
+    pub residual_rms_base_nm: f64,
+    /// Daemon residual monitor replayed on the capture: largest RMS, base model, rad/s.
+    pub monitor_rms_max_base_rad_s: f64,
+    /// Same with the fitted model, rad/s.
+    pub monitor_rms_max_rad_s: f64,
+    /// Largest |learned load| with the fitted model, N*m.
+    pub monitor_load_max_nm: f64,
+    /// Residual bound written, rad/s.
+    pub residual_bound_rad_s: f64,
+    /// Load bound written, N*m.
+    pub load_bound_nm: f64,
+}
+
+/// Why a capture was refused.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum IdentifyError {
+    /// Too few windows of running.
+    #[error("the capture has {0} windows of {WINDOW_S} s with the crank running above {MIN_SPEED_RAD_S} rad/s; at least 30 are needed (run profiles/identify.toml)")]
+    TooShort(usize),
+    /// The inertia and the friction coefficients cannot be told apart.
+    #[error("the capture does not excite enough: condition number {cond:.0} > {MAX_COND} of the (inertia, viscous, Coulomb) columns; the data cannot see {weakest} (crank speed {vmin:.1} .. {vmax:.1} rad/s; the fit needs ramps and holds at several speeds: run profiles/identify.toml)")]
+    PoorExcitation {
+        /// The condition number.
+        cond: f64,
+        /// The least-determined combination, in words.
+        weakest: String,
+        /// Slowest speed seen, rad/s.
+        vmin: f64,
+        /// Fastest, rad/s.
+        vmax: f64,
+    },
+}
+
+fn theta_of(p: &Params, rotor_j: f64) -> [f64; 8] {
+    let m = p.masses_kg;
+    [
+        m[0],
+        m[1],
+        m[2],
+        m[3],
+        m[4],
+        rotor_j,
+        p.friction.viscous_nm_s_per_rad,
+        p.friction.coulomb_nm,
+    ]
+}
+
+fn describe(v: &[f64], idx: &[usize]) -> String {
+    let mut w: Vec<(usize, f64)> = idx.iter().zip(v).map(|(&i, &x)| (i, x)).collect();
+    w.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+    w.iter()
+        .filter(|(_, x)| x.abs() > 0.2)
+        .map(|(i, x)| format!("{x:+.2} {}", PARAM_NAMES[*i]))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// The result of a fit: the report and the fitted parameters.
+#[derive(Debug, Clone)]
+pub struct Fit {
+    /// What was found.
+    pub report: Report,
+    /// Fitted mechanism parameters (geometry and load kept from the base).
+    pub params: Params,
+    /// Fitted rotor inertia, kg*m^2.
+    pub rotor_inertia_kg_m2: f64,
+}
+
+/// Fit the base config's model to a capture's series.
+pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
+    let base_model = base.mechanism_model().context("base model")?;
+    let base_params = *base_model.params();
+    let theta0 = theta_of(&base_params, base.model.rotor_inertia_kg_m2);
+    let (y_mat, y, _) = energy_rows(s, &base_model)?;
+    let nw = y.len();
+    if nw < 30 {
+        return Err(IdentifyError::TooShort(nw).into());
+    }
+    let speeds = s
+        .qd_rad_s
+        .iter()
+        .filter(|v| v.is_finite() && v.abs() > MIN_SPEED_RAD_S);
+    let (vmin, vmax) = speeds.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+        (lo.min(v.abs()), hi.max(v.abs()))
+    });
+    let scale: Vec<f64> = (0..8).map(|c| y_mat.column(c).norm().max(1e-300)).collect();
+    let ys = DMatrix::from_fn(nw, 8, |r, c| y_mat[(r, c)] / scale[c]);
+    // Inertia / friction block first: the capture must tell these apart.
+    let essential = [5usize, 6, 7];
+    let ess = DMatrix::from_fn(nw, 3, |r, c| ys[(r, essential[c])]);
+    let svd_e = ess.clone().svd(false, true);
+    let (emax, emin) = (svd_e.singular_values.max(), svd_e.singular_values.min());
+    let cond_e = emax / emin.max(1e-300);
+    if cond_e.is_nan() || cond_e > MAX_COND {
+        let vt = svd_e.v_t.as_ref().expect("v_t requested");
+        let k = svd_e.singular_values.imin();
+        let v: Vec<f64> = (0..3).map(|c| vt[(k, c)]).collect();
+        return Err(IdentifyError::PoorExcitation {
+            cond: cond_e,
+            weakest: describe(&v, &essential),
+            vmin,
+            vmax,
+        }
+        .into());
+    }
+    // Fit the deviation from the base on the identifiable subspace; a mass that comes
+    // out non-physical is not determined by this capture: keep it at the base and refit.
+    let r0 = &y - &y_mat * DVector::from_row_slice(&theta0);
+    let mut free: Vec<usize> = (0..8).collect();
+    let (mut theta, mut se, mut kept) = (theta0, [0.0; 8], Vec::new());
+    let mut cond_all = 0.0;
+    let mut resid = r0.clone();
+    for _ in 0..8 {
+        let a = DMatrix::from_fn(nw, free.len(), |r, c| ys[(r, free[c])]);
+        let svd = a.clone().svd(true, true);
+        let u = svd.u.as_ref().expect("u");
+        let vt = svd.v_t.as_ref().expect("v_t");
+        let sv = &svd.singular_values;
+        let smax = sv.max();
+        cond_all = smax / sv.min().max(1e-300);
+        let mut delta = DVector::zeros(free.len());
+        kept.clear();
+        for k in 0..sv.len() {
+            if sv[k] * MAX_COND >= smax {
+                let coef = u.column(k).dot(&r0) / sv[k];
+                delta += vt.row(k).transpose() * coef;
+                kept.push(k);
+            }
+        }
+        resid = &r0 - &a * &delta;
+        let dof = (nw - kept.len()).max(1) as f64;
+        let sigma2 = resid.norm_squared() / dof;
+        theta = theta0;
+        se = [0.0; 8];
+        for (c, &p) in free.iter().enumerate() {
+            theta[p] = theta0[p] + delta[c] / scale[p];
+            let mut var = 0.0;
+            for &k in &kept {
+                var += (vt[(k, c)] / sv[k]).powi(2);
+            }
+            se[p] = (sigma2 * var).sqrt() / scale[p];
+        }
+        // Masses must stay positive, friction non-negative, inertia non-negative.
+        let bad: Vec<usize> = free
+            .iter()
+            .copied()
+            .filter(|&p| {
+                if p < 5 {
+                    theta[p] <= 0.05 * theta0[p]
+                } else {
+                    theta[p] < 0.0
+                }
+            })
+            .collect();
+        if bad.is_empty() {
+            break;
+        }
+        free.retain(|p| !bad.contains(p));
+        anyhow::ensure!(!free.is_empty(), "no parameter could be fitted");
+    }
+    // Report the kept combinations in terms of the free parameters.
+    let a = DMatrix::from_fn(nw, free.len(), |r, c| ys[(r, free[c])]);
+    let svd = a.svd(false, true);
+    let vt = svd.v_t.as_ref().expect("v_t");
+    let smax = svd.singular_values.max();
+    let mut identifiable = Vec::new();
+    for k in 0..svd.singular_values.len() {
+        let sk = svd.singular_values[k];
+        if sk * MAX_COND >= smax {
+            let mut w: Vec<(String, f64)> = free
+                .iter()
+                .enumerate()
+                .map(|(c, &p)| (PARAM_NAMES[p].to_string(), vt[(k, c)]))
+                .filter(|(_, x)| x.abs() > 0.1)
+                .collect();
+            w.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+            identifiable.push(Combination {
+                relative_singular_value: sk / smax,
+                weights: w,
+            });
+        }
+    }
+    let angle: f64 = y_mat.column(7).sum();
+    let tss = {
+        let mean = y.mean();
+        y.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
+    };
+    let rms_torque = |r: &DVector<f64>| {
+        let mut acc = 0.0;
+        for i in 0..nw {
+            let a = y_mat[(i, 7)].max(1e-9);
+            acc += (r[i] / a).powi(2);
+        }
+        let _ = angle;
+        (acc / nw as f64).sqrt()
+    };
+    let mut params = base_params;
+    params.masses_kg.copy_from_slice(&theta[..5]);
+    params.friction.viscous_nm_s_per_rad = theta[6];
+    params.friction.coulomb_nm = theta[7];
+    let fitted_model =
+        Model::new(params).context("the fitted parameters do not give a working mechanism")?;
+    let rotor_j = theta[5];
+    let (base_rms, _) = replay_monitor(
+        s,
+        &ModelDynamics::with_extra_inertia(base_model, theta0[5]),
+        base,
+    );
+    let (rms, load) = replay_monitor(
+        s,
+        &ModelDynamics::with_extra_inertia(fitted_model, rotor_j),
+        base,
+    );
+    let bound = (RESIDUAL_BOUND_FACTOR * rms).max(RESIDUAL_BOUND_FLOOR_RAD_S);
+    let load_bound = (RESIDUAL_BOUND_FACTOR * load).max(base.faults.load_bound_nm);
+    let report = Report {
+        windows: nw,
+        speed_min_rad_s: vmin,
+        speed_max_rad_s: vmax,
+        cond_inertia_friction: cond_e,
+        cond_all,
+        identifiable,
+        params: (0..8)
+            .map(|p| Fitted {
+                name: PARAM_NAMES[p].into(),
+                base: theta0[p],
+                value: theta[p],
+                std_error: se[p],
+                fitted: free.contains(&p),
+            })
+            .collect(),
+        r2_base: 1.0 - r0.norm_squared() / tss,
+        r2: 1.0 - resid.norm_squared() / tss,
+        residual_rms_nm: rms_torque(&resid),
+        residual_rms_base_nm: rms_torque(&r0),
+        monitor_rms_max_base_rad_s: base_rms,
+        monitor_rms_max_rad_s: rms,
+        monitor_load_max_nm: load,
+        residual_bound_rad_s: bound,
+        load_bound_nm: load_bound,
+    };
+    Ok(Fit {
+        report,
+        params,
+        rotor_inertia_kg_m2: rotor_j,
+    })
+}
+
+/// Replay the daemon's residual monitor over the running parts of the capture with a
+/// model; returns (largest residual RMS, largest |learned load|) after a 1 s settling
+/// of each running stretch.
+fn replay_monitor(s: &Series, dynamics: &ModelDynamics, cfg: &DaemonConfig) -> (f64, f64) {
+    let f = &cfg.faults;
+    let settings = ResidualSettings {
+        time_constant_s: f.residual_time_constant_s,
+        load_time_constant_s: f.load_time_constant_s,
+        inertia_kg_m2: dynamics
+            .model()
+            .terms(0.0)
+            .map(|t| t.h_kg_m2)
+            .unwrap_or(1e-3)
+            + dynamics.extra_inertia_kg_m2(),
+        bound_rad_s: f64::INFINITY,
+        load_bound_nm: f64::INFINITY,
+        persistence_s: f64::INFINITY,
+    };
+    let mut mon = ResidualMonitor::new();
+    let (mut rms_max, mut load_max) = (0.0f64, 0.0f64);
+    let mut running_since: Option<f64> = None;
+    for i in 1..s.t_s.len() {
+        let (q, qd, tau) = (s.q_rad[i], s.vel_est_rad_s[i], s.tau_nm[i]);
+        if qd.abs() <= MIN_SPEED_RAD_S {
+            mon.reset();
+            running_since = None;
+            continue;
+        }
+        let since = *running_since.get_or_insert(s.t_s[i]);
+        let qdd = match dynamics.forward(q, qd, tau + mon.load_nm()) {
+            Ok((a, _)) if a.is_finite() => a,
+            _ => continue,
+        };
+        let dt = s.t_s[i] - s.t_s[i - 1];
+        mon.update(qd, qdd, dt, &settings);
+        if s.t_s[i] - since > 1.0 {
+            rms_max = rms_max.max(mon.residual_rms_rad_s());
+            load_max = load_max.max(mon.load_nm().abs());
+        }
+    }
+    (rms_max, load_max)
+}
+
+/// The base config with the fitted model inline and the thresholds from the fit.
+pub fn fitted_config(base: &DaemonConfig, fit: &Fit) -> DaemonConfig {
+    let mut c = base.clone();
+    c.model.params_file = None;
+    c.model.masses_kg = Some(fit.params.masses_kg);
+    c.model.geometry = Some(fit.params.geometry);
+    c.model.gravity_m_s2 = Some(fit.params.gravity_m_s2);
+    c.model.friction = Some(fit.params.friction);
+    c.model.load = fit.params.load;
+    c.model.rotor_inertia_kg_m2 = fit.rotor_inertia_kg_m2;
+    c.faults.residual_bound_rad_s = fit.report.residual_bound_rad_s;
+    c.faults.residual_bound_per_rad_s = 0.0;
+    c.faults.load_bound_nm = fit.report.load_bound_nm;
+    c.faults.residual_persistence_s = c.faults.residual_persistence_s.min(FITTED_PERSISTENCE_S);
+    c
+}
+
+fn plot(dir: &Path, s: &Series, base: &DaemonConfig, fit: &Fit) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("plot dir {}", dir.display()))?;
+    let before = base.model()?;
+    let after = ModelDynamics::with_extra_inertia(Model::new(fit.params)?, fit.rotor_inertia_kg_m2);
+    let (mut meas, mut pb, mut pa) = (Vec::new(), Vec::new(), Vec::new());
+    let step = (s.t_s.len() / 4000).max(1);
+    for i in (0..s.t_s.len()).step_by(step) {
+        let (q, qd, qdd) = (s.q_rad[i], s.qd_rad_s[i], s.qdd_rad_s2[i]);
+        if !(qd.is_finite() && qd.abs() > MIN_SPEED_RAD_S && qdd.is_finite()) {
+            continue;
+        }
+        let deg = q.rem_euclid(core::f64::consts::TAU).to_degrees();
+        let (Ok(tb), Ok(ta)) = (before.inverse(q, qd, qdd), after.inverse(q, qd, qdd)) else {
+            continue;
+        };
+        meas.push((deg, s.tau_nm[i] * 1e3));
+        pb.push((deg, tb * 1e3));
+        pa.push((deg, ta * 1e3));
+    }
+    let panel =
+        |title: &'static str, pred: &'static str, pts: &[(f64, f64)]| -> anyhow::Result<String> {
+            let series = [
+                crate::tools::plot::Series {
+                    name: "measured (commanded)",
+                    points: &meas,
+                },
+                crate::tools::plot::Series {
+                    name: pred,
+                    points: pts,
+                },
+            ];
+            Ok(crate::tools::plot::render_svg(
+                Some(title),
+                &[crate::tools::plot::Chart {
+                    title,
+                    x_label: "crank angle (deg)",
+                    y_label: "torque (N*mm)",
+                    series: &series,
+                }],
+            )?)
+        };
+    for (name, title, pts) in [
+        (
+            "torque-before.svg",
+            "Torque over crank angle: base model",
+            &pb,
+        ),
+        (
+            "torque-after.svg",
+            "Torque over crank angle: fitted model",
+            &pa,
+        ),
+    ] {
+        let svg = panel(title, "predicted", pts)?;
+        crate::tools::plot::write_atomic(&dir.join(name), svg.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// `vscreen identify`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let base = match &args.config {
+        Some(p) => DaemonConfig::load(p)?,
+        None => DaemonConfig::default(),
+    };
+    let s = read_capture(&args.capture, &base)?;
+    let fit = fit(&s, &base).with_context(|| format!("capture {}", args.capture.display()))?;
+    let out = fitted_config(&base, &fit);
+    let r = &fit.report;
+    let text = toml::to_string(&out).context("serializing the fitted config")?;
+    let header = format!(
+        "# Written by vscreen identify from {} ({} windows, R^2 {:.4} -> {:.4}).\n# [model]: fitted; [faults] residual_bound_rad_s = {:.0} x the largest healthy residual RMS {:.4} rad/s.\n",
+        args.capture.display(),
+        r.windows,
+        r.r2_base,
+        r.r2,
+        RESIDUAL_BOUND_FACTOR,
+        r.monitor_rms_max_rad_s
+    );
+    crate::tools::plot::write_atomic(&args.out, format!("{header}{text}").as_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    // The file must load as a daemon config.
+    DaemonConfig::load(&args.out).context("the written config does not load")?;
+    if let Some(dir) = &args.plot {
+        plot(dir, &s, &base, &fit)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(r)?);
+    } else {
+        println!(
+            "vscreen identify: {} windows, crank speed {:.1} .. {:.1} rad/s",
+            r.windows, r.speed_min_rad_s, r.speed_max_rad_s
+        );
+        println!(
+            "  condition number: inertia/friction {:.1}, all {:.1} (limit {MAX_COND})",
+            r.cond_inertia_friction, r.cond_all
+        );
+        println!(
+            "  R^2 {:.5} (base {:.5}); residual {:.3} N*mm (base {:.3})",
+            r.r2,
+            r.r2_base,
+            r.residual_rms_nm * 1e3,
+            r.residual_rms_base_nm * 1e3
+        );
+        for p in &r.params {
+            println!(
+                "  {:32} {:12.5e} -> {:12.5e} +- {:9.2e}{}",
+                p.name,
+                p.base,
+                p.value,
+                p.std_error,
+                if p.fitted {
+                    ""
+                } else {
+                    "  (not determined: base kept)"
+                }
+            );
+        }
+        println!("  identifiable combinations (scaled):");
+        for c in &r.identifiable {
+            let w: Vec<String> = c
+                .weights
+                .iter()
+                .map(|(n, x)| format!("{x:+.2} {n}"))
+                .collect();
+            println!(
+                "    s/smax {:.3}: {}",
+                c.relative_singular_value,
+                w.join(" ")
+            );
+        }
+        println!(
+            "  residual monitor: largest RMS {:.4} rad/s (base model {:.4}); bound written {:.4} rad/s, load bound {:.4} N*m",
+            r.monitor_rms_max_rad_s, r.monitor_rms_max_base_rad_s, r.residual_bound_rad_s, r.load_bound_nm
+        );
+        println!("  wrote {}", args.out.display());
+    }
+    Ok(())
+}
