@@ -9,11 +9,13 @@
 //! - [`identify`]: fit the model's masses, rotor inertia and friction to a capture of the
 //!   machine as built (energy-form regression), with the residual thresholds that follow.
 //! - [`plot`]: the SVG line-chart helper every figure in the project goes through.
+//! - [`docs`]: man pages and shell completions from the clap definitions (for the package).
 //!
 //! These are edges: they parse and validate the command line, load the configuration,
 //! call the pure model in [`crate::model`] and format its results. Grams, degrees and
 //! N*mm appear only here, at the human boundary; everything passed to the model is SI.
 mod common;
+pub mod docs;
 pub mod efficiency;
 pub mod identify;
 pub mod optimize;
