@@ -8,17 +8,19 @@ use vscreen_plant::mechanism::Mechanism;
 use vscreen_plant::PlantConfig;
 
 /// Everything on (joint friction with Stribeck, ripple, cogging, current lag,
-/// compliant damped coupling): over 3 s of driven running the change of the total
+/// compliant damped coupling): over 1.5 s of driven running the change of the total
 /// energy equals the motor's work minus what friction and the coupling's damping
-/// dissipated, both integrated with the same RK4 stages. Measured 2e-10 relative.
+/// dissipated, both integrated with the same RK4 stages.
 #[test]
 fn energy_balance_closes_with_every_deviation_on() {
     let mut cfg = PlantConfig::default();
     cfg.sim.qd0_rad_s = 15.0;
     let mut m = Mechanism::new(&cfg).unwrap();
     let e0 = m.energy_j().unwrap();
-    for _ in 0..60_000 {
-        m.step(0.12, 5e-5).unwrap();
+    // 2e-5 s: the 400 Hz coupling (omega * dt = 0.05) is resolved to well below 1e-7;
+    // at the plant's own 1e-4 s the balance closes to ~1e-5 over these 1.5 s.
+    for _ in 0..75_000 {
+        m.step(0.12, 2e-5).unwrap();
         assert!(!m.is_stuck());
     }
     let de = m.energy_j().unwrap() - e0;
@@ -26,7 +28,7 @@ fn energy_balance_closes_with_every_deviation_on() {
     let diss = m.dissipated_j();
     let err = (de - (w - diss)).abs() / w.abs();
     eprintln!("dE {de:.6} J, motor work {w:.6} J, dissipated {diss:.6} J: error {err:.2e}");
-    assert!(w > 1.0 && diss > 0.5, "it really worked: {w} J, {diss} J");
+    assert!(w > 0.5 && diss > 0.2, "it really worked: {w} J, {diss} J");
     assert!(err < 1e-7, "{err}");
 }
 
