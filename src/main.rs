@@ -16,10 +16,16 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Integrate the forward dynamics (the paper's drive case by default).
+    #[command(after_help = "--plot writes the paper's Figs. 2, 4-8.")]
     Simulate(tools::simulate::Args),
     /// Global energy transfer efficiency f_p for a mass set.
+    #[command(after_help = "--plot writes zeta_p(q) over one crank turn.")]
     Efficiency(tools::efficiency::Args),
     /// Optimize the link masses by differential evolution (paper section 5).
+    #[command(
+        after_help = "--plot writes Fig. 9 (best f_p per generation) and zeta_p(q) before/after; \
+                      --config's masses are the \"before\" column."
+    )]
     Optimize(tools::optimize::Args),
     /// Run the control daemon (the real-time loop) on a CAN bus.
     Run(app::run::Args),

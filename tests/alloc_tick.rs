@@ -9,8 +9,6 @@
 //! falls silent for 100 ms (the plant's `silent`/`resume` faults), the controller
 //! latches the fault, the operator resets it and starts again.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
 use vscreen::can::Clock;
 use vscreen::control::fault::FaultCode;
@@ -22,51 +20,15 @@ use vscreen::daemon::handoff::{LoopCommand, LoopRequest};
 use vscreen::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon, SimRig};
 use vscreen::daemon::status::StatusCell;
 use vscreen_plant::FaultPlan;
-
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = COUNTING.try_with(|c| {
-            if c.get() {
-                let _ = COUNT.try_with(|n| n.set(n.get() + 1));
-            }
-        });
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        let _ = COUNTING.try_with(|c| {
-            if c.get() {
-                let _ = COUNT.try_with(|n| n.set(n.get() + 1));
-            }
-        });
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = COUNTING.try_with(|c| {
-            if c.get() {
-                let _ = COUNT.try_with(|n| n.set(n.get() + 1));
-            }
-        });
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use vscreen_test_support::CountingAlloc;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 /// Allocations and frees on this thread while `f` runs.
 fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    COUNT.with(|n| n.set(0));
-    COUNTING.with(|c| c.set(true));
-    let r = f();
-    COUNTING.with(|c| c.set(false));
-    (r, COUNT.with(|n| n.get()))
+    let (r, n) = vscreen_test_support::counted(f);
+    (r, n.total())
 }
 
 #[test]

@@ -1,40 +1,13 @@
 //! The plant's service loop allocates nothing once running (a counting global allocator
 //! watches this thread while the plant runs 2000 ticks with traffic and faults active).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 use vscreen_can::cansimple::{self, AxisState, CmdId, Message, NodeId};
 use vscreen_can::{CanBus, Clock, SimClock, VbusConfig, VirtualBus};
 use vscreen_plant::{Fault, FaultKind, FaultPlan, Plant, PlantConfig};
-
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    static WATCH: Cell<bool> = const { Cell::new(false) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if WATCH.with(|w| w.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if WATCH.with(|w| w.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use vscreen_test_support::{counted, CountingAlloc};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 #[test]
 fn service_ticks_do_not_allocate() {
@@ -81,20 +54,20 @@ fn service_ticks_do_not_allocate() {
     let rtr = cansimple::encode(NodeId::ZERO, &Message::Request(CmdId::GetBusVoltageCurrent));
     master.try_send(&arm).unwrap();
     let mut received = 0u64;
-    WATCH.with(|w| w.set(true));
-    for k in 0..2000u64 {
-        master.try_send(&torque).unwrap();
-        if k % 10 == 0 {
-            master.try_send(&rtr).unwrap();
+    let (_, n) = counted(|| {
+        for k in 0..2000u64 {
+            master.try_send(&torque).unwrap();
+            if k % 10 == 0 {
+                master.try_send(&rtr).unwrap();
+            }
+            clock.advance_ns(1_000_000);
+            plant.advance_to(clock.now_ns());
+            while let Ok(Some(_)) = master.try_recv() {
+                received += 1;
+            }
         }
-        clock.advance_ns(1_000_000);
-        plant.advance_to(clock.now_ns());
-        while let Ok(Some(_)) = master.try_recv() {
-            received += 1;
-        }
-    }
-    WATCH.with(|w| w.set(false));
-    let n = ALLOCS.load(Ordering::Relaxed);
+    });
+    let n = n.allocs;
     assert!(received > 2000, "{received}");
     assert_eq!(
         plant.drive().state(),

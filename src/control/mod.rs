@@ -16,6 +16,7 @@
 //! - [`safety`]: the state machine (Idle, Arming, Running, Stopping, Fault).
 //! - [`fault`]: latched faults versus reported limits, and the fault history.
 //! - [`histogram`]: fixed-size latency histograms (jitter, execution time).
+//! - [`turns`]: the screen frequency and peak acceleration over whole crank turns.
 //! - [`core`]: one tick's decisions, tying the above together.
 //! - [`params`]: limits, encoder mapping, fault thresholds (config sections).
 pub mod core;
@@ -28,6 +29,7 @@ pub mod params;
 pub mod profile;
 pub mod residual;
 pub mod safety;
+pub mod turns;
 
 pub use self::core::{Command, ControlCore, DriveActions, DriveState, Heartbeat, StepOutput};
 pub use dynamics::{CrankDynamics, PlatformMotion};

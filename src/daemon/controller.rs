@@ -30,6 +30,7 @@ use crate::control::histogram::Histogram;
 use crate::control::params::ControlParams;
 use crate::control::profile::{ProfileLimits, ProfileMode, TorqueProfile};
 use crate::control::safety::SafetyState;
+use crate::control::turns::TurnStats;
 use crate::daemon::events::{EventSink, LogEvent};
 use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest};
 use crate::daemon::status::{FrameCounters, Name, StatusCell, StatusSnapshot};
@@ -56,6 +57,17 @@ pub struct DriveLink {
 }
 
 impl DriveLink {
+    /// The drive's Set_Limits for the daemon's limits, at the motor: the velocity limit
+    /// `vel_limit_margin` times the overspeed threshold (so the drive's own limit never
+    /// throttles torque mode below it), the current limit the torque limit through the
+    /// gear and the torque constant.
+    pub fn set_limits(&self, p: &ControlParams) -> cansimple::Limits {
+        let vel_limit_rad_s = p.limits.speed_rad_s * p.encoder.gear_ratio * self.vel_limit_margin;
+        let current_limit_a =
+            p.limits.torque_nm / p.encoder.gear_ratio / self.torque_constant_nm_per_a;
+        cansimple::Limits::from_si(vel_limit_rad_s, current_limit_a)
+    }
+
     /// The link the config's `[drive]` describes; a node id out of range is an error.
     pub fn from_config(cfg: &DaemonConfig) -> Result<DriveLink, ConfigError> {
         Ok(DriveLink {
@@ -119,12 +131,7 @@ pub struct Controller<D> {
     jitter: Histogram,
     exec: Histogram,
     last_state: SafetyState,
-    peak_acc_g: f64,
-    turn_peak_acc_g: f64,
-    turn_start_q_rad: f64,
-    turn_start_ns: u64,
-    turn_hz: f64,
-    turn_hz_at_ns: u64,
+    turns: TurnStats,
     log_dropped: u64,
     status_pending: bool,
     stash: [Option<Box<TorqueProfile>>; RECLAIM_STASH],
@@ -215,12 +222,7 @@ impl<D: CrankDynamics> Controller<D> {
             jitter: Histogram::new(),
             exec: Histogram::new(),
             last_state: SafetyState::Idle,
-            peak_acc_g: 0.0,
-            turn_peak_acc_g: 0.0,
-            turn_start_q_rad: f64::NAN,
-            turn_start_ns: 0,
-            turn_hz: 0.0,
-            turn_hz_at_ns: 0,
+            turns: TurnStats::new(),
             log_dropped: 0,
             status_pending: false,
             stash: [None, None, None, None],
@@ -543,11 +545,7 @@ impl<D: CrankDynamics> Controller<D> {
             );
         }
         if a.configure {
-            let p = self.core.params();
-            let vel_limit_rad_s =
-                p.limits.speed_rad_s * p.encoder.gear_ratio * self.link.vel_limit_margin;
-            let current_limit_a =
-                p.limits.torque_nm / p.encoder.gear_ratio / self.link.torque_constant_nm_per_a;
+            let limits = self.link.set_limits(self.core.params());
             self.send_msg(
                 bus,
                 &Message::SetControllerMode {
@@ -557,12 +555,7 @@ impl<D: CrankDynamics> Controller<D> {
                 now_ns,
                 &mut sent,
             );
-            self.send_msg(
-                bus,
-                &Message::SetLimits(cansimple::Limits::from_si(vel_limit_rad_s, current_limit_a)),
-                now_ns,
-                &mut sent,
-            );
+            self.send_msg(bus, &Message::SetLimits(limits), now_ns, &mut sent);
         }
         if a.closed_loop {
             self.send_msg(
@@ -581,27 +574,8 @@ impl<D: CrankDynamics> Controller<D> {
             );
         }
 
-        // Peak platform acceleration over the last crank turn.
-        self.turn_peak_acc_g = self.turn_peak_acc_g.max(step.platform.acc_g);
-        if !self.turn_start_q_rad.is_finite() {
-            self.turn_start_q_rad = step.crank.q_rad;
-            self.turn_start_ns = now_ns;
-        }
-        let turned = step.crank.q_rad - self.turn_start_q_rad;
-        if turned.abs() >= core::f64::consts::TAU {
-            self.peak_acc_g = self.turn_peak_acc_g;
-            self.turn_peak_acc_g = 0.0;
-            // The screen frequency an operator means: whole turns per second over the last turn.
-            let dt_s = now_ns.saturating_sub(self.turn_start_ns) as f64 * 1e-9;
-            if dt_s > 0.0 {
-                self.turn_hz = turned / core::f64::consts::TAU / dt_s;
-                self.turn_hz_at_ns = now_ns;
-            }
-            self.turn_start_q_rad = step.crank.q_rad;
-            self.turn_start_ns = now_ns;
-        } else if self.turn_peak_acc_g > self.peak_acc_g {
-            self.peak_acc_g = self.turn_peak_acc_g;
-        }
+        self.turns
+            .update(now_ns, step.crank.q_rad, step.platform.acc_g);
 
         self.ticks += 1;
         if self.telemetry_every > 0 && self.ticks % self.telemetry_every == 0 {
@@ -662,7 +636,7 @@ impl<D: CrankDynamics> Controller<D> {
             zd_m_per_s: p.z_m_s,
             alphad_rad_per_s: p.alpha_rad_s,
             betad_rad_per_s: p.beta_rad_s,
-            peak_acc_g: self.peak_acc_g,
+            peak_acc_g: self.turns.peak_acc_g(),
         });
         for f in &frames {
             self.send(bus, f, now_ns, sent);
@@ -728,7 +702,7 @@ impl<D: CrankDynamics> Controller<D> {
             }),
             torque_nm: s.map_or(0.0, |s| s.torque_nm),
             platform: s.map(|s| s.platform).unwrap_or_default(),
-            peak_acc_g: self.peak_acc_g,
+            peak_acc_g: self.turns.peak_acc_g(),
             residual_rad_s: s.map_or(0.0, |s| s.residual_rad_s),
             limits: s.map_or(LimitFlags::none(), |s| s.limits).0,
             ticks: self.ticks,
@@ -746,20 +720,9 @@ impl<D: CrankDynamics> Controller<D> {
         }
     }
 
-    /// The crank (screen) frequency: the mean over the last whole turn while turns
-    /// keep completing (within two turn times, at least 0.5 s), else the
-    /// instantaneous speed (starting, stopping, rocking), Hz.
+    /// The crank (screen) frequency ([`TurnStats::crank_hz`]), Hz.
     fn crank_hz(&self, now_ns: u64, qd_rad_s: f64) -> f64 {
-        let fresh_ns = if self.turn_hz.abs() > 0.0 {
-            (2e9 / self.turn_hz.abs()).max(5e8) as u64
-        } else {
-            0
-        };
-        if self.turn_hz_at_ns > 0 && now_ns.saturating_sub(self.turn_hz_at_ns) <= fresh_ns {
-            self.turn_hz
-        } else {
-            qd_rad_s / core::f64::consts::TAU
-        }
+        self.turns.crank_hz(now_ns, qd_rad_s)
     }
 
     fn publish(&self, now_ns: u64) -> bool {
@@ -794,5 +757,32 @@ fn profile_error_text(e: crate::control::profile::ProfileError) -> &'static str 
         E::TorqueAboveLimit => "profile refused: torque exceeds its torque limit",
         E::SpeedAboveLimit => "profile refused: target speed exceeds its speed limit",
         E::Negative(_) => "profile refused: a gain or the ramp time is negative",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_limits_are_the_daemons_limits_at_the_motor_in_wire_units() {
+        let mut p = DaemonConfig::default().control_params();
+        p.limits.speed_rad_s = 60.0;
+        p.limits.torque_nm = 0.5;
+        p.encoder.gear_ratio = 2.0;
+        let link = DriveLink {
+            vel_limit_margin: 1.5,
+            torque_constant_nm_per_a: 0.025,
+            ..DriveLink::default()
+        };
+        let l = link.set_limits(&p);
+        // 60 rad/s * 2 (gear) * 1.5 (margin) = 180 rad/s at the motor = 180 / 2 pi turn/s
+        let want_turns_s = 180.0 / core::f64::consts::TAU;
+        assert!(
+            (f64::from(l.vel_limit_turns_per_s) - want_turns_s).abs() < 1e-4,
+            "{l:?}"
+        );
+        // 0.5 N*m at the crank / 2 = 0.25 N*m at the motor, / 0.025 N*m/A = 10 A
+        assert!((f64::from(l.current_limit_a) - 10.0).abs() < 1e-5, "{l:?}");
     }
 }

@@ -160,6 +160,8 @@ pub fn groups_of(uid: u32, gid: u32) -> Vec<u32> {
 }
 
 fn user_name(uid: u32) -> Option<String> {
+    // SAFETY: `passwd` is a C struct of integers and raw pointers, for which all-zero
+    // bytes are a valid value (null pointers); getpwuid_r overwrites it.
     let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
     let mut result: *mut libc::passwd = std::ptr::null_mut();
     let mut buf = vec![0 as libc::c_char; 16384];
@@ -180,6 +182,7 @@ fn user_name(uid: u32) -> Option<String> {
 /// The gid of the group named `name`, if it exists.
 pub fn group_id(name: &str) -> Option<u32> {
     let cname = CString::new(name).ok()?;
+    // SAFETY: as for `passwd` in user_name: integers and raw pointers, all-zero is valid.
     let mut grp: libc::group = unsafe { std::mem::zeroed() };
     let mut result: *mut libc::group = std::ptr::null_mut();
     let mut buf = vec![0 as libc::c_char; 65536];
@@ -283,6 +286,7 @@ mod tests {
         let (a, _b) = UnixStream::pair().unwrap();
         let c = peer_cred(&a).unwrap();
         assert_eq!(c.pid as u32, std::process::id());
+        // SAFETY: geteuid has no preconditions and cannot fail.
         assert_eq!(c.uid, unsafe { libc::geteuid() });
     }
 

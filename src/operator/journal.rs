@@ -55,6 +55,8 @@ pub fn journal_stream_is(journal_stream: &str, fd: &impl AsRawFd) -> bool {
     let (Ok(dev), Ok(ino)) = (dev.parse::<u64>(), ino.parse::<u64>()) else {
         return false;
     };
+    // SAFETY: `stat` is a C struct of integers, for which all-zero bytes are a valid
+    // value; fstat overwrites it.
     let mut st: libc::stat = unsafe { std::mem::zeroed() };
     // SAFETY: `st` is valid for writes; fstat on any fd is memory-safe.
     if unsafe { libc::fstat(fd.as_raw_fd(), &mut st) } != 0 {
@@ -143,7 +145,9 @@ mod tests {
     #[test]
     fn journal_stream_must_match_the_fd() {
         let f = std::fs::File::open("/proc/self/exe").unwrap();
+        // SAFETY: all-zero is a valid `stat`; `st` is valid for fstat's write.
         let mut st: libc::stat = unsafe { std::mem::zeroed() };
+        // SAFETY: as above.
         assert_eq!(unsafe { libc::fstat(f.as_raw_fd(), &mut st) }, 0);
         let good = format!("{}:{}", st.st_dev, st.st_ino);
         assert!(journal_stream_is(&good, &f));

@@ -7,6 +7,21 @@ use anyhow::Context as _;
 
 use crate::model::Params;
 
+/// The options every engineering command shares (`#[command(flatten)]` into each
+/// command's arguments); which figures `--plot` writes is in each command's help.
+#[derive(clap::Args, Debug, Clone, Default, PartialEq)]
+pub struct Shared {
+    /// Write the command's SVG figures into this directory.
+    #[arg(long = "plot", value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Print a machine-readable JSON summary (instead of the table).
+    #[arg(long = "json")]
+    pub json: bool,
+    /// Mechanism parameters (TOML) over the reference prototype.
+    #[arg(long = "config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+}
+
 /// Grams per kilogram: masses are grams on the command line and in tables, kg inside.
 pub const G_PER_KG: f64 = 1000.0;
 /// N*mm per N*m: the paper states its drive torque as 50 N*mm.

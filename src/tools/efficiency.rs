@@ -8,7 +8,6 @@
 //!
 //! Masses are grams on the command line (`--masses m1,m2,m3,m4,m5`: crank, coupler,
 //! rocker, platform, strut) and kilograms inside; inertias scale with the masses.
-use std::path::PathBuf;
 
 use anyhow::Context as _;
 use serde_json::json;
@@ -29,20 +28,14 @@ pub struct Args {
     #[arg(long = "masses", value_name = "M1,M2,M3,M4,M5", value_parser = masses_g,
           allow_hyphen_values = true)]
     pub masses_g: Option<[f64; 5]>,
-    /// Write the figure zeta_p(q) over one crank turn into this directory.
-    #[arg(long = "plot", value_name = "DIR")]
-    pub plot: Option<PathBuf>,
-    /// Print a machine-readable JSON summary.
-    #[arg(long = "json")]
-    pub json: bool,
-    /// Mechanism parameters (TOML) over the reference prototype.
-    #[arg(long = "config", value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    /// --plot, --json, --config.
+    #[command(flatten)]
+    pub shared: common::Shared,
 }
 
 /// The parameters with the `--masses` override applied.
 pub fn params_for(args: &Args) -> anyhow::Result<Params> {
-    let base = common::load_params(args.config.as_deref())?;
+    let base = common::load_params(args.shared.config.as_deref())?;
     Ok(match args.masses_g {
         Some(m) => base.with_masses_g(m),
         None => base,
@@ -56,9 +49,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .masses_g
         .unwrap_or_else(|| common::kg_to_g(params.masses_kg));
     let model = Model::new(params)
-        .with_context(|| common::context("building the model", args.config.as_deref()))?;
+        .with_context(|| common::context("building the model", args.shared.config.as_deref()))?;
     let f_p = efficiency::f_p_model(&model).context("computing f_p")?;
-    if let Some(dir) = &args.plot {
+    if let Some(dir) = &args.shared.plot {
         let curve = zeta_curve(&model).context("computing zeta_p over the turn")?;
         let dir = common::plot_dir(dir)?;
         let path = dir.join("zeta_p.svg");
@@ -87,12 +80,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
         .with_context(|| format!("--plot: {}", path.display()))?;
     }
-    if args.json {
+    if args.shared.json {
         common::print_json(&json!({
             "f_p": f_p,
             "masses_g": masses_g,
             "samples_per_turn": efficiency::DEFAULT_SAMPLES,
-            "config": common::config_json(&params, args.config.as_deref()),
+            "config": common::config_json(&params, args.shared.config.as_deref()),
         }))
     } else {
         common::print_out(&format!(

@@ -10,7 +10,6 @@
 //! true optimum can be computed independently ([`crate::model::optimize::exact_optimum`]);
 //! the command reports it next to the DE result so a reader sees whether DE found it.
 use std::fmt::Write as _;
-use std::path::PathBuf;
 
 use anyhow::Context as _;
 use serde_json::json;
@@ -44,17 +43,9 @@ pub struct Args {
     #[arg(long = "m-min", allow_hyphen_values = true, value_name = "G", default_value_t = 236.0,
           value_parser = non_negative_f64)]
     pub m_min_g: f64,
-    /// Write Fig. 9 (best f_p per generation) and zeta_p(q) before/after into this
-    /// directory.
-    #[arg(long = "plot", value_name = "DIR")]
-    pub plot: Option<PathBuf>,
-    /// Print a machine-readable JSON summary.
-    #[arg(long = "json")]
-    pub json: bool,
-    /// Mechanism parameters (TOML) over the reference prototype; its masses are the
-    /// "before" column.
-    #[arg(long = "config", value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    /// --plot, --json, --config.
+    #[command(flatten)]
+    pub shared: common::Shared,
 }
 
 /// Everything the command reports.
@@ -321,16 +312,16 @@ pub fn write_zeta_plot(
 /// Run the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = de_config(&args)?;
-    let params = common::load_params(args.config.as_deref())?;
+    let params = common::load_params(args.shared.config.as_deref())?;
     let outcome = optimize(&params, &cfg)
-        .with_context(|| common::context("optimizing", args.config.as_deref()))?;
-    if let Some(dir) = &args.plot {
+        .with_context(|| common::context("optimizing", args.shared.config.as_deref()))?;
+    if let Some(dir) = &args.shared.plot {
         let dir = common::plot_dir(dir)?;
         write_plot(&outcome, &dir)?;
         write_zeta_plot(&outcome, &params, &dir)?;
     }
-    if args.json {
-        common::print_json(&to_json(&outcome, &params, args.config.as_deref()))
+    if args.shared.json {
+        common::print_json(&to_json(&outcome, &params, args.shared.config.as_deref()))
     } else {
         common::print_out(&to_table(&outcome))
     }
@@ -346,9 +337,7 @@ mod tests {
             iters: 20,
             seed: 5,
             m_min_g: 236.0,
-            plot: None,
-            json: false,
-            config: None,
+            shared: common::Shared::default(),
         }
     }
 

@@ -81,15 +81,9 @@ pub struct Args {
     /// Write every step to this CSV file (header names each column and its unit).
     #[arg(long = "out", value_name = "FILE")]
     pub out: Option<PathBuf>,
-    /// Write SVG figures (the paper's Figs. 2, 4-8) into this directory.
-    #[arg(long = "plot", value_name = "DIR")]
-    pub plot: Option<PathBuf>,
-    /// Print a machine-readable JSON summary instead of the table.
-    #[arg(long = "json")]
-    pub json: bool,
-    /// Mechanism parameters (TOML) over the reference prototype.
-    #[arg(long = "config", value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    /// --plot, --json, --config.
+    #[command(flatten)]
+    pub shared: common::Shared,
 }
 
 /// A validated run: what to integrate, SI throughout.
@@ -605,11 +599,16 @@ pub fn write_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// Run the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let plan = Plan::from_args(&args)?;
-    let params = common::load_params(args.config.as_deref())?;
+    let params = common::load_params(args.shared.config.as_deref())?;
     let run = simulate(&params, &plan)
-        .with_context(|| common::context("simulating", args.config.as_deref()))?;
+        .with_context(|| common::context("simulating", args.shared.config.as_deref()))?;
     // Files only once the whole run has succeeded: a failed run leaves nothing behind.
-    let plot_dir = args.plot.as_deref().map(common::plot_dir).transpose()?;
+    let plot_dir = args
+        .shared
+        .plot
+        .as_deref()
+        .map(common::plot_dir)
+        .transpose()?;
     if let Some(out) = &args.out {
         common::write_atomic(out, to_csv(&run).as_bytes(), "--out")
             .with_context(|| out.display().to_string())?;
@@ -617,8 +616,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(dir) = &plot_dir {
         write_plots(&run, dir)?;
     }
-    if args.json {
-        common::print_json(&to_json(&run, &params, args.config.as_deref()))
+    if args.shared.json {
+        common::print_json(&to_json(&run, &params, args.shared.config.as_deref()))
     } else {
         common::print_out(&to_table(&run))
     }
@@ -638,9 +637,7 @@ mod tests {
             dt_s,
             method: MethodArg::Euler,
             out: None,
-            plot: None,
-            json: false,
-            config: None,
+            shared: common::Shared::default(),
         }
     }
 

@@ -7,46 +7,21 @@
 //! need a CAN socket, which this kernel refuses: the real-socket count belongs to the VM
 //! test.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use vscreen_can::cansimple::{self, CmdId, EncoderEstimates, Message, NodeId, ProtocolVersion};
 use vscreen_can::socketcan_bus::{self, FromKernel};
 use vscreen_can::telemetry;
 use vscreen_can::vbus::{VbusConfig, VirtualBus};
 use vscreen_can::{CanBus, CanId, Frame, SimClock};
-
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-static COUNTING: AtomicBool = AtomicBool::new(false);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+use vscreen_test_support::{counted, CountingAlloc};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
+/// Allocations on this thread during `f`'s second run (the first warms up lazy statics
+/// and the first channel use).
 fn count<F: FnMut()>(mut f: F) -> usize {
-    f(); // warm-up (lazy statics, first channel use)
-    ALLOCS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
     f();
-    COUNTING.store(false, Ordering::SeqCst);
-    ALLOCS.load(Ordering::SeqCst)
+    counted(f).1.allocs as usize
 }
 
 // One test function: the counter is global, so parallel tests would pollute each other.

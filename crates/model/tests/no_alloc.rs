@@ -1,43 +1,16 @@
 //! The per-tick paths allocate nothing: a counting global allocator watches this
 //! thread while forward_full, the steppers and a whole simulate run execute.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use vscreen_test_support::{counted, CountingAlloc};
 
 use vscreen_model::integrate::{self, Driven, Method, State, Stepper};
 use vscreen_model::{Friction, Model, Params};
 
-struct Counting;
-
-thread_local! {
-    static WATCHING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        // try_with: the thread-locals may be gone during thread teardown.
-        let _ = WATCHING.try_with(|w| {
-            if w.get() {
-                let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            }
-        });
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static ALLOC: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc;
 
 fn count_allocations(f: impl FnOnce()) -> u64 {
-    COUNT.with(|c| c.set(0));
-    WATCHING.with(|w| w.set(true));
-    f();
-    WATCHING.with(|w| w.set(false));
-    COUNT.with(|c| c.get())
+    counted(f).1.allocs
 }
 
 #[test]
