@@ -227,6 +227,10 @@ pub struct StatusReply {
     pub active_profile: Option<ProfileInfo>,
     /// Connections the socket serves now.
     pub clients: u32,
+    /// How long the loop tolerates silence from the encoder before it
+    /// latches `encoder_silent`, s (longer on the in-process bus, whose
+    /// simulated drive shares the host with everything else).
+    pub encoder_silent_s: f64,
 }
 
 /// A fault as reported on the socket.

@@ -556,3 +556,77 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
         "10000 refused stops + {flood_s} s of refused connects: {logged} bytes of log over {elapsed:.1} s, record kept"
     );
 }
+
+/// The fake server of item 7: listens as uid 65534 on a socket in a
+/// directory it can write, and records whatever it is sent.
+#[test]
+#[ignore = "a helper process of the other tests"]
+fn helper_fake_server() {
+    if std::env::var("VSCREEN_ATTACK_HELPER").as_deref() != Ok("helper_fake_server") {
+        return;
+    }
+    let sock = PathBuf::from(std::env::var("VSCREEN_ATTACK_SOCKET").unwrap());
+    let out = PathBuf::from(std::env::var("VSCREEN_ATTACK_OUT").unwrap());
+    let l = std::os::unix::net::UnixListener::bind(&sock).unwrap();
+    let end = Instant::now() + Duration::from_secs(10);
+    l.set_nonblocking(true).unwrap();
+    while Instant::now() < end {
+        if let Ok((s, _)) = l.accept() {
+            s.set_nonblocking(false).unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(1))).unwrap();
+            let mut line = String::new();
+            let _ = BufReader::new(s).read_line(&mut line);
+            std::fs::write(&out, line).unwrap();
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Issue 10 item 7: a user who can write the socket directory stood in a
+/// fake server that captured root's `profile apply`. The client checks the
+/// server's uid before it sends anything.
+#[test]
+fn the_cli_sends_nothing_to_a_server_of_another_user() {
+    if !can_run("root (to run the fake server as uid 65534)", is_root()) {
+        return;
+    }
+    let dir = temp_dir("fake");
+    // a directory the stranger may write, as in the attack
+    let rundir = dir.join("run");
+    std::fs::create_dir(&rundir).unwrap();
+    std::os::unix::fs::chown(&rundir, Some(STRANGER), Some(STRANGER)).unwrap();
+    let sock = rundir.join("control.sock");
+    let captured = rundir.join("captured");
+    let mut fake = helper_as(
+        STRANGER,
+        "helper_fake_server",
+        &[
+            ("VSCREEN_ATTACK_SOCKET", sock.display().to_string()),
+            ("VSCREEN_ATTACK_OUT", captured.display().to_string()),
+        ],
+    )
+    .expect("start the fake server");
+    let t0 = Instant::now();
+    while !sock.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the fake server did not bind"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-5hz.toml");
+    let out = vscreen(&["profile", "apply", file.to_str().unwrap()], &sock)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    let _ = fake.wait();
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!("the process answering is uid {STRANGER}")),
+        "{err}"
+    );
+    let got = std::fs::read_to_string(&captured).unwrap_or_default();
+    assert!(got.is_empty(), "the fake server captured: {got}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -48,6 +48,7 @@ use anyhow::Context;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 
 /// Command-line arguments.
 #[derive(clap::Args, Debug)]
@@ -161,11 +162,46 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         plant.attach_vbus(vbus.clone());
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
+        // The in-process plant gets the demo's treatment (issue 10 item 3): a
+        // real-time thread just below the loop, so it is not starved by the
+        // operators' side or a connection flood...
+        let plant_prio = cfg.rt.sched_fifo_priority.saturating_sub(1);
+        let (rt_tx, rt_rx) = crossbeam_channel::bounded(1);
         let plant_thread = std::thread::Builder::new()
             .name("vscreen-plant".into())
             .spawn(move || {
+                let granted = plant_prio > 0
+                    && matches!(
+                        crate::daemon::rt::apply(&crate::config::RtConfig {
+                            sched_fifo_priority: plant_prio,
+                            cpu_affinity: vec![],
+                            mlockall: false,
+                        })
+                        .sched_fifo,
+                        Some(Ok(_))
+                    );
+                let _ = rt_tx.send(granted);
                 vscreen_plant::run_realtime(&mut plant, &clock, &s, None);
             })?;
+        let granted = rt_rx.recv_timeout(Duration::from_secs(1)).unwrap_or(false);
+        // ...and a tolerance of encoder silence that fits a simulated drive
+        // on a shared host (a plant thread preempted for 10-20 ms happens
+        // there even with SCHED_FIFO), instead of the 5 periods that assume
+        // a real drive: 25 ms with SCHED_FIFO, 100 ms without (the demo's).
+        let silent_ms: u32 = if granted { 25 } else { 100 };
+        let periods = (silent_ms * cfg.loop_.rate_hz).div_ceil(1000);
+        if periods > cfg.faults.encoder_silent_periods {
+            cfg.faults.encoder_silent_periods = periods;
+        }
+        log::info!(
+            "in-process plant: {}; encoder silence tolerated for {} periods ({silent_ms} ms)",
+            if granted {
+                format!("SCHED_FIFO priority {plant_prio}")
+            } else {
+                "default scheduler (SCHED_FIFO not granted)".to_string()
+            },
+            cfg.faults.encoder_silent_periods
+        );
         let exit = run_on(cfg, bus, Some(stop.clone()));
         stop.store(true, Ordering::Relaxed);
         let _ = plant_thread.join();

@@ -247,6 +247,28 @@ fn user_name(uid: u32) -> Option<String> {
     )
 }
 
+/// The uid of the user named `name`, if it exists.
+pub fn user_id(name: &str) -> Option<u32> {
+    let cname = CString::new(name).ok()?;
+    let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
+    let mut result: *mut libc::passwd = std::ptr::null_mut();
+    let mut buf = vec![0 as libc::c_char; 16384];
+    // SAFETY: as for getpwuid_r above.
+    let rc = unsafe {
+        libc::getpwnam_r(
+            cname.as_ptr(),
+            &mut pwd,
+            buf.as_mut_ptr(),
+            buf.len(),
+            &mut result,
+        )
+    };
+    if rc != 0 || result.is_null() {
+        return None;
+    }
+    Some(pwd.pw_uid)
+}
+
 /// The gid of the group named `name`, if it exists.
 pub fn group_id(name: &str) -> Option<u32> {
     let cname = CString::new(name).ok()?;

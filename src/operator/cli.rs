@@ -374,6 +374,10 @@ pub fn render_status(reply: &StatusReply) -> String {
         "socket:    {} client(s) connected; log events dropped {}\n",
         reply.clients, st.log_events_dropped
     ));
+    out.push_str(&format!(
+        "tolerance: encoder silence {:.1} ms before a fault\n",
+        reply.encoder_silent_s * 1e3
+    ));
     out
 }
 
@@ -397,6 +401,7 @@ mod tests {
                 toml: None,
             }),
             clients: 1,
+            encoder_silent_s: 0.025,
         }
     }
 
@@ -426,6 +431,7 @@ mod tests {
             "loop:      1234 ticks, 0 overruns; jitter p50 0.0 us p99 35.0 us",
             "bus:       tx 0 rx 0",
             "socket:    1 client(s)",
+            "tolerance: encoder silence 25.0 ms before a fault",
         ] {
             assert!(text.contains(want), "missing {want:?} in:\n{text}");
         }

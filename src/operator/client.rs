@@ -36,6 +36,15 @@ pub enum ClientError {
         /// The OS error.
         source: io::Error,
     },
+    /// The process answering on the socket is not root, the daemon's user
+    /// or ourselves: it may be a fake server put there to capture requests.
+    #[error("{}: the process answering is uid {uid}, not root, the `vscreen` user or you: refusing to send it anything (a fake server in a writable directory?)", path.display())]
+    UntrustedServer {
+        /// The socket path.
+        path: PathBuf,
+        /// The server's uid.
+        uid: u32,
+    },
     /// The daemon closed the connection without answering.
     #[error("the daemon at {} closed the connection without an answer", .0.display())]
     NoReply(PathBuf),
@@ -61,6 +70,16 @@ fn hint(e: &io::Error) -> &'static str {
     }
 }
 
+/// The user the packaged daemon runs as (systemd/sysusers.d).
+pub const DAEMON_USER: &str = "vscreen";
+
+/// Root, the daemon's user, or the caller itself (a daemon you run yourself).
+fn trusted_server(uid: u32) -> bool {
+    // SAFETY: geteuid cannot fail.
+    let me = unsafe { libc::geteuid() };
+    uid == 0 || uid == me || super::auth::user_id(DAEMON_USER) == Some(uid)
+}
+
 /// Sends one request and returns the daemon's typed reply (a refusal is a
 /// reply too: [`Response::Refused`]).
 pub fn request(socket: &Path, cmd: &Command, timeout: Duration) -> Result<Response, ClientError> {
@@ -73,6 +92,15 @@ pub fn request(socket: &Path, cmd: &Command, timeout: Duration) -> Result<Respon
         source,
     };
     let mut stream = UnixStream::connect(socket).map_err(connect)?;
+    // issue 10 item 7: whoever can write the socket's directory could stand
+    // in a server that captures a profile apply; check who answers first
+    let server = super::auth::peer_cred(&stream).map_err(io_err)?;
+    if !trusted_server(server.uid) {
+        return Err(ClientError::UntrustedServer {
+            path: socket.to_path_buf(),
+            uid: server.uid,
+        });
+    }
     stream.set_read_timeout(Some(timeout)).map_err(io_err)?;
     stream.set_write_timeout(Some(timeout)).map_err(io_err)?;
     // a daemon that refuses us at accept answers and closes before reading:

@@ -9,6 +9,8 @@
 //!   loop's fixed-size [`crate::control::profile::TorqueProfile`].
 //! - [`persist`]: the active profile saved atomically under the state
 //!   directory and restored, whole or not at all, after a restart; the change log.
+//! - [`safe_fs`]: files read as regular files with a size bound, private
+//!   directories checked, temporary files made unpredictably.
 //! - [`auth`]: who is on the other end of the socket (SO_PEERCRED) and what
 //!   they may do.
 //! - [`server`]: the control socket (one JSON object per line each way),
@@ -32,4 +34,5 @@ pub mod model_adapter;
 pub mod notify;
 pub mod persist;
 pub mod profile_file;
+pub mod safe_fs;
 pub mod server;

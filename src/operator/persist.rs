@@ -39,8 +39,13 @@ pub const CHANGE_LOG_FILE: &str = "changes.log";
 /// Start of the trailer line; a profile containing it cannot be saved (it
 /// could fake a trailer).
 pub const TRAILER_MARKER: &str = "# vscreen-active-profile";
-/// Prefix of temporary files, ignored (and removed) on load.
+/// Prefix of temporary files, ignored (and removed) on load; the rest of the
+/// name is random (see [`super::safe_fs::create_temp`]).
 const TEMP_PREFIX: &str = ".active-profile.toml.tmp.";
+
+/// Largest saved file read back: the largest profile any client can apply
+/// ([`crate::protocol::MAX_PROFILE_BYTES`]) and its trailer line.
+pub const MAX_STATE_FILE_BYTES: u64 = crate::protocol::MAX_PROFILE_BYTES as u64 + 128;
 
 /// What can go wrong saving or loading the active profile.
 #[derive(Debug, thiserror::Error)]
@@ -62,8 +67,12 @@ pub enum PersistError {
         /// The file.
         path: PathBuf,
         /// What was wrong.
-        reason: String,
+        reason: TornReason,
     },
+    /// Not a regular file of ours under the size limit (a link, a FIFO, a
+    /// device, another user's file, too large).
+    #[error("refusing the active-profile file: {0}")]
+    NotAFile(#[from] super::safe_fs::SafeFsError),
     /// The file is whole but no longer validates (e.g. the daemon's limits
     /// were tightened since it was applied).
     #[error("saved profile no longer valid:\n{0}")]
@@ -94,42 +103,80 @@ pub fn encode(profile_text: &str) -> Result<String, PersistError> {
     ))
 }
 
+/// What is wrong with a saved file that is not whole.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum TornReason {
+    /// Not UTF-8.
+    #[error("not UTF-8 ({0})")]
+    NotUtf8(String),
+    /// No final newline.
+    #[error("does not end with a complete trailer line")]
+    NoFinalNewline,
+    /// The last line is something else.
+    #[error("last line is not the trailer (file cut short?)")]
+    NoTrailer,
+    /// The trailer's fields are wrong.
+    #[error("malformed trailer \"{0}\"")]
+    MalformedTrailer(String),
+    /// The length does not parse.
+    #[error("malformed length in trailer \"{0}\"")]
+    MalformedLength(String),
+    /// The hash does not parse.
+    #[error("malformed hash in trailer \"{0}\"")]
+    MalformedHash(String),
+    /// The body's length differs from the trailer's.
+    #[error("trailer says {said} bytes but the body has {found}")]
+    LengthMismatch {
+        /// What the trailer says (as written, any size).
+        said: u64,
+        /// What the body has.
+        found: usize,
+    },
+    /// The body's hash differs from the trailer's.
+    #[error("content hash does not match the trailer")]
+    HashMismatch,
+}
+
 /// The profile text inside a saved file's bytes, if the file is whole.
-pub fn decode(bytes: &[u8]) -> Result<&str, String> {
-    let text = std::str::from_utf8(bytes).map_err(|e| format!("not UTF-8 ({e})"))?;
+/// Every number in the trailer is checked arithmetic: a crafted length
+/// (`bytes=18446744073709551615`) is a mismatch, never an overflow.
+pub fn decode(bytes: &[u8]) -> Result<&str, TornReason> {
+    let text = std::str::from_utf8(bytes).map_err(|e| TornReason::NotUtf8(e.to_string()))?;
     let Some(without_nl) = text.strip_suffix('\n') else {
-        return Err("does not end with a complete trailer line".into());
+        return Err(TornReason::NoFinalNewline);
     };
     let trailer_start = without_nl.rfind('\n').map_or(0, |i| i + 1);
     let trailer = &without_nl[trailer_start..];
     let Some(fields) = trailer.strip_prefix(TRAILER_MARKER) else {
-        return Err("last line is not the trailer (file cut short?)".into());
+        return Err(TornReason::NoTrailer);
     };
     let mut parts = fields.split_ascii_whitespace();
     let (Some("v1"), Some(b), Some(h), None) =
         (parts.next(), parts.next(), parts.next(), parts.next())
     else {
-        return Err(format!("malformed trailer \"{trailer}\""));
+        return Err(TornReason::MalformedTrailer(trailer.to_string()));
     };
-    let bytes_n: usize = b
+    let said: u64 = b
         .strip_prefix("bytes=")
         .and_then(|s| s.parse().ok())
-        .ok_or_else(|| format!("malformed length in trailer \"{trailer}\""))?;
+        .ok_or_else(|| TornReason::MalformedLength(trailer.to_string()))?;
     let hash = h
         .strip_prefix("fnv1a64=")
         .filter(|s| s.len() == 16)
         .and_then(|s| u64::from_str_radix(s, 16).ok())
-        .ok_or_else(|| format!("malformed hash in trailer \"{trailer}\""))?;
+        .ok_or_else(|| TornReason::MalformedHash(trailer.to_string()))?;
     // body, then exactly one newline, then the trailer
-    if bytes_n + 1 != trailer_start || text.as_bytes()[bytes_n] != b'\n' {
-        return Err(format!(
-            "trailer says {bytes_n} bytes but the body has {}",
-            trailer_start.saturating_sub(1)
-        ));
+    let found = trailer_start.saturating_sub(1);
+    let mismatch = TornReason::LengthMismatch { said, found };
+    let bytes_n = usize::try_from(said).map_err(|_| mismatch.clone())?;
+    if bytes_n.checked_add(1) != Some(trailer_start) || text.as_bytes().get(bytes_n) != Some(&b'\n')
+    {
+        return Err(mismatch);
     }
     let body = &text[..bytes_n];
     if content_hash(body.as_bytes()) != hash {
-        return Err("content hash does not match the trailer".into());
+        return Err(TornReason::HashMismatch);
     }
     Ok(body)
 }
@@ -139,14 +186,10 @@ pub fn decode(bytes: &[u8]) -> Result<&str, String> {
 pub fn save_active(state_dir: &Path, profile_text: &str) -> Result<PathBuf, PersistError> {
     let data = encode(profile_text)?;
     let path = state_dir.join(ACTIVE_PROFILE_FILE);
-    let tmp = state_dir.join(format!("{TEMP_PREFIX}{}", std::process::id()));
+    // an unpredictable new name, never through a link (issue 10 item 7: a
+    // link planted at the old `.tmp.<pid>` name was written through as root)
+    let (mut f, tmp) = super::safe_fs::create_temp(state_dir, TEMP_PREFIX)?;
     {
-        let mut f = OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(&tmp)
-            .map_err(io_err("create", &tmp))?;
         f.write_all(data.as_bytes())
             .map_err(io_err("write", &tmp))?;
         f.sync_all().map_err(io_err("fsync", &tmp))?;
@@ -184,10 +227,18 @@ pub fn load_active(
 ) -> Result<Option<Restored>, PersistError> {
     remove_leftover_temps(state_dir);
     let path = state_dir.join(ACTIVE_PROFILE_FILE);
-    let bytes = match fs::read(&path) {
+    // ours, a regular file, bounded (issue 10 item 5: a link to /dev/zero
+    // grew RSS until out of memory, a FIFO blocked the start for ever)
+    // SAFETY: geteuid cannot fail.
+    let me = unsafe { libc::geteuid() };
+    let bytes = match super::safe_fs::read_file(&path, MAX_STATE_FILE_BYTES, Some(me)) {
         Ok(b) => b,
-        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(io_err("read", &path)(e)),
+        Err(super::safe_fs::SafeFsError::Io { source, .. })
+            if source.kind() == io::ErrorKind::NotFound =>
+        {
+            return Ok(None)
+        }
+        Err(e) => return Err(e.into()),
     };
     let body = decode(&bytes).map_err(|reason| PersistError::Torn {
         path: path.clone(),
@@ -342,6 +393,51 @@ mod tests {
             ks.windows(2).all(|w| w[1] == w[0] + 1),
             "a gap in the kept records"
         );
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    /// Issue 10 item 4: `bytes=18446744073709551615` made `bytes_n + 1`
+    /// wrap and the daemon panicked at start.
+    #[test]
+    fn a_crafted_length_is_a_mismatch_not_a_panic() {
+        for n in [
+            "18446744073709551615",
+            "18446744073709551614",
+            "99999999999999999999",
+        ] {
+            let data = format!("# vscreen-active-profile v1 bytes={n} fnv1a64=0000000000000000\n");
+            let e = decode(data.as_bytes()).unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    TornReason::LengthMismatch { .. } | TornReason::MalformedLength(_)
+                ),
+                "{n}: {e}"
+            );
+        }
+        let data = "x\n# vscreen-active-profile v1 bytes=5 fnv1a64=0000000000000000\n";
+        assert!(matches!(
+            decode(data.as_bytes()),
+            Err(TornReason::LengthMismatch { said: 5, found: 1 })
+        ));
+    }
+
+    /// Issue 10 item 7: with a state directory another user could write,
+    /// the root daemon overwrote a root-owned 0600 file through a link named
+    /// `.active-profile.toml.tmp.<pid>`.
+    #[test]
+    fn save_never_writes_through_a_planted_link() {
+        let dir = std::env::temp_dir().join(format!("vscreen-plant-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let victim = dir.join("victim");
+        fs::write(&victim, "precious\n").unwrap();
+        let planted = dir.join(format!("{TEMP_PREFIX}{}", std::process::id()));
+        std::os::unix::fs::symlink(&victim, &planted).unwrap();
+        save_active(&dir, "name = \"x\"\n").unwrap();
+        assert_eq!(fs::read_to_string(&victim).unwrap(), "precious\n");
+        let saved = fs::read(dir.join(ACTIVE_PROFILE_FILE)).unwrap();
+        assert_eq!(decode(&saved).unwrap(), "name = \"x\"\n");
         let _ = fs::remove_dir_all(&dir);
     }
 

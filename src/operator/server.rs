@@ -91,6 +91,8 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// The model that checks speed-hold targets.
     pub model: Arc<dyn InverseDynamics + Send + Sync>,
+    /// The loop's tolerance of encoder silence, s (reported in `status`).
+    pub encoder_silent_s: f64,
     /// The drive's firmware generation, which names its axis error bits in
     /// `status` (the config's `drive.protocol`).
     pub firmware: ProtocolVersion,
@@ -141,6 +143,7 @@ impl ServerConfig {
             limits,
             model,
             firmware: ProtocolVersion::V0_6,
+            encoder_silent_s: 0.005,
             max_clients: 16,
             reserved_slots: 4,
             per_uid_limit: 4,
@@ -190,6 +193,8 @@ impl ServerConfig {
             operator_gid: gid("operator.operator_group", &op.operator_group)?,
         };
         s.firmware = cfg.drive.protocol;
+        s.encoder_silent_s =
+            f64::from(cfg.faults.encoder_silent_periods) / f64::from(cfg.loop_.rate_hz.max(1));
         s.autostart = op.autostart;
         s.default_profile = op.default_profile.clone();
         Ok(s)
@@ -213,6 +218,24 @@ pub enum ServerError {
         field: &'static str,
         /// The group name.
         name: String,
+    },
+    /// The socket's path does not fit in a Unix socket address.
+    #[error("control socket {}: the path is {len} bytes, longer than a Unix socket address holds ({max}); choose a shorter operator.socket_path", path.display())]
+    PathTooLong {
+        /// The path.
+        path: PathBuf,
+        /// Its length, bytes.
+        len: usize,
+        /// The most that fits.
+        max: usize,
+    },
+    /// The socket's or the state's directory is not private to the daemon.
+    #[error("{what} directory: {source}")]
+    Directory {
+        /// "socket" or "state".
+        what: &'static str,
+        /// What is wrong with it.
+        source: super::safe_fs::SafeFsError,
     },
     /// Binding or preparing the socket failed.
     #[error("control socket {}: {op}: {source}", path.display())]
@@ -405,6 +428,30 @@ impl Drop for ServerHandle {
 /// or invalid file is logged and the daemon stays without a profile), then,
 /// if `cfg.autostart` and a profile is active, starts the screen.
 pub fn spawn(cfg: ServerConfig, lp: LoopHandle) -> Result<ServerHandle, ServerError> {
+    // both directories are made if missing (systemd's RuntimeDirectory= and
+    // StateDirectory= make them in production; a bench or a VM has nobody)
+    // and must be ours alone: another user able to write them could plant
+    // links or a fake socket (issue 10 items 7 and 10)
+    // SAFETY: geteuid cannot fail.
+    let me = unsafe { libc::geteuid() };
+    if let Some(dir) = cfg
+        .socket_path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+    {
+        super::safe_fs::check_private_dir(dir, me, 0o755).map_err(|source| {
+            ServerError::Directory {
+                what: "socket",
+                source,
+            }
+        })?;
+    }
+    super::safe_fs::check_private_dir(&cfg.state_dir, me, 0o750).map_err(|source| {
+        ServerError::Directory {
+            what: "state",
+            source,
+        }
+    })?;
     let listener = bind(&cfg.socket_path, cfg.socket_mode, cfg.socket_group)?;
     let shared = Arc::new(Shared {
         port: Mutex::new(LoopPort {
@@ -445,7 +492,18 @@ pub fn spawn(cfg: ServerConfig, lp: LoopHandle) -> Result<ServerHandle, ServerEr
     })
 }
 
+/// Longest socket path, bytes: `sun_path` is 108 bytes with its NUL.
+pub const MAX_SOCKET_PATH_BYTES: usize = 107;
+
 fn bind(path: &Path, mode: u32, group: Option<u32>) -> Result<UnixListener, ServerError> {
+    let len = path.as_os_str().len();
+    if len > MAX_SOCKET_PATH_BYTES {
+        return Err(ServerError::PathTooLong {
+            path: path.to_path_buf(),
+            len,
+            max: MAX_SOCKET_PATH_BYTES,
+        });
+    }
     let io = |op| {
         move |source| ServerError::Io {
             op,
@@ -462,11 +520,6 @@ fn bind(path: &Path, mode: u32, group: Option<u32>) -> Result<UnixListener, Serv
         }
         // a socket nobody answers on: left by a daemon that died
         std::fs::remove_file(path).map_err(io("remove stale socket"))?;
-    }
-    // systemd's RuntimeDirectory= makes the directory; run by hand (a bench, a VM)
-    // nobody has, and a daemon without its control socket cannot be operated.
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io("create socket directory"))?;
     }
     let listener = UnixListener::bind(path).map_err(io("bind"))?;
     if let Some(g) = group {
@@ -489,12 +542,13 @@ fn restore(shared: &Shared) {
                 );
                 None
             }
-            Some(path) => match std::fs::read_to_string(path) {
+            Some(path) => match super::safe_fs::read_text(
+                path,
+                crate::protocol::MAX_PROFILE_BYTES as u64,
+                None,
+            ) {
                 Err(e) => {
-                    log::error!(
-                        "default profile {}: {e}; starting Idle without a profile",
-                        path.display()
-                    );
+                    log::error!("default profile: {e}; starting Idle without a profile");
                     None
                 }
                 Ok(text) => match parse_profile(
@@ -976,6 +1030,7 @@ fn status(shared: &Shared) -> Response {
         status: LoopStatus::from_snapshot(&snap, shared.cfg.firmware),
         active_profile: lock(&shared.active).as_ref().map(|p| p.info(false)),
         clients: u32::try_from(lock(&shared.slots).total).unwrap_or(u32::MAX),
+        encoder_silent_s: shared.cfg.encoder_silent_s,
     }))
 }
 
