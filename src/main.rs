@@ -1,7 +1,7 @@
 //! `vscreen`: the daemon, the operator's client and the engineering tools, one binary.
 use clap::{CommandFactory, Parser, Subcommand};
 use std::path::PathBuf;
-use vscreen::{app, operator, tools};
+use vscreen::{app, hmi, operator, tools};
 
 #[derive(Parser)]
 #[command(
@@ -18,10 +18,16 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Integrate the forward dynamics (the paper's drive case by default).
+    #[command(after_help = "--plot writes the paper's Figs. 2, 4-8.")]
     Simulate(tools::simulate::Args),
     /// Global energy transfer efficiency f_p for a mass set.
+    #[command(after_help = "--plot writes zeta_p(q) over one crank turn.")]
     Efficiency(tools::efficiency::Args),
     /// Optimize the link masses by differential evolution (paper section 5).
+    #[command(
+        after_help = "--plot writes Fig. 9 (best f_p per generation) and zeta_p(q) before/after; \
+                      --config's masses are the \"before\" column."
+    )]
     Optimize(tools::optimize::Args),
     /// Fit the model to the machine as built from a candump -L capture.
     Identify(tools::identify::Args),
@@ -29,6 +35,10 @@ enum Command {
     Run(app::run::Args),
     /// Daemon and virtual prototype together on the in-process bus, in real time.
     Demo(app::demo::Args),
+    /// The operators' web page and Prometheus metrics, a client of the control socket.
+    Hmi(hmi::Args),
+    /// Print a users-file line for the HMI (the password is read from standard input).
+    HmiPasswd(hmi::PasswdArgs),
     #[command(flatten)]
     Operator(operator::cli::Command),
     /// Write the man pages and shell completions of this binary into DIR (used by the
@@ -67,6 +77,8 @@ fn main() -> std::process::ExitCode {
         Command::Identify(a) => tools::identify::run(a),
         Command::Run(a) => app::run::run(a),
         Command::Demo(a) => app::demo::run(a),
+        Command::Hmi(a) => hmi::run(a),
+        Command::HmiPasswd(a) => hmi::passwd(a),
         Command::Operator(c) => operator::cli::run(c),
         Command::GenerateDocs { dir } => tools::docs::write_all(Cli::command(), &dir),
     };
