@@ -461,6 +461,9 @@ fn demo_plant_config(args: &Args) -> anyhow::Result<PlantConfig> {
             .with_context(|| format!("--plant-config {}", path.display()))?;
         p = crate::daemon::sim::with_daemon_drive_settings(p);
         p.can.protocol = demo_protocol(args);
+        if args.drive_start_turns != 0.0 {
+            p.encoder.start_turns = args.drive_start_turns;
+        }
         return Ok(p);
     }
     let mut plant_cfg = plant_config_for_daemon();
