@@ -183,6 +183,7 @@ pub(crate) mod tests {
             status: LoopStatus::from_snapshot(&snap, ProtocolVersion::V0_6),
             active_profile: None,
             clients: 1,
+            encoder_silent_s: 0.005,
         }
     }
 
