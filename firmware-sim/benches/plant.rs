@@ -1,4 +1,4 @@
-//! How much of a core the plant needs: one service tick (1 ms of plant time: 10 RK4
+//! How much of a core the plant needs: one service tick (1 ms of plant time: 4 RK4
 //! substeps, encoder PLL, bus drain, drive, broadcasts) must take well under 1 ms for the
 //! binary to keep real time on a shared machine.
 
@@ -26,7 +26,7 @@ fn bench(c: &mut Criterion) {
         ))
         .unwrap();
     c.bench_function(
-        "plant service tick (1 ms: 10 RK4 substeps, torque command in, encoder out)",
+        "plant service tick (1 ms: default RK4 substeps, torque command in, encoder out)",
         |b| {
             b.iter(|| {
                 master

@@ -236,8 +236,10 @@ impl Default for EncoderConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
-    /// RK4 substep rate, Hz. Default 10000: ten steps per 1 kHz bus period, well above
-    /// the mechanism's dynamics (tens of Hz) and ODrive's 8 kHz current loop.
+    /// RK4 substep rate, Hz. Default 4000: the coarsest rate whose trajectory stays within
+    /// 1e-6 rad and 1e-6 rad/s of a 10 kHz run over a simulated minute at speed
+    /// (`tests/substep_accuracy.rs`; 2 kHz misses the speed bound by 6x). The encoder PLL
+    /// runs at least at 8 kHz whatever this is ([`crate::plant::PLL_MIN_RATE_HZ`]).
     pub substep_hz: u32,
     /// Service rate, Hz: how often the drive reads the bus, updates its state machine and
     /// torque, and may transmit. Default 1000 (so a 1 ms encoder period is honoured).
@@ -252,7 +254,7 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
-            substep_hz: 10_000,
+            substep_hz: 4_000,
             service_hz: 1_000,
             q0_rad: 1.2,
             qd0_rad_s: 0.0,
@@ -473,15 +475,17 @@ impl PlantConfig {
                 "rates whose period is a whole number of ns",
             ));
         }
-        // The PLL is stepped once per substep. Its discrete update is stable only for
-        // bw*dt < 2*sqrt(2) - 2 = 0.83 (Jury test on the critically damped loop,
-        // kp = 2 bw, ki = bw^2); found by the VM test, where 1000 rad/s at 500 Hz
-        // put -inf speeds on the bus. Keep a margin: bw*dt <= 0.5.
-        if e.bandwidth_rad_s > 0.5 * s.substep_hz as f64 {
+        // The PLL is stepped at pll_hz (>= 8 kHz, a whole number of times per substep). Its
+        // discrete update is stable only for bw*dt < 2*sqrt(2) - 2 = 0.83 (Jury test on
+        // the critically damped loop, kp = 2 bw, ki = bw^2); found by the VM test, where
+        // 1000 rad/s stepped at 500 Hz put -inf speeds on the bus. Keep a margin: bw*dt <= 0.5.
+        let pll_hz =
+            s.substep_hz as f64 * crate::plant::pll_updates_per_substep(s.substep_hz) as f64;
+        if e.bandwidth_rad_s > 0.5 * pll_hz {
             return Err(PlantConfigError::invalid(
                 "encoder.bandwidth_rad_s",
                 e.bandwidth_rad_s,
-                "at most 0.5 * sim.substep_hz (the PLL's discrete update is unstable above 0.83 * substep_hz)",
+                "at most 0.5 * the PLL rate (sim.substep_hz times ceil(8000 / sim.substep_hz)); the PLL's discrete update is unstable above 0.83 * its rate",
             ));
         }
         finite_in("sim.q0_rad", s.q0_rad, -1e6, 1e6, "a finite angle")?;
@@ -557,7 +561,7 @@ mod tests {
             ("[encoder]\ncpr = 2", "encoder.cpr"),
             ("[sim]\nservice_hz = 3000", "sim.service_hz"),
             (
-                "[sim]\nsubstep_hz = 500\nservice_hz = 250",
+                "[encoder]\nbandwidth_rad_s = 4001.0",
                 "encoder.bandwidth_rad_s",
             ),
             (

@@ -45,7 +45,7 @@
 //! - cyclic Heartbeat, Encoder, Iq, Torques, Bus voltage/current and Error messages at
 //!   configurable `*_msg_rate_ms` (0 = off), on an absolute schedule.
 //!
-//! Behind the drive, [`mechanism`] integrates the screen (RK4, 10 kHz substeps) with the
+//! Behind the drive, [`mechanism`] integrates the screen (RK4, 4 kHz substeps chosen by accuracy) with the
 //! rotor inertia, R1 Coulomb + viscous friction with stick-slip, and a material load that
 //! may change over time; the plant's parameters are its own ([`PlantConfig::model`]) and
 //! may differ from the controller's on purpose. [`encoder`] quantizes the crank angle to

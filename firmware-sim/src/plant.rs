@@ -6,9 +6,11 @@
 //! configuration, same fault plan, same master frames → same bus traffic.
 //!
 //! One service tick (default every 1 ms) at time `t`:
-//! 1. integrate the mechanism from the previous tick to `t` in substeps (default 10 of
-//!    100 µs, RK4) under the torque held since the previous tick, updating the encoder PLL
-//!    every substep (ODrive updates its estimator at its 8 kHz control rate);
+//! 1. integrate the mechanism from the previous tick to `t` in substeps (default 4 of
+//!    250 µs, RK4: the rate chosen by accuracy in `tests/substep_accuracy.rs`) under the
+//!    torque held since the previous tick, updating the encoder PLL at least at ODrive's
+//!    8 kHz control rate ([`PLL_MIN_RATE_HZ`]) on the angle interpolated linearly within
+//!    each substep (error ~h²·q̈/8 < 1e-5 rad, far below one encoder count);
 //! 2. apply faults due at `t`, select the material load in force;
 //! 3. drain the bus: decode each frame, hand the ones addressed to this node to the drive
 //!    (every one feeds the watchdog), answer RTR requests at once;
@@ -31,6 +33,21 @@ use vscreen_can::cansimple::{
     ProtocolVersion, RebootAction, Version,
 };
 use vscreen_can::{BusEvent, CanBus, CanId, Clock, Frame, Rx};
+
+/// The encoder PLL runs at least this often, Hz: ODrive updates its estimator in its
+/// 8 kHz control loop, so the simulated PLL's dynamics (and its discrete-time stability,
+/// `encoder.bandwidth_rad_s <= 0.5 * rate`) do not depend on the mechanism's substep.
+pub const PLL_MIN_RATE_HZ: u32 = 8000;
+
+/// PLL updates per mechanism substep at `substep_hz`: enough to reach [`PLL_MIN_RATE_HZ`].
+pub const fn pll_updates_per_substep(substep_hz: u32) -> u32 {
+    let n = PLL_MIN_RATE_HZ.div_ceil(if substep_hz == 0 { 1 } else { substep_hz });
+    if n == 0 {
+        1
+    } else {
+        n
+    }
+}
 
 /// Capacity of each delay queue (transmit, receive), frames. Allocated once; a delay fault that
 /// would hold more frames drops the excess (counted), as a full driver queue would.
@@ -171,6 +188,8 @@ pub struct Plant<B: CanBus> {
     tick_ns: u64,
     substeps: u32,
     substep_s: f64,
+    /// PLL updates per substep ([`pll_updates_per_substep`]).
+    pll_updates: u32,
     /// Plant time of the next tick, ns since epoch.
     next_tick_ns: u64,
     ticks: u64,
@@ -255,6 +274,7 @@ impl<B: CanBus> Plant<B> {
             tick_ns,
             substeps,
             substep_s: 1.0 / cfg.sim.substep_hz as f64,
+            pll_updates: pll_updates_per_substep(cfg.sim.substep_hz),
             next_tick_ns: 0,
             ticks: 0,
             torque_nm: 0.0,
@@ -363,7 +383,10 @@ impl<B: CanBus> Plant<B> {
         if self.mechanism_failed {
             return;
         }
+        let k = self.pll_updates;
+        let dt_pll = self.substep_s / k as f64;
         for _ in 0..self.substeps {
+            let a0 = self.mech.q_rad();
             if let Err(e) = self.mech.step(self.torque_nm, self.substep_s) {
                 // A failed model is a broken plant: freeze it, trip the drive, say so once.
                 log::error!("plant mechanism failed: {e}");
@@ -372,7 +395,11 @@ impl<B: CanBus> Plant<B> {
                 self.drive.raise(DriveErrors::OVER_CURRENT);
                 return;
             }
-            self.encoder.update(self.mech.q_rad(), self.substep_s);
+            let a1 = self.mech.q_rad();
+            for j in 1..=k {
+                let a = a0 + (a1 - a0) * (j as f64 / k as f64);
+                self.encoder.update(a, dt_pll);
+            }
         }
     }
 

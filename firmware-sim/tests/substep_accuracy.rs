@@ -1,0 +1,141 @@
+//! The plant's RK4 substep is chosen by accuracy, not habit.
+//!
+//! Over a simulated minute of the demo's duty at speed (3 Hz crank, the speed target
+//! swinging by 10 %, the demo's prototype with bearing friction), the mechanism at the
+//! default substep stays within 1e-6 rad and 1e-6 rad/s of the same mechanism at 10 kHz
+//! (the former default). Both runs are driven as the daemon drives the plant: a torque
+//! held for each 1 ms service period, computed from that run's own state at the period's
+//! start (a PI speed law), so differences the loop corrects are corrected and
+//! differences that grow (phase) show.
+//!
+//! Measured (06:05 UTC 2026-12-15, this mechanism): max |dq| / |dqd| against 10 kHz is
+//! 8.5e-6 / 9.7e-5 at 1 kHz, 5.3e-7 / 6.1e-6 at 2 kHz, 3.2e-8 / 3.7e-7 at 4 kHz,
+//! 1.3e-8 / 1.5e-7 at 5 kHz: RK4's fourth order (x16 per halving). 4 kHz is the
+//! coarsest rate that meets both bounds, so it is the default.
+//!
+//! Starting from rest and stopping to rest is different: stick-slip events (the crank
+//! held by static friction) are detected at substep boundaries, a first-order error in
+//! their timing whatever the rate; the second test bounds that run separately.
+
+use vscreen_plant::mechanism::Mechanism;
+use vscreen_plant::PlantConfig;
+
+struct Trace {
+    q: Vec<f64>,
+    qd: Vec<f64>,
+}
+
+const TARGET_RAD_S: f64 = 3.0 * core::f64::consts::TAU;
+
+fn demo_plant() -> PlantConfig {
+    // As the demo builds its prototype (src/app/demo.rs): 5 % heavier platform,
+    // bearing friction the controller does not know.
+    let mut c = PlantConfig::default();
+    c.model.masses_kg[3] *= 1.05;
+    c.model.friction.coulomb_nm = 0.003;
+    c.model.friction.viscous_nm_s_per_rad = 1e-4;
+    c
+}
+
+/// 60 s at `substep_hz` following `w_ref(t)`, torque updated every 1 ms.
+fn run(cfg: &PlantConfig, substep_hz: u32, w_ref: impl Fn(f64) -> f64) -> Trace {
+    let mut m = Mechanism::new(cfg).unwrap();
+    let per_ms = substep_hz / 1000;
+    let h = 1.0 / substep_hz as f64;
+    let (kp, ki, limit) = (0.02, 0.2, 0.5);
+    let mut integral = 0.0f64;
+    let n = 60_000;
+    let mut tr = Trace {
+        q: Vec::with_capacity(n),
+        qd: Vec::with_capacity(n),
+    };
+    for k in 0..n {
+        let t = k as f64 * 1e-3;
+        let w = w_ref(t);
+        let e = w - m.qd_rad_s();
+        integral = (integral + ki * e * 1e-3).clamp(-limit, limit);
+        let tau = if w > 0.0 {
+            (kp * e + integral).clamp(-limit, limit)
+        } else {
+            0.0
+        };
+        m.set_time(t);
+        for _ in 0..per_ms {
+            m.step(tau, h).unwrap();
+        }
+        tr.q.push(m.q_rad());
+        tr.qd.push(m.qd_rad_s());
+    }
+    tr
+}
+
+/// Largest |a - b| and the ms where it is.
+fn max_diff(a: &[f64], b: &[f64]) -> (f64, usize) {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .enumerate()
+        .fold((0.0, 0), |acc, (i, d)| if d > acc.0 { (d, i) } else { acc })
+}
+
+fn compare(cfg: &PlantConfig, w_ref: impl Fn(f64) -> f64 + Copy) -> (f64, f64, Trace) {
+    let reference = run(cfg, 10_000, w_ref);
+    for hz in [2000] {
+        let t = run(cfg, hz, w_ref);
+        println!(
+            "substep {hz} Hz: max |dq| {:.2e} rad, max |dqd| {:.2e} rad/s",
+            max_diff(&t.q, &reference.q).0,
+            max_diff(&t.qd, &reference.qd).0
+        );
+    }
+    let t = run(cfg, cfg.sim.substep_hz, w_ref);
+    let (dq, iq) = max_diff(&t.q, &reference.q);
+    let (dqd, iqd) = max_diff(&t.qd, &reference.qd);
+    println!(
+        "default {} Hz: max |dq| {dq:.2e} rad at {iq} ms, max |dqd| {dqd:.2e} rad/s at {iqd} ms",
+        cfg.sim.substep_hz
+    );
+    (dq, dqd, reference)
+}
+
+#[test]
+fn default_substep_tracks_a_10_khz_reference_over_a_minute_at_speed() {
+    let mut cfg = demo_plant();
+    cfg.sim.qd0_rad_s = TARGET_RAD_S;
+    let swing = |t: f64| TARGET_RAD_S * (1.0 + 0.1 * (t / 10.0).min(1.0) * (0.5 * t).sin());
+    let (dq, dqd, reference) = compare(&cfg, swing);
+    // The duty ran: the crank turned ~190 times and the speed swung.
+    assert!(reference.q.last().unwrap() - cfg.sim.q0_rad > 1000.0);
+    let top = reference.qd.iter().cloned().fold(0.0, f64::max);
+    assert!(top > 1.08 * TARGET_RAD_S, "top speed {top}");
+    assert!(
+        dq <= 1e-6,
+        "substep {} Hz: |dq| {dq:e} rad",
+        cfg.sim.substep_hz
+    );
+    assert!(
+        dqd <= 1e-6,
+        "substep {} Hz: |dqd| {dqd:e} rad/s",
+        cfg.sim.substep_hz
+    );
+}
+
+/// From rest, ramp to 3 Hz over 3 s, hold, ramp down to rest at 55 s. Measured at the
+/// same time as above: max |dq| 2.3e-3 rad at 1 kHz, 4.7e-4 at 2 kHz, 2.6e-4 at 4 kHz,
+/// 3.5e-4 at 5 kHz, all at the final stick (not monotonic in the rate: where each run's
+/// last slip ends depends on which substep sees the speed cross zero). Bound: 1e-3 rad
+/// (0.06 degree, 2.6 counts of the plant's 16384 CPR encoder).
+#[test]
+fn stick_slip_at_start_and_stop_stays_within_a_few_encoder_counts() {
+    let cfg = demo_plant();
+    let duty = |t: f64| TARGET_RAD_S * (t / 3.0).min(1.0) * ((55.0 - t) / 5.0).clamp(0.0, 1.0);
+    let (dq, _dqd, reference) = compare(&cfg, duty);
+    let top = reference.qd.iter().cloned().fold(0.0, f64::max);
+    assert!(top > 18.0, "reached {top} rad/s");
+    assert!(reference.qd[59_999].abs() < 0.5, "back near rest");
+    assert!(
+        dq <= 1e-3,
+        "substep {} Hz: |dq| {dq:e} rad",
+        cfg.sim.substep_hz
+    );
+}
