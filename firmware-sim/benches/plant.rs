@@ -1,4 +1,4 @@
-//! How much of a core the plant needs: one service tick (1 ms of plant time: 4 RK4
+//! How much of a core the plant needs: one service tick (1 ms of plant time: 10 RK4
 //! substeps, encoder PLL, bus drain, drive, broadcasts) must take well under 1 ms for the
 //! binary to keep real time on a shared machine.
 

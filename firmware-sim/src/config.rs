@@ -23,6 +23,7 @@
 //! mass_kg = 0.05
 //! ```
 
+use crate::build::BuildConfig;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use vscreen_model::Params;
@@ -60,18 +61,10 @@ impl PlantConfigError {
     }
 }
 
-/// Which CANSimple dialect the drive speaks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-pub enum Protocol {
-    /// ODrive firmware 0.6.x (S1, Pro, Micro): heartbeat carries procedure result and
-    /// trajectory-done, 0.6 error bits.
-    #[default]
-    #[serde(rename = "0.6")]
-    V06,
-    /// ODrive firmware 0.5.x (v3.x boards): the older heartbeat and axis error bits.
-    #[serde(rename = "0.5")]
-    V05,
-}
+/// Which CANSimple dialect the drive speaks: the codec's own enum, `"0.6"` (S1, Pro, Micro:
+/// heartbeat with procedure result and trajectory-done, 0.6 error bits) or `"0.5"` (v3.x
+/// boards: the older heartbeat and axis error bits) in the file.
+pub use vscreen_can::cansimple::ProtocolVersion;
 
 /// CAN settings (`axis0.config.can.*` on an ODrive). Rates in ms; 0 disables a message.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -80,7 +73,7 @@ pub struct CanConfig {
     /// CANSimple node id, 0..=63 (ODrive default 0).
     pub node_id: u8,
     /// Protocol dialect (default "0.6").
-    pub protocol: Protocol,
+    pub protocol: ProtocolVersion,
     /// Heartbeat period, ms. ODrive default 100.
     pub heartbeat_msg_rate_ms: u32,
     /// Encoder estimates period, ms. ODrive default 10; set 1 for a 1 kHz master.
@@ -99,7 +92,7 @@ impl Default for CanConfig {
     fn default() -> Self {
         CanConfig {
             node_id: 0,
-            protocol: Protocol::V06,
+            protocol: ProtocolVersion::V0_6,
             heartbeat_msg_rate_ms: 100,
             encoder_msg_rate_ms: 10,
             iq_msg_rate_ms: 0,
@@ -155,6 +148,15 @@ pub struct DriveConfig {
     pub enable_watchdog: bool,
     /// Watchdog timeout, s (must be > 0 when the watchdog is enabled). Default 0.1.
     pub watchdog_timeout_s: f64,
+    /// Check the watchdog in every axis state, IDLE included, not only in closed loop.
+    /// fw-v0.5.6 does (`Firmware/MotorControl/main.cpp:416` calls `watchdog_check()`
+    /// for every axis on every control loop, `axis.cpp:171-181` latches
+    /// WATCHDOG_TIMER_EXPIRED when it has counted down; `axis.cpp:80` feeds it once at
+    /// boot), so a 0.5.x drive that no master talks to for `watchdog_timeout_s` after
+    /// boot sits in IDLE with the error latched. Unset: the firmware's behaviour
+    /// (0.5.x: true, and false is refused; 0.6.x: false, unverified as the 0.6
+    /// firmware is closed, so settable).
+    pub watchdog_checked_in_every_state: Option<bool>,
     /// Time a Reboot takes before the node is back (IDLE, errors cleared), s. Default 0.5:
     /// an ODrive S1 is back on the bus in roughly half a second.
     pub reboot_time_s: f64,
@@ -180,6 +182,7 @@ impl Default for DriveConfig {
             input_mode: InputModeConfig::Passthrough,
             enable_watchdog: false,
             watchdog_timeout_s: 0.1,
+            watchdog_checked_in_every_state: None,
             reboot_time_s: 0.5,
             bus_voltage_v: 24.0,
             phase_resistance_ohm: 0.04,
@@ -236,10 +239,14 @@ impl Default for EncoderConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
-    /// RK4 substep rate, Hz. Default 4000: the coarsest rate whose trajectory stays within
-    /// 1e-6 rad and 1e-6 rad/s of a 10 kHz run over a simulated minute at speed
-    /// (`tests/substep_accuracy.rs`; 2 kHz misses the speed bound by 6x). The encoder PLL
-    /// runs at least at 8 kHz whatever this is ([`crate::plant::PLL_MIN_RATE_HZ`]).
+    /// RK4 substep rate, Hz, chosen by accuracy for each plant (`tests/substep_accuracy.rs`).
+    /// Default 10000 for the prototype as built: its accuracy is first order in the
+    /// substep (the current loop's output is held over each substep), 1.7e-4 rad from a
+    /// 40 kHz run over a minute at 10 kHz and 3.9e-4 rad at 4 kHz, so it keeps the finer
+    /// rate. 4000 for [`PlantConfig::drawing`] (rigid, what the demo runs): the coarsest rate
+    /// within 1e-6 rad and 1e-6 rad/s of a 10 kHz run over a simulated minute (2 kHz misses
+    /// the speed bound by 6x). The encoder PLL runs at least at 8 kHz whatever this is
+    /// ([`crate::plant::PLL_MIN_RATE_HZ`]).
     pub substep_hz: u32,
     /// Service rate, Hz: how often the drive reads the bus, updates its state machine and
     /// torque, and may transmit. Default 1000 (so a 1 ms encoder period is honoured).
@@ -254,7 +261,7 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
-            substep_hz: 4_000,
+            substep_hz: 10_000,
             service_hz: 1_000,
             q0_rad: 1.2,
             qd0_rad_s: 0.0,
@@ -273,7 +280,11 @@ pub struct LoadStep {
 }
 
 /// The whole plant configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+///
+/// Its default is the prototype **as built** (masses [`crate::build::AS_BUILT_MASSES_KG`],
+/// the `[build]` deviations of [`BuildConfig::default`]); [`PlantConfig::drawing`] is the
+/// reference drawing, the controller's own twin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlantConfig {
     /// CAN node settings.
@@ -287,10 +298,30 @@ pub struct PlantConfig {
     /// Simulation rates and initial state.
     pub sim: SimConfig,
     /// The plant's own mechanism parameters (may differ from the controller's on
-    /// purpose). Default: the reference prototype.
+    /// purpose). Default: the reference prototype's geometry with the as-built masses.
     pub model: Params,
+    /// How the machine as built differs from its drawing (inertias, joint friction,
+    /// motor torque, coupling, encoder mounting).
+    pub build: BuildConfig,
     /// Material load over time (empty: whatever `model.load` says throughout).
     pub load_schedule: Vec<LoadStep>,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        let mut model = Params::reference();
+        model.masses_kg = crate::build::AS_BUILT_MASSES_KG;
+        PlantConfig {
+            can: CanConfig::default(),
+            drive: DriveConfig::default(),
+            motor: MotorConfig::default(),
+            encoder: EncoderConfig::default(),
+            sim: SimConfig::default(),
+            model,
+            build: BuildConfig::default(),
+            load_schedule: Vec::new(),
+        }
+    }
 }
 
 fn finite_in(
@@ -308,6 +339,22 @@ fn finite_in(
 }
 
 impl PlantConfig {
+    /// The reference drawing: the reference prototype's parameters, every `[build]`
+    /// deviation off (rigid shaft, ideal motor, frictionless joints, centred encoder).
+    pub fn drawing() -> PlantConfig {
+        PlantConfig {
+            model: Params::reference(),
+            build: BuildConfig::drawing(),
+            // Rigid and smooth: RK4's fourth order holds, and 4 kHz is within 1e-6 of
+            // 10 kHz over a minute (SimConfig::substep_hz).
+            sim: SimConfig {
+                substep_hz: 4_000,
+                ..SimConfig::default()
+            },
+            ..PlantConfig::default()
+        }
+    }
+
     /// Parse and validate a TOML text.
     pub fn from_toml_str(text: &str) -> Result<PlantConfig, PlantConfigError> {
         let cfg: PlantConfig =
@@ -394,6 +441,13 @@ impl PlantConfig {
                 "drive.watchdog_timeout_s",
                 d.watchdog_timeout_s,
                 "> 0 s when drive.enable_watchdog is true",
+            ));
+        }
+        if c.protocol == ProtocolVersion::V0_5 && d.watchdog_checked_in_every_state == Some(false) {
+            return Err(PlantConfigError::invalid(
+                "drive.watchdog_checked_in_every_state",
+                false,
+                "true or unset with can.protocol = \"0.5\" (fw-v0.5.6 main.cpp:416 checks the watchdog in every state)",
             ));
         }
         finite_in(
@@ -493,6 +547,19 @@ impl PlantConfig {
         self.model
             .validate()
             .map_err(|e| PlantConfigError::Model(e.to_string()))?;
+        self.build.validate()?;
+        // The coupling's resonance must be resolved by the RK4 substep: the rotor on the
+        // spring rings at sqrt(k / J_r) or a little above (the crank is much heavier);
+        // keep omega * dt <= 0.5 (RK4 is stable to 2.8, accurate well below 1).
+        let k = self.build.coupling.stiffness_nm_per_rad;
+        let j = self.motor.rotor_inertia_kg_m2;
+        if k > 0.0 && j > 0.0 && (k / j).sqrt() > 0.5 * s.substep_hz as f64 {
+            return Err(PlantConfigError::invalid(
+                "build.coupling.stiffness_nm_per_rad",
+                k,
+                "a coupling resonance sqrt(k / motor.rotor_inertia_kg_m2) at most 0.5 * sim.substep_hz rad/s (raise sim.substep_hz or use 0 for a rigid shaft)",
+            ));
+        }
         for (i, l) in self.load_schedule.iter().enumerate() {
             finite_in(
                 &format!("load_schedule[{i}].at_s"),
@@ -529,7 +596,10 @@ mod tests {
         assert_eq!(c.can.heartbeat_msg_rate_ms, 100);
         assert_eq!(c.can.encoder_msg_rate_ms, 10);
         assert_eq!(c.encoder.cpr, 16384);
-        assert_eq!(c.model, Params::reference());
+        // As built: the drawing's geometry, not its masses.
+        assert_eq!(c.model.geometry, Params::reference().geometry);
+        assert_ne!(c.model.masses_kg, Params::reference().masses_kg);
+        assert_ne!(c.build, BuildConfig::drawing());
     }
 
     #[test]
@@ -537,7 +607,7 @@ mod tests {
         let text = "[can]\nnode_id = 3\nencoder_msg_rate_ms = 1\nprotocol = \"0.5\"\n[drive]\nenable_watchdog = true\nwatchdog_timeout_s = 0.05\ninput_mode = \"torque_ramp\"\n[model]\nmasses_kg = [0.013, 0.083, 0.065, 0.090, 0.044]\n[model.friction]\ncoulomb_nm = 0.002\n[[load_schedule]]\nat_s = 2.0\nmass_kg = 0.05\n";
         let c = PlantConfig::from_toml_str(text).unwrap();
         assert_eq!(c.can.node_id, 3);
-        assert_eq!(c.can.protocol, Protocol::V05);
+        assert_eq!(c.can.protocol, ProtocolVersion::V0_5);
         assert_eq!(c.drive.input_mode, InputModeConfig::TorqueRamp);
         assert_eq!(c.model.friction.coulomb_nm, 0.002);
         assert_eq!(
@@ -577,6 +647,19 @@ mod tests {
                 "masses_kg[2]",
             ),
             ("[drive]\nvel_limt_turn_s = 3.0", "vel_limt_turn_s"),
+            (
+                "[build.friction.r3]\ncoulomb_nm = 0.01\nstatic_nm = 0.005",
+                "build.friction.r3.static_nm",
+            ),
+            ("[build.torque]\nkt_ratio = 0.0", "build.torque.kt_ratio"),
+            (
+                "[build]\ninertia_scale = [1.0, 1.0, -1.0, 1.0, 1.0]",
+                "build.inertia_scale[2]",
+            ),
+            (
+                "[sim]\nsubstep_hz = 1000\nservice_hz = 1000\n[encoder]\nbandwidth_rad_s = 400.0",
+                "build.coupling.stiffness_nm_per_rad",
+            ),
         ];
         for (text, field) in cases {
             let e = PlantConfig::from_toml_str(text).unwrap_err().to_string();
@@ -594,6 +677,11 @@ mod example_file {
     fn plant_example_toml_parses() {
         let text = include_str!("../plant.example.toml");
         let c = PlantConfig::from_toml_str(text).unwrap();
+        assert_eq!(
+            c.build,
+            BuildConfig::default(),
+            "the example shows the defaults"
+        );
         assert_eq!(c.can.encoder_msg_rate_ms, 1);
         assert!(c.drive.enable_watchdog);
         assert_eq!(c.load_schedule.len(), 2);

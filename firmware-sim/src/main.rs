@@ -35,7 +35,7 @@ struct Cli {
     /// CANSimple node id (0..=63); overrides the config file.
     #[arg(long)]
     node: Option<u8>,
-    /// Plant configuration (TOML); defaults to the reference prototype on a factory ODrive.
+    /// Plant configuration (TOML); defaults to the prototype as built on a factory ODrive.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Encoder estimates period, ms (1 for a 1 kHz master); overrides the config.
@@ -254,10 +254,10 @@ fn run(cli: Cli) -> Result<()> {
         iface: cli.iface.clone(),
         node,
         seconds: plant.time_s(),
-        axis_state: plant.drive().state().to_u8(),
+        axis_state: plant.drive().state().into(),
         active_errors: match plant.config().can.protocol {
-            vscreen_plant::config::Protocol::V05 => plant.drive().errors().to_bits_v05(),
-            vscreen_plant::config::Protocol::V06 => plant.drive().errors().to_bits_v06(),
+            vscreen_plant::config::ProtocolVersion::V0_5 => plant.drive().errors().to_bits_v05(),
+            vscreen_plant::config::ProtocolVersion::V0_6 => plant.drive().errors().to_bits_v06(),
         },
         q_rad: plant.mechanism().q_rad(),
         qd_rad_s: plant.mechanism().qd_rad_s(),

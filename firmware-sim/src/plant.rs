@@ -6,8 +6,9 @@
 //! configuration, same fault plan, same master frames → same bus traffic.
 //!
 //! One service tick (default every 1 ms) at time `t`:
-//! 1. integrate the mechanism from the previous tick to `t` in substeps (default 4 of
-//!    250 µs, RK4: the rate chosen by accuracy in `tests/substep_accuracy.rs`) under the
+//! 1. integrate the mechanism from the previous tick to `t` in substeps (RK4, 10 of 100 µs
+//!    as built, 4 of 250 µs for the drawing: rates chosen by accuracy in
+//!    `tests/substep_accuracy.rs` and [`crate::config::SimConfig::substep_hz`]) under the
 //!    torque held since the previous tick, updating the encoder PLL at least at ODrive's
 //!    8 kHz control rate ([`PLL_MIN_RATE_HZ`]) on the angle interpolated linearly within
 //!    each substep (error ~h²·q̈/8 < 1e-5 rad, far below one encoder count);
@@ -18,8 +19,8 @@
 //! 5. send the cyclic messages that are due (heartbeat, encoder estimates, ...), on an
 //!    absolute schedule (`next += period`), so the rates do not drift.
 
-use crate::config::{PlantConfig, Protocol};
-use crate::drive::{AxisState, Command, Drive, DriveErrors, Sensors};
+use crate::config::{DriveConfig, PlantConfig};
+use crate::drive::{Command, Drive, DriveErrors, Sensors};
 use crate::encoder::Encoder;
 use crate::fault::{FaultKind, FaultPlan, JAM_RAMP_S};
 use crate::mechanism::{Mechanism, MechanismError};
@@ -241,7 +242,7 @@ impl<B: CanBus> Plant<B> {
         let encoder = Encoder::new(
             e.cpr,
             e.bandwidth_rad_s,
-            e.noise_counts_std,
+            e.noise_counts_std.hypot(cfg.build.encoder.noise_counts_std),
             e.seed,
             cfg.sim.q0_rad,
         );
@@ -251,10 +252,7 @@ impl<B: CanBus> Plant<B> {
                 value: cfg.can.node_id.to_string(),
                 expected: "0..=63",
             })?;
-        let version = match cfg.can.protocol {
-            Protocol::V06 => ProtocolVersion::V0_6,
-            Protocol::V05 => ProtocolVersion::V0_5,
-        };
+        let version = cfg.can.protocol;
         let tick_ns = 1_000_000_000 / cfg.sim.service_hz as u64;
         let substeps = cfg.sim.substep_hz / cfg.sim.service_hz;
         let c = cfg.can;
@@ -262,7 +260,15 @@ impl<B: CanBus> Plant<B> {
             node,
             version,
             bus,
-            drive: Drive::new(cfg.drive),
+            drive: Drive::new(DriveConfig {
+                // The firmware line decides where the watchdog is checked (see the field).
+                watchdog_checked_in_every_state: Some(
+                    cfg.drive
+                        .watchdog_checked_in_every_state
+                        .unwrap_or(cfg.can.protocol == ProtocolVersion::V0_5),
+                ),
+                ..cfg.drive
+            }),
             mech,
             encoder,
             faults,
@@ -386,7 +392,7 @@ impl<B: CanBus> Plant<B> {
         let k = self.pll_updates;
         let dt_pll = self.substep_s / k as f64;
         for _ in 0..self.substeps {
-            let a0 = self.mech.q_rad();
+            let a0 = self.mech.encoder_angle_rad();
             if let Err(e) = self.mech.step(self.torque_nm, self.substep_s) {
                 // A failed model is a broken plant: freeze it, trip the drive, say so once.
                 log::error!("plant mechanism failed: {e}");
@@ -395,7 +401,7 @@ impl<B: CanBus> Plant<B> {
                 self.drive.raise(DriveErrors::OVER_CURRENT);
                 return;
             }
-            let a1 = self.mech.q_rad();
+            let a1 = self.mech.encoder_angle_rad();
             for j in 1..=k {
                 let a = a0 + (a1 - a0) * (j as f64 / k as f64);
                 self.encoder.update(a, dt_pll);
@@ -456,7 +462,7 @@ impl<B: CanBus> Plant<B> {
             pos_estimate_turns: self.encoder.pos_estimate_turns(),
             vel_estimate_turn_s: self.encoder.vel_estimate_turn_s(),
             bus_voltage_v: self.bus_voltage_v,
-            shaft_speed_rad_s: self.mech.qd_rad_s(),
+            shaft_speed_rad_s: self.mech.rotor_rad_s(),
         }
     }
 
@@ -606,13 +612,13 @@ impl<B: CanBus> Plant<B> {
         };
         self.stats.rx_for_node += 1;
         let cmd = match msg {
-            Message::SetAxisState(s) => Command::SetAxisState(AxisState::from_u32(s as u32)),
+            Message::SetAxisState(s) => Command::SetAxisState(s),
             Message::SetControllerMode {
                 control_mode,
                 input_mode,
             } => Command::SetControllerMode {
-                control_mode: control_mode as u32,
-                input_mode: input_mode as u32,
+                control_mode,
+                input_mode,
             },
             Message::SetInputTorque { torque_nm } => Command::SetInputTorque(torque_nm as f64),
             Message::SetLimits(l) => Command::SetLimits {
@@ -646,11 +652,6 @@ impl<B: CanBus> Plant<B> {
         }
     }
 
-    fn wire_state(&self) -> cansimple::AxisState {
-        cansimple::AxisState::from_u32(self.drive.state().to_u8() as u32)
-            .unwrap_or(cansimple::AxisState::Idle)
-    }
-
     /// The message answering (or broadcasting) `cmd`, as the drive would send it now.
     fn reply_for(&self, cmd: CmdId) -> Option<Message> {
         let d = &self.drive;
@@ -659,7 +660,7 @@ impl<B: CanBus> Plant<B> {
             CmdId::Heartbeat => match self.version {
                 ProtocolVersion::V0_5 => Message::HeartbeatV05(HeartbeatV05 {
                     axis_error: self.axis_error(d.errors()),
-                    axis_state: self.wire_state(),
+                    axis_state: self.drive.state(),
                     motor_error_flag: d.errors().contains(DriveErrors::OVER_CURRENT),
                     encoder_error_flag: false,
                     controller_error_flag: d
@@ -669,7 +670,7 @@ impl<B: CanBus> Plant<B> {
                 }),
                 _ => Message::Heartbeat(Heartbeat {
                     axis_error: self.axis_error(d.errors()),
-                    axis_state: self.wire_state(),
+                    axis_state: self.drive.state(),
                     procedure_result: d.procedure_result() as u8,
                     trajectory_done: true,
                 }),

@@ -1,17 +1,24 @@
 //! The plant's RK4 substep is chosen by accuracy, not habit.
 //!
 //! Over a simulated minute of the demo's duty at speed (3 Hz crank, the speed target
-//! swinging by 10 %, the demo's prototype with bearing friction), the mechanism at the
-//! default substep stays within 1e-6 rad and 1e-6 rad/s of the same mechanism at 10 kHz
-//! (the former default). Both runs are driven as the daemon drives the plant: a torque
-//! held for each 1 ms service period, computed from that run's own state at the period's
-//! start (a PI speed law), so differences the loop corrects are corrected and
-//! differences that grow (phase) show.
+//! swinging by 10 %, the demo's prototype: the drawing with a heavier platform and
+//! bearing friction), the mechanism at [`PlantConfig::drawing`]'s substep stays within
+//! 1e-6 rad and 1e-6 rad/s of the same mechanism at 10 kHz. Both runs are driven as the
+//! daemon drives the plant: a torque held for each 1 ms service period, computed from
+//! that run's own state at the period's start (a PI speed law), so differences the loop
+//! corrects are corrected and differences that grow (phase) show.
 //!
-//! Measured (06:05 UTC 2026-12-15, this mechanism): max |dq| / |dqd| against 10 kHz is
+//! Measured (06:10 UTC 2026-12-15, release build): max |dq| / |dqd| against 10 kHz is
 //! 8.5e-6 / 9.7e-5 at 1 kHz, 5.3e-7 / 6.1e-6 at 2 kHz, 3.2e-8 / 3.7e-7 at 4 kHz,
 //! 1.3e-8 / 1.5e-7 at 5 kHz: RK4's fourth order (x16 per halving). 4 kHz is the
-//! coarsest rate that meets both bounds, so it is the default.
+//! coarsest rate that meets both bounds, so the drawing runs at 4 kHz.
+//!
+//! The prototype as built ([`PlantConfig::default`]) keeps 10 kHz: there the error is
+//! first order in the substep, because the current loop's output is updated once per
+//! substep and held over it (with the lag off it is fourth order again: 1.0e-5 rad at
+//! 4 kHz); against a 40 kHz run its max |dq| is 3.9e-4 rad at 4 kHz, 1.7e-4 at 10 kHz,
+//! 6.4e-5 at 20 kHz. No affordable fixed step reaches 1e-6 there until the lag is
+//! integrated within the RK4 stages (measured at 06:35 UTC, same duty).
 //!
 //! Starting from rest and stopping to rest is different: stick-slip events (the crank
 //! held by static friction) are detected at substep boundaries, a first-order error in
@@ -28,9 +35,9 @@ struct Trace {
 const TARGET_RAD_S: f64 = 3.0 * core::f64::consts::TAU;
 
 fn demo_plant() -> PlantConfig {
-    // As the demo builds its prototype (src/app/demo.rs): 5 % heavier platform,
-    // bearing friction the controller does not know.
-    let mut c = PlantConfig::default();
+    // As the demo builds its prototype (src/app/demo.rs): the drawing, with a 5 %
+    // heavier platform and bearing friction the controller does not know.
+    let mut c = PlantConfig::drawing();
     c.model.masses_kg[3] *= 1.05;
     c.model.friction.coulomb_nm = 0.003;
     c.model.friction.viscous_nm_s_per_rad = 1e-4;
@@ -92,15 +99,16 @@ fn compare(cfg: &PlantConfig, w_ref: impl Fn(f64) -> f64 + Copy) -> (f64, f64, T
     let (dq, iq) = max_diff(&t.q, &reference.q);
     let (dqd, iqd) = max_diff(&t.qd, &reference.qd);
     println!(
-        "default {} Hz: max |dq| {dq:.2e} rad at {iq} ms, max |dqd| {dqd:.2e} rad/s at {iqd} ms",
+        "chosen {} Hz: max |dq| {dq:.2e} rad at {iq} ms, max |dqd| {dqd:.2e} rad/s at {iqd} ms",
         cfg.sim.substep_hz
     );
     (dq, dqd, reference)
 }
 
 #[test]
-fn default_substep_tracks_a_10_khz_reference_over_a_minute_at_speed() {
+fn drawing_substep_tracks_a_10_khz_reference_over_a_minute_at_speed() {
     let mut cfg = demo_plant();
+    assert_eq!(cfg.sim.substep_hz, 4000, "the drawing's rate, chosen here");
     cfg.sim.qd0_rad_s = TARGET_RAD_S;
     let swing = |t: f64| TARGET_RAD_S * (1.0 + 0.1 * (t / 10.0).min(1.0) * (0.5 * t).sin());
     let (dq, dqd, reference) = compare(&cfg, swing);

@@ -28,12 +28,57 @@ fn check_cansimple(f: &Frame) -> bool {
     ok
 }
 
+/// Encode a decoded telemetry value again, as the controller would.
+fn reencode_telemetry(t: &telemetry::Telemetry) -> Frame {
+    use telemetry::Telemetry as T;
+    match *t {
+        T::PlatformPose {
+            z_m,
+            alpha_rad,
+            beta_rad,
+            peak_acc_g,
+        } => telemetry::encode_platform(&telemetry::PlatformMotion {
+            z_m,
+            alpha_rad,
+            beta_rad,
+            peak_acc_g,
+            ..Default::default()
+        })[0],
+        T::PlatformRates {
+            zd_m_per_s,
+            alphad_rad_per_s,
+            betad_rad_per_s,
+        } => telemetry::encode_platform(&telemetry::PlatformMotion {
+            zd_m_per_s,
+            alphad_rad_per_s,
+            betad_rad_per_s,
+            ..Default::default()
+        })[1],
+        T::CrankState(c) => telemetry::encode_crank(&c),
+        T::LoopState(s) => telemetry::encode_loop_state(&s),
+        T::LoopCounters(c) => telemetry::encode_loop_counters(&c),
+        T::Torque(t) => telemetry::encode_torque(&t),
+    }
+}
+
 fn check_telemetry(f: &Frame) -> bool {
     match telemetry::decode(f) {
-        Ok(_) => {
-            // Scaled values re-encode to the same bytes (quantization is idempotent).
+        Ok(t) => {
+            // Scaled values re-encode to the same bytes (quantization is idempotent, the
+            // invalid sentinels decode to NaN and encode back to the sentinel).
             let kind = telemetry::TelemetryKind::from_id(f.id()).expect("decoded => known id");
             assert_eq!(f.dlc(), kind.data_len());
+            let again = reencode_telemetry(&t);
+            assert_eq!(
+                again.id(),
+                f.id(),
+                "re-encode of {f:?} ({t:?}) changes the id"
+            );
+            assert_eq!(
+                again.data(),
+                f.data(),
+                "re-encode of {f:?} ({t:?}) changes the bytes"
+            );
             true
         }
         Err(_) => false,
@@ -65,7 +110,7 @@ fn finite_f32() -> impl Strategy<Value = f32> {
 }
 
 fn arb_axis_state() -> impl Strategy<Value = AxisState> {
-    (0u32..=14).prop_map(|v| AxisState::from_u32(v).unwrap())
+    (0u8..=14).prop_map(|v| AxisState::try_from(v).unwrap())
 }
 
 fn arb_message() -> impl Strategy<Value = Message> {
@@ -119,9 +164,9 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 vel_turns_per_s: v
             }
         )),
-        (0u32..=3, 0u32..=8).prop_map(|(c, i)| Message::SetControllerMode {
-            control_mode: ControlMode::from_u32(c).unwrap(),
-            input_mode: InputMode::from_u32(i).unwrap(),
+        (0u8..=3, 0u8..=8).prop_map(|(c, i)| Message::SetControllerMode {
+            control_mode: ControlMode::try_from(c).unwrap(),
+            input_mode: InputMode::try_from(i).unwrap(),
         }),
         finite_f32().prop_map(|t| Message::SetInputTorque { torque_nm: t }),
         (finite_f32(), finite_f32()).prop_map(|(v, c)| Message::SetLimits(Limits {
@@ -132,7 +177,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
             iq_setpoint_a: s,
             iq_measured_a: m
         }),
-        (0u8..=3).prop_map(|a| Message::Reboot(RebootAction::from_u8(a).unwrap())),
+        (0u8..=3).prop_map(|a| Message::Reboot(RebootAction::try_from(a).unwrap())),
         (finite_f32(), finite_f32()).prop_map(|(v, c)| Message::BusVoltageCurrent {
             bus_voltage_v: v,
             bus_current_a: c
