@@ -631,7 +631,7 @@ mod tests {
             ("[encoder]\ncpr = 2", "encoder.cpr"),
             ("[sim]\nservice_hz = 3000", "sim.service_hz"),
             (
-                "[encoder]\nbandwidth_rad_s = 4001.0",
+                "[encoder]\nbandwidth_rad_s = 5001.0",
                 "encoder.bandwidth_rad_s",
             ),
             (

@@ -87,7 +87,9 @@ fn max_diff(a: &[f64], b: &[f64]) -> (f64, usize) {
 
 fn compare(cfg: &PlantConfig, w_ref: impl Fn(f64) -> f64 + Copy) -> (f64, f64, Trace) {
     let reference = run(cfg, 10_000, w_ref);
-    for hz in [2000] {
+    {
+        // The next rate down, for the record (it misses the bounds at speed).
+        let hz = 2000;
         let t = run(cfg, hz, w_ref);
         println!(
             "substep {hz} Hz: max |dq| {:.2e} rad, max |dqd| {:.2e} rad/s",

@@ -140,7 +140,7 @@ pub struct DemoSummary {
     pub frames_rx: u64,
     /// Unknown / malformed / wrong-node frames received.
     pub frames_rejected: u64,
-    /// Bus load over the run, % of 1 Mbit/s (worst-case bit stuffing).
+    /// Bus load while the loop ran, % of the bitrate (worst-case bit stuffing, as `config::bus_budget` plans it).
     pub bus_load_percent: f64,
     /// Frames written to the capture file.
     pub captured_frames: u64,
@@ -354,12 +354,21 @@ fn demo_stop_at_s(args: &Args, cfg: &DaemonConfig, ramp_s: f64) -> f64 {
     (args.seconds - stop_ramp_s - 0.7).max(ramp_s + 0.5)
 }
 
+/// Bus load while the loop ran (`t0..t_end`), percent: the bus's busy time over that
+/// window, so the drive's traffic before the daemon starts does not dilute it. The bus
+/// books each frame's worst-case stuffed length, so this is what
+/// `config::bus_budget` plans (`tests/bus_budget.rs`).
+fn loop_bus_load_percent(vbus: &VirtualBus, busy0_ns: u64, t0: u64, t_end: u64) -> f64 {
+    let busy = vbus.load().busy_ns.saturating_sub(busy0_ns);
+    100.0 * busy as f64 / t_end.saturating_sub(t0).max(1) as f64
+}
+
 /// Everything the summary is made from, whichever the clock.
 struct RunOutcome<'a> {
     args: &'a Args,
     ctl: &'a Controller<ModelDynamics>,
-    vbus: &'a VirtualBus,
     rec: &'a Recorder,
+    bus_load_percent: f64,
     exit: LoopExit,
     duration_s: f64,
     wall_s: f64,
@@ -401,7 +410,7 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
         frames_tx: frames.tx,
         frames_rx: frames.rx,
         frames_rejected: frames.rx_unknown + frames.rx_malformed + frames.rx_wrong_node,
-        bus_load_percent: o.vbus.load().total_percent,
+        bus_load_percent: o.bus_load_percent,
         captured_frames: o.captured,
         rss_kib: rt::vm_rss_kib().unwrap_or(0),
         rt: o.rt_lines,
@@ -586,6 +595,7 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     discard_backlog(&mut ctl_bus);
     install_signal_handlers();
     let t0 = clock.now_ns();
+    let bus_busy0_ns = vbus.load().busy_ns;
     let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
     let stop = demo_stop_control(args, t0, stop_at_s);
     let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
@@ -620,10 +630,10 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let summary = summarize(RunOutcome {
         args,
         ctl: &ctl,
-        vbus: &vbus,
         rec: &rec,
         exit,
         duration_s: (t_end - t0) as f64 * 1e-9,
+        bus_load_percent: loop_bus_load_percent(&vbus, bus_busy0_ns, t0, t_end),
         wall_s: wall_start.elapsed().as_secs_f64(),
         clock: "monotonic",
         captured,
@@ -698,6 +708,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     discard_backlog(&mut ctl_bus);
     install_signal_handlers();
     let t0 = clock.now_ns();
+    let bus_busy0_ns = vbus.load().busy_ns;
     let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
     let stop = demo_stop_control(args, t0, stop_at_s);
     let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
@@ -747,10 +758,10 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     let summary = summarize(RunOutcome {
         args,
         ctl: &ctl,
-        vbus: &vbus,
         rec: &rec,
         exit,
         duration_s: (t_end - t0) as f64 * 1e-9,
+        bus_load_percent: loop_bus_load_percent(&vbus, bus_busy0_ns, t0, t_end),
         wall_s: wall_start.elapsed().as_secs_f64(),
         clock: "simulated",
         captured,
