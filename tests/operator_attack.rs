@@ -423,7 +423,9 @@ fn helper_connect_flood() {
     let mut n = 0u64;
     while Instant::now() < end {
         if let Ok(mut s) = UnixStream::connect(&sock) {
-            let _ = s.write_all(b"{\"version\":1,\"request\":{\"cmd\":\"stop\"}}\n");
+            let _ = s.write_all(
+                vscreen::protocol::encode_request(&vscreen::protocol::Command::Stop {}).as_bytes(),
+            );
             n += 1;
         }
     }
@@ -494,8 +496,10 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
     let mut r = BufReader::new(s.try_clone().unwrap());
     let mut line = String::new();
     for k in 0..10_000 {
-        s.write_all(b"{\"version\":1,\"request\":{\"cmd\":\"stop\"}}\n")
-            .unwrap();
+        s.write_all(
+            vscreen::protocol::encode_request(&vscreen::protocol::Command::Stop {}).as_bytes(),
+        )
+        .unwrap();
         line.clear();
         r.read_line(&mut line).unwrap();
         assert!(line.contains("not-authorized"), "request {k}: {line}");
