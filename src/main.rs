@@ -18,11 +18,19 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Integrate the forward dynamics (the paper's drive case by default).
+    #[command(after_help = "--plot writes the paper's Figs. 2, 4-8.")]
     Simulate(tools::simulate::Args),
     /// Global energy transfer efficiency f_p for a mass set.
+    #[command(after_help = "--plot writes zeta_p(q) over one crank turn.")]
     Efficiency(tools::efficiency::Args),
     /// Optimize the link masses by differential evolution (paper section 5).
+    #[command(
+        after_help = "--plot writes Fig. 9 (best f_p per generation) and zeta_p(q) before/after; \
+                      --config's masses are the \"before\" column."
+    )]
     Optimize(tools::optimize::Args),
+    /// Fit the model to the machine as built from a candump -L capture.
+    Identify(tools::identify::Args),
     /// Run the control daemon (the real-time loop) on a CAN bus.
     Run(app::run::Args),
     /// Daemon and virtual prototype together on the in-process bus, in real time.
@@ -66,6 +74,7 @@ fn main() -> std::process::ExitCode {
         Command::Simulate(a) => tools::simulate::run(a),
         Command::Efficiency(a) => tools::efficiency::run(a),
         Command::Optimize(a) => tools::optimize::run(a),
+        Command::Identify(a) => tools::identify::run(a),
         Command::Run(a) => app::run::run(a),
         Command::Demo(a) => app::demo::run(a),
         Command::Hmi(a) => hmi::run(a),
