@@ -46,7 +46,7 @@
 //! [model]
 //! params_file = "/etc/vscreen/model.toml"   # vscreen_model::Params overrides; absent: reference
 //! masses_kg = [0.013, 0.083, 0.065, 0.082, 0.044]   # inline overrides (vscreen identify writes these)
-//! friction = { viscous_nm_s_per_rad = 2e-4, coulomb_nm = 4.5e-3 }
+//! friction = { viscous_nm_per_rad_s = 2e-4, coulomb_nm = 4.5e-3 }
 //! rotor_inertia_kg_m2 = 4e-5
 //! ```
 
@@ -640,5 +640,15 @@ mod tests {
         let _ = std::fs::remove_file(&path);
         assert!(matches!(e, ConfigError::ModelParams { .. }), "{e:?}");
         assert!(e.to_string().contains("no_such_field"), "{e}");
+    }
+
+    #[test]
+    fn the_old_unit_spellings_still_load() {
+        // N*m*s/rad was spelled "nm_s_per_rad"; the convention is "nm_per_rad_s"
+        let c = DaemonConfig::from_toml_str("t", "[stop]\nkp_nm_s_per_rad = 0.031\n").unwrap();
+        assert_eq!(c.control_params().stop.kp_nm_per_rad_s, 0.031);
+        let p = vscreen_model::Params::from_toml_str("[friction]\nviscous_nm_s_per_rad = 2e-4\n")
+            .unwrap();
+        assert_eq!(p.friction.viscous_nm_per_rad_s, 2e-4);
     }
 }

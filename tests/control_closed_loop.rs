@@ -19,7 +19,7 @@ fn mismatched_plant() -> PlantConfig {
     let mut p = plant_config_for_daemon();
     p.model.masses_kg[3] *= 1.10;
     p.model.friction.coulomb_nm = 0.004;
-    p.model.friction.viscous_nm_s_per_rad = 2e-4;
+    p.model.friction.viscous_nm_per_rad_s = 2e-4;
     p
 }
 
@@ -119,7 +119,7 @@ fn table_profile_follows_its_torque_curve() {
     // identified and is in the controller's model (else the model residual would
     // rightly call the unexplained 0.035 N*m an overload); the mass mismatch stays.
     let mut plant = mismatched_plant();
-    plant.model.friction.viscous_nm_s_per_rad = 1e-3;
+    plant.model.friction.viscous_nm_per_rad_s = 1e-3;
     let cfg = daemon_config_for_sim(1000);
     let mut params = vscreen_model::Params::reference();
     params.friction = plant.model.friction;

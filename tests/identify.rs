@@ -92,7 +92,7 @@ fn perturbed_plant(seed: u64) -> PlantConfig {
         let k = r.uniform(0.5, 1.6);
         j.coulomb_nm *= k;
         j.static_nm *= k;
-        j.viscous_nm_s_per_rad *= r.uniform(0.5, 1.6);
+        j.viscous_nm_per_rad_s *= r.uniform(0.5, 1.6);
     }
     p.build.torque.kt_ratio = r.uniform(0.93, 1.03);
     p
@@ -155,7 +155,7 @@ fn check_friction(plant: &PlantConfig, report: &serde_json::Value) {
         .unwrap()
         .equivalent_crank_friction()
         .unwrap();
-    let fb = param(report, "friction.viscous_nm_s_per_rad");
+    let fb = param(report, "friction.viscous_nm_per_rad_s");
     let fc = param(report, "friction.coulomb_nm");
     eprintln!(
         "friction: viscous fitted {fb:.4e} vs plant {b:.4e} ({:+.1} %), Coulomb fitted {fc:.4e} vs plant {c:.4e} ({:+.1} %); kt_ratio {}",

@@ -250,3 +250,23 @@ fn the_saved_active_profile_still_checks_as_a_profile_file() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("\"speed-hold-4hz\""));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_profile_with_the_old_gain_spelling_still_loads() {
+    // before the unit-suffix convention the speed gain was `kp_nm_s_per_rad`
+    let text = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-hold.toml"),
+    )
+    .unwrap();
+    assert!(text.contains("kp_nm_per_rad_s"));
+    let old = text.replace("kp_nm_per_rad_s", "kp_nm_s_per_rad");
+    let model = reference_model().unwrap();
+    let new = parse_profile("new", &text, &Limits::default(), model.as_ref()).unwrap();
+    let old = parse_profile("old", &old, &Limits::default(), model.as_ref()).unwrap();
+    // the same profile (only the content hash of the differing text differs)
+    assert_eq!(
+        format!("{:?}", new.profile.mode),
+        format!("{:?}", old.profile.mode)
+    );
+    assert!(format!("{:?}", old.profile.mode).contains("kp_nm_per_rad_s: 0.03"));
+}

@@ -283,7 +283,7 @@ fn failed_runs_leave_existing_files_untouched() {
 fn config_file_is_applied_and_reported() {
     let dir = scratch("good-config");
     let friction = dir.join("friction.toml");
-    std::fs::write(&friction, "[friction]\nviscous_nm_s_per_rad = 1e-3\n").unwrap();
+    std::fs::write(&friction, "[friction]\nviscous_nm_per_rad_s = 1e-3\n").unwrap();
     let free = ok_json(&["simulate", "--json"]);
     let damped = ok_json(&["simulate", "--json", "--config", s(&friction)]);
     assert!(
@@ -294,7 +294,7 @@ fn config_file_is_applied_and_reported() {
     assert_eq!(
         num(
             &damped["config"]["params"]["friction"],
-            "viscous_nm_s_per_rad"
+            "viscous_nm_per_rad_s"
         ),
         1e-3
     );

@@ -51,7 +51,7 @@ fn run_and_capture(r: &mut SimRig, seconds: f64) -> Vec<Received> {
 /// `torque_nm / gear_ratio / torque_constant_nm_per_a`. Sending rad/s as turns/s would
 /// put 2 pi times the limit on the wire.
 #[test]
-fn arming_set_limits_carries_the_velocity_limit_in_turns_per_s() {
+fn arming_set_limits_carries_the_velocity_limit_in_turns_s() {
     let mut cfg = daemon_config_for_sim(1000);
     cfg.limits.speed_rad_s = 50.0;
     cfg.drive.vel_limit_margin = 1.25;
@@ -78,12 +78,12 @@ fn arming_set_limits_carries_the_velocity_limit_in_turns_per_s() {
     assert_eq!(data.len(), 8);
     let vel = f32::from_le_bytes(data[0..4].try_into().unwrap()) as f64;
     let cur = f32::from_le_bytes(data[4..8].try_into().unwrap()) as f64;
-    let want_vel_turns_per_s = 50.0 * cfg.encoder.gear_ratio * 1.25 / TAU;
+    let want_vel_turns_s = 50.0 * cfg.encoder.gear_ratio * 1.25 / TAU;
     let want_cur_a =
         cfg.limits.torque_nm / cfg.encoder.gear_ratio / cfg.drive.torque_constant_nm_per_a;
     assert!(
-        (vel - want_vel_turns_per_s).abs() < 1e-5,
-        "vel_limit on the wire {vel} turns/s, want {want_vel_turns_per_s}"
+        (vel - want_vel_turns_s).abs() < 1e-5,
+        "vel_limit on the wire {vel} turns/s, want {want_vel_turns_s}"
     );
     assert!(
         (cur - want_cur_a).abs() < 1e-5,
@@ -93,7 +93,7 @@ fn arming_set_limits_carries_the_velocity_limit_in_turns_per_s() {
     match cansimple_of(limits[0]) {
         Some((n, Message::SetLimits(l))) => {
             assert_eq!(n.get(), 3);
-            assert!((l.vel_limit_rad_per_s() - 50.0 * 1.25).abs() < 1e-4);
+            assert!((l.vel_limit_rad_s() - 50.0 * 1.25).abs() < 1e-4);
         }
         other => panic!("not a Set_Limits: {other:?}"),
     }
@@ -159,7 +159,7 @@ fn mismatched_plant() -> vscreen_plant::PlantConfig {
     let mut p = plant_config_for_daemon();
     p.model.masses_kg[3] *= 1.10;
     p.model.friction.coulomb_nm = 0.004;
-    p.model.friction.viscous_nm_s_per_rad = 2e-4;
+    p.model.friction.viscous_nm_per_rad_s = 2e-4;
     p
 }
 
@@ -181,7 +181,7 @@ fn speeds(frames: &[Received]) -> Vec<(u64, f64)> {
     frames
         .iter()
         .filter_map(|f| match cansimple_of(f) {
-            Some((_, Message::EncoderEstimates(e))) => Some((f.timestamp_ns, e.vel_rad_per_s())),
+            Some((_, Message::EncoderEstimates(e))) => Some((f.timestamp_ns, e.vel_rad_s())),
             _ => None,
         })
         .collect()
@@ -346,7 +346,7 @@ fn table_torque_follows_the_true_angle_with_a_4_ms_encoder_period() {
     plant.can.encoder_msg_rate_ms = 4;
     // A damped screen (as in control_closed_loop.rs's table test), its friction
     // identified and given to the controller's model so the residual stays quiet.
-    plant.model.friction.viscous_nm_s_per_rad = 1e-3;
+    plant.model.friction.viscous_nm_per_rad_s = 1e-3;
     let mut params = vscreen_model::Params::reference();
     params.friction = plant.model.friction;
     let model = vscreen::control::dynamics::ModelDynamics::with_extra_inertia(

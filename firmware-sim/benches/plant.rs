@@ -16,7 +16,7 @@ fn bench(c: &mut Criterion) {
     let mut cfg = PlantConfig::default();
     cfg.can.encoder_msg_rate_ms = 1;
     cfg.drive.vel_limit_turn_s = 20.0;
-    cfg.model.friction.viscous_nm_s_per_rad = 2e-3;
+    cfg.model.friction.viscous_nm_per_rad_s = 2e-3;
     let mut plant = Plant::new(cfg.clone(), vbus.endpoint("plant")).unwrap();
     plant.advance_to(0);
     master

@@ -19,7 +19,7 @@
 //! coulomb_nm = 3e-3
 //! static_nm = 4e-3
 //! stribeck_rad_s = 0.05
-//! viscous_nm_s_per_rad = 1.5e-4
+//! viscous_nm_per_rad_s = 1.5e-4
 //! [build.torque]
 //! kt_ratio = 0.96              # delivered / commanded torque (torque-constant error)
 //! ripple = 0.015               # relative, at the 6th electrical harmonic
@@ -51,7 +51,8 @@ pub struct JointFriction {
     /// Stribeck speed, rad/s: how fast friction falls from static to Coulomb.
     pub stribeck_rad_s: f64,
     /// Viscous coefficient, N·m per rad/s.
-    pub viscous_nm_s_per_rad: f64,
+    #[serde(alias = "viscous_nm_s_per_rad")]
+    pub viscous_nm_per_rad_s: f64,
 }
 
 impl JointFriction {
@@ -60,7 +61,7 @@ impl JointFriction {
         coulomb_nm: 0.0,
         static_nm: 0.0,
         stribeck_rad_s: 0.05,
-        viscous_nm_s_per_rad: 0.0,
+        viscous_nm_per_rad_s: 0.0,
     };
 
     const fn new(coulomb_nm: f64, static_nm: f64, viscous: f64) -> JointFriction {
@@ -68,7 +69,7 @@ impl JointFriction {
             coulomb_nm,
             static_nm,
             stribeck_rad_s: 0.05,
-            viscous_nm_s_per_rad: viscous,
+            viscous_nm_per_rad_s: viscous,
         }
     }
 
@@ -316,7 +317,7 @@ impl BuildConfig {
             for (field, v) in [
                 ("coulomb_nm", j.coulomb_nm),
                 ("static_nm", j.static_nm),
-                ("viscous_nm_s_per_rad", j.viscous_nm_s_per_rad),
+                ("viscous_nm_per_rad_s", j.viscous_nm_per_rad_s),
             ] {
                 if !(v.is_finite() && (0.0..=100.0).contains(&v)) {
                     return bad(&format!("build.friction.{name}.{field}"), v, "0..=100");

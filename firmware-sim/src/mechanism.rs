@@ -124,7 +124,7 @@ struct Plate {
 /// Friction reflected to the crank at one angle.
 #[derive(Debug, Clone, Copy)]
 struct CrankFriction {
-    viscous_nm_s_per_rad: f64,
+    viscous_nm_per_rad_s: f64,
     dry_nm: f64,
     static_nm: f64,
 }
@@ -157,7 +157,7 @@ pub struct Mechanism {
     encoder: EncoderBuild,
     rotor_inertia_kg_m2: f64,
     stiffness_nm_per_rad: f64,
-    damping_nm_s_per_rad: f64,
+    damping_nm_per_rad_s: f64,
     rigid: bool,
     gravity_m_s2: f64,
     strut_broken: bool,
@@ -242,7 +242,7 @@ impl Mechanism {
         let mut joints = b.friction.all();
         joints[0].coulomb_nm += base.friction.coulomb_nm;
         joints[0].static_nm += base.friction.coulomb_nm;
-        joints[0].viscous_nm_s_per_rad += base.friction.viscous_nm_s_per_rad;
+        joints[0].viscous_nm_per_rad_s += base.friction.viscous_nm_per_rad_s;
         let j_r = cfg.motor.rotor_inertia_kg_m2;
         let k = b.coupling.stiffness_nm_per_rad;
         // A compliant shaft needs a rotor to twist against; without one it is rigid.
@@ -264,7 +264,7 @@ impl Mechanism {
             encoder: b.encoder,
             rotor_inertia_kg_m2: j_r,
             stiffness_nm_per_rad: k,
-            damping_nm_s_per_rad: damping,
+            damping_nm_per_rad_s: damping,
             rigid,
             gravity_m_s2: base.gravity_m_s2,
             strut_broken: false,
@@ -401,7 +401,7 @@ impl Mechanism {
             let t = model.terms(q).map_err(model_err("terms"))?;
             // At running speed the Stribeck term has died out: Coulomb only.
             let f = self.crank_friction_intact(&t, 1e9);
-            b += f.viscous_nm_s_per_rad;
+            b += f.viscous_nm_per_rad_s;
             c += f.dry_nm;
         }
         Ok((b / SAMPLES as f64, c / SAMPLES as f64))
@@ -484,12 +484,12 @@ impl Mechanism {
     #[inline]
     fn crank_friction(&self, rates: &[f64], qd_abs: f64) -> CrankFriction {
         let mut f = CrankFriction {
-            viscous_nm_s_per_rad: 0.0,
+            viscous_nm_per_rad_s: 0.0,
             dry_nm: self.jam_friction_nm,
             static_nm: self.jam_friction_nm,
         };
         for (a, j) in rates.iter().zip(&self.joints) {
-            f.viscous_nm_s_per_rad += a * a * j.viscous_nm_s_per_rad;
+            f.viscous_nm_per_rad_s += a * a * j.viscous_nm_per_rad_s;
             f.dry_nm += a * j.dry_nm(a * qd_abs);
             f.static_nm += a * j.static_nm;
         }
@@ -559,11 +559,11 @@ impl Mechanism {
             (tau_em, self.rotor_inertia_kg_m2)
         } else {
             let tau_c =
-                self.stiffness_nm_per_rad * (th - q) + self.damping_nm_s_per_rad * (om - qd);
+                self.stiffness_nm_per_rad * (th - q) + self.damping_nm_per_rad_s * (om - qd);
             d[TH] = om;
             d[OM] = (tau_em - tau_c) / self.rotor_inertia_kg_m2;
             let slip = om - qd;
-            d[WD] += self.damping_nm_s_per_rad * slip * slip;
+            d[WD] += self.damping_nm_per_rad_s * slip * slip;
             (tau_c, 0.0)
         };
         d[WM] = tau_em * om;
@@ -583,7 +583,7 @@ impl Mechanism {
             ];
             let fr = self.crank_friction(&rates, qd.abs());
             let r5 = &self.joints[4];
-            let f5 = r5.viscous_nm_s_per_rad * w
+            let f5 = r5.viscous_nm_per_rad_s * w
                 + r5.dry_nm(w.abs()) * (w / HINGE_SMOOTHING_RAD_S).tanh();
             d[WD] += f5 * w;
             d[BETA] = w;
@@ -591,7 +591,7 @@ impl Mechanism {
                 pm.m11 + extra_inertia,
                 pm.m12,
                 pm.m22,
-                tau_in - c1 - pm.v_q - fr.viscous_nm_s_per_rad * qd,
+                tau_in - c1 - pm.v_q - fr.viscous_nm_per_rad_s * qd,
                 -c2 - pm.v_b - f5,
                 fr,
             )
@@ -604,7 +604,7 @@ impl Mechanism {
                 h + extra_inertia,
                 0.0,
                 1.0,
-                tau_in - p * qd * qd - t.g_nm - fr.viscous_nm_s_per_rad * qd,
+                tau_in - p * qd * qd - t.g_nm - fr.viscous_nm_per_rad_s * qd,
                 0.0,
                 fr,
             )
@@ -631,7 +631,7 @@ impl Mechanism {
         if self.strut_broken {
             d[BETAD] = bdd;
         }
-        d[WD] += fr.viscous_nm_s_per_rad * qd * qd + fr.dry_nm * qd.abs();
+        d[WD] += fr.viscous_nm_per_rad_s * qd * qd + fr.dry_nm * qd.abs();
         Ok(Eval {
             d,
             hold_nm: hold,

@@ -595,7 +595,7 @@ impl<B: CanBus> Plant<B> {
             },
             Message::SetInputTorque { torque_nm } => Command::SetInputTorque(torque_nm as f64),
             Message::SetLimits(l) => Command::SetLimits {
-                vel_limit_turn_s: l.vel_limit_turns_per_s as f64,
+                vel_limit_turn_s: l.vel_limit_turns_s as f64,
                 current_limit_a: l.current_limit_a as f64,
             },
             Message::Estop => Command::Estop,
@@ -664,7 +664,7 @@ impl<B: CanBus> Plant<B> {
             },
             CmdId::GetEncoderEstimates => Message::EncoderEstimates(EncoderEstimates {
                 pos_turns: self.encoder.pos_estimate_turns() as f32,
-                vel_turns_per_s: self.encoder.vel_estimate_turn_s() as f32,
+                vel_turns_s: self.encoder.vel_estimate_turn_s() as f32,
             }),
             CmdId::GetIq => {
                 let iq = d.iq_a() as f32;

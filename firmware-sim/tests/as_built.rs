@@ -136,7 +136,7 @@ fn equivalent_crank_friction_is_what_a_steady_turn_costs() {
         &mut dry.build.friction.s6,
         &mut dry.build.friction.s7,
     ] {
-        j.viscous_nm_s_per_rad = 0.0;
+        j.viscous_nm_per_rad_s = 0.0;
     }
     for j in [
         &mut wet.build.friction.r1,

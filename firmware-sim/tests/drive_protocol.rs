@@ -184,8 +184,8 @@ fn rtr_requests_are_answered_with_the_drive_state() {
             Message::Error { active_errors, .. } => assert_eq!(active_errors.bits(), 0),
             Message::EncoderEstimates(e) => {
                 assert_eq!(e.pos_turns, enc.pos_estimate_turns() as f32);
-                assert_eq!(e.vel_turns_per_s, enc.vel_estimate_turn_s() as f32);
-                assert!(e.vel_turns_per_s > 0.0);
+                assert_eq!(e.vel_turns_s, enc.vel_estimate_turn_s() as f32);
+                assert!(e.vel_turns_s > 0.0);
             }
             Message::Iq {
                 iq_setpoint_a,
@@ -223,7 +223,7 @@ fn torque_limit_follows_set_limits_current_limit() {
     let mut h = Harness::new(quiet());
     closed_loop(&mut h);
     h.send(Message::SetLimits(Limits {
-        vel_limit_turns_per_s: 100.0,
+        vel_limit_turns_s: 100.0,
         current_limit_a: 1.0,
     }));
     h.send(Message::set_input_torque(0.5));
@@ -241,7 +241,7 @@ fn torque_limit_follows_set_limits_current_limit() {
 }
 
 #[test]
-fn default_vel_limit_holds_a_forgetful_master_near_2_turns_per_s() {
+fn default_vel_limit_holds_a_forgetful_master_near_2_turns_s() {
     let mut cfg = PlantConfig::drawing();
     // No overspeed trip, so the speed limiting itself is visible.
     cfg.drive.enable_overspeed_error = false;
@@ -259,7 +259,7 @@ fn default_vel_limit_holds_a_forgetful_master_near_2_turns_per_s() {
     let mut h = Harness::new(cfg);
     closed_loop(&mut h);
     h.send(Message::SetLimits(Limits {
-        vel_limit_turns_per_s: 50.0,
+        vel_limit_turns_s: 50.0,
         current_limit_a: 10.0,
     }));
     h.send(Message::set_input_torque(0.3));

@@ -24,7 +24,7 @@ fn quiet() -> PlantConfig {
     cfg.drive.vel_limit_turn_s = 20.0;
     cfg.can.encoder_msg_rate_ms = 1;
     // Some bearing drag, so a constant torque settles at a finite speed (~25 rad/s at 0.05 N*m).
-    cfg.model.friction.viscous_nm_s_per_rad = 2e-3;
+    cfg.model.friction.viscous_nm_per_rad_s = 2e-3;
     cfg
 }
 
@@ -113,7 +113,7 @@ fn encoder_freeze_holds_the_reported_position_while_the_crank_moves() {
     );
     let p1 = pos(&h);
     assert!((p1.pos_turns - p0.pos_turns).abs() < 1e-4, "{p0:?} {p1:?}");
-    assert_eq!(p1.vel_turns_per_s, 0.0);
+    assert_eq!(p1.vel_turns_s, 0.0);
     h.run_ms(100);
     let p2 = pos(&h);
     let truth_turns = h.plant.mechanism().q_rad() / std::f64::consts::TAU;
@@ -299,7 +299,7 @@ fn same_seed_same_traffic_with_noise_and_drops() {
             ]),
         );
         h.send(Message::SetLimits(Limits {
-            vel_limit_turns_per_s: 20.0,
+            vel_limit_turns_s: 20.0,
             current_limit_a: 10.0,
         }));
         h.run_ms(300);

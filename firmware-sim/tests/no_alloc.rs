@@ -20,7 +20,7 @@ fn service_ticks_do_not_allocate() {
     cfg.drive.vel_limit_turn_s = 20.0;
     cfg.drive.enable_watchdog = true;
     cfg.encoder.noise_counts_std = 1.0;
-    cfg.model.friction.viscous_nm_s_per_rad = 2e-3;
+    cfg.model.friction.viscous_nm_per_rad_s = 2e-3;
     let faults = FaultPlan::new(vec![
         Fault {
             at_s: 0.0,

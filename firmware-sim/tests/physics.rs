@@ -134,7 +134,7 @@ fn paper_drive_case_through_the_bus() {
     cfg.can.encoder_msg_rate_ms = 1;
     let mut h = Harness::new(cfg);
     h.send(Message::SetLimits(Limits {
-        vel_limit_turns_per_s: 100.0,
+        vel_limit_turns_s: 100.0,
         current_limit_a: 10.0,
     }));
     h.send(Message::set_input_torque(0.05));

@@ -374,7 +374,7 @@ fn demo_plant_config(args: &Args) -> anyhow::Result<PlantConfig> {
     plant_cfg.can.protocol = demo_protocol(args);
     plant_cfg.model.masses_kg[3] *= 1.05;
     plant_cfg.model.friction.coulomb_nm = 0.003;
-    plant_cfg.model.friction.viscous_nm_s_per_rad = 1e-4;
+    plant_cfg.model.friction.viscous_nm_per_rad_s = 1e-4;
     Ok(plant_cfg)
 }
 

@@ -173,8 +173,8 @@ impl TorqueLaw {
                 },
                 Some(p),
             ) => {
-                matches!(p.mode, ProfileMode::Speed { target_hz, kp_nm_s_per_rad, ki_nm_per_rad }
-                    if target_hz * TAU == to_rad_s && kp == kp_nm_s_per_rad && ki == ki_nm_per_rad)
+                matches!(p.mode, ProfileMode::Speed { target_hz, kp_nm_per_rad_s, ki_nm_per_rad }
+                    if target_hz * TAU == to_rad_s && kp == kp_nm_per_rad_s && ki == ki_nm_per_rad)
             }
         }
     }
@@ -218,7 +218,7 @@ impl TorqueLaw {
             }
             ProfileMode::Speed {
                 target_hz,
-                kp_nm_s_per_rad,
+                kp_nm_per_rad_s,
                 ki_nm_per_rad,
             } => {
                 // Start the reference from the reference in force if there is one
@@ -233,7 +233,7 @@ impl TorqueLaw {
                     from_rad_s: from,
                     to_rad_s: to,
                     ramp_s: p.ramp_s,
-                    kp: kp_nm_s_per_rad,
+                    kp: kp_nm_per_rad_s,
                     ki: ki_nm_per_rad,
                 };
                 // Bumpless: integrator such that ff + P + I equals the torque in force.
@@ -244,7 +244,7 @@ impl TorqueLaw {
                 };
                 let ff = model.inverse(q_rad, from, qdd_ref).unwrap_or(0.0);
                 let ff = if ff.is_finite() { ff } else { 0.0 };
-                self.integ_nm = tau_nm - ff - kp_nm_s_per_rad * (from - qd_rad_s);
+                self.integ_nm = tau_nm - ff - kp_nm_per_rad_s * (from - qd_rad_s);
             }
         }
     }
@@ -270,13 +270,13 @@ impl TorqueLaw {
             from_rad_s: from,
             to_rad_s: 0.0,
             ramp_s,
-            kp: stop.kp_nm_s_per_rad,
+            kp: stop.kp_nm_per_rad_s,
             ki: stop.ki_nm_per_rad,
         };
         let qdd_ref = if ramp_s > 0.0 { -from / ramp_s } else { 0.0 };
         let ff = model.inverse(q_rad, from, qdd_ref).unwrap_or(0.0);
         let ff = if ff.is_finite() { ff } else { 0.0 };
-        self.integ_nm = tau_nm - ff - stop.kp_nm_s_per_rad * (from - qd_rad_s);
+        self.integ_nm = tau_nm - ff - stop.kp_nm_per_rad_s * (from - qd_rad_s);
     }
 
     /// Hot path: the torque for this tick, after the torque, speed and slew limits.

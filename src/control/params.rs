@@ -147,7 +147,8 @@ pub struct StopConfig {
     /// Below this crank speed the crank counts as at rest, rad/s.
     pub rest_speed_rad_s: f64,
     /// Proportional gain of the stopping speed loop, N*m per rad/s.
-    pub kp_nm_s_per_rad: f64,
+    #[serde(alias = "kp_nm_s_per_rad")]
+    pub kp_nm_per_rad_s: f64,
     /// Integral gain of the stopping speed loop, N*m per rad.
     pub ki_nm_per_rad: f64,
     /// Give up ramping after this long and idle the axis anyway, s.
@@ -162,7 +163,7 @@ impl Default for StopConfig {
         StopConfig {
             decel_rad_s2: 15.0,
             rest_speed_rad_s: 0.5,
-            kp_nm_s_per_rad: 0.02,
+            kp_nm_per_rad_s: 0.02,
             ki_nm_per_rad: 0.2,
             timeout_s: 10.0,
             speed_limit_gain_nm_s_per_rad: 0.05,
@@ -306,9 +307,9 @@ impl ControlParams {
             "a positive speed, rad/s",
         )?;
         check(
-            "stop.kp_nm_s_per_rad",
-            s.kp_nm_s_per_rad,
-            s.kp_nm_s_per_rad >= 0.0,
+            "stop.kp_nm_per_rad_s",
+            s.kp_nm_per_rad_s,
+            s.kp_nm_per_rad_s >= 0.0,
             "a gain >= 0",
         )?;
         check(

@@ -32,7 +32,7 @@ pub enum ProfileMode {
         /// Target screen (= crank) frequency, Hz.
         target_hz: f64,
         /// Proportional gain, N*m per rad/s of speed error.
-        kp_nm_s_per_rad: f64,
+        kp_nm_per_rad_s: f64,
         /// Integral gain, N*m per rad of integrated speed error.
         ki_nm_per_rad: f64,
     },
@@ -139,14 +139,14 @@ impl TorqueProfile {
             }
             ProfileMode::Speed {
                 target_hz,
-                kp_nm_s_per_rad,
+                kp_nm_per_rad_s,
                 ki_nm_per_rad,
             } => {
                 finite(*target_hz, "target_hz")?;
-                finite(*kp_nm_s_per_rad, "kp_nm_s_per_rad")?;
+                finite(*kp_nm_per_rad_s, "kp_nm_per_rad_s")?;
                 finite(*ki_nm_per_rad, "ki_nm_per_rad")?;
-                if *kp_nm_s_per_rad < 0.0 {
-                    return Err(ProfileError::Negative("kp_nm_s_per_rad"));
+                if *kp_nm_per_rad_s < 0.0 {
+                    return Err(ProfileError::Negative("kp_nm_per_rad_s"));
                 }
                 if *ki_nm_per_rad < 0.0 {
                     return Err(ProfileError::Negative("ki_nm_per_rad"));
@@ -178,7 +178,7 @@ impl TorqueProfile {
             // rotor): ~30 rad/s speed-loop bandwidth, integral corner ~8 rad/s.
             mode: ProfileMode::Speed {
                 target_hz,
-                kp_nm_s_per_rad: 0.03,
+                kp_nm_per_rad_s: 0.03,
                 ki_nm_per_rad: 0.25,
             },
             ramp_s,

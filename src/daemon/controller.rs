@@ -383,7 +383,7 @@ impl<D: CrankDynamics> Controller<D> {
                         self.frames.rx_encoder += 1;
                         self.core.on_encoder(EncoderSample {
                             pos_turns: e.pos_turns as f64,
-                            vel_turns_s: e.vel_turns_per_s as f64,
+                            vel_turns_s: e.vel_turns_s as f64,
                             rx_ns,
                         });
                     }
@@ -634,8 +634,8 @@ impl<D: CrankDynamics> Controller<D> {
             alpha_rad: p.alpha_rad,
             beta_rad: p.beta_rad,
             zd_m_per_s: p.z_m_s,
-            alphad_rad_per_s: p.alpha_rad_s,
-            betad_rad_per_s: p.beta_rad_s,
+            alphad_rad_s: p.alpha_rad_s,
+            betad_rad_s: p.beta_rad_s,
             peak_acc_g: self.turns.peak_acc_g(),
         });
         for f in &frames {
@@ -643,8 +643,8 @@ impl<D: CrankDynamics> Controller<D> {
         }
         let f = telemetry::encode_crank(&telemetry::CrankState {
             q_rad: s.crank.q_rad,
-            qd_rad_per_s: s.crank.qd_rad_s,
-            qdd_pred_rad_per_s2: s.qdd_pred_rad_s2,
+            qd_rad_s: s.crank.qd_rad_s,
+            qdd_pred_rad_s2: s.qdd_pred_rad_s2,
             // The wire carries an angle residual: the speed residual times one period.
             residual_rad: s.residual_rad_s * self.period_ns as f64 * 1e-9,
         });
@@ -779,7 +779,7 @@ mod tests {
         // 60 rad/s * 2 (gear) * 1.5 (margin) = 180 rad/s at the motor = 180 / 2 pi turn/s
         let want_turns_s = 180.0 / core::f64::consts::TAU;
         assert!(
-            (f64::from(l.vel_limit_turns_per_s) - want_turns_s).abs() < 1e-4,
+            (f64::from(l.vel_limit_turns_s) - want_turns_s).abs() < 1e-4,
             "{l:?}"
         );
         // 0.5 N*m at the crank / 2 = 0.25 N*m at the motor, / 0.025 N*m/A = 10 A

@@ -13,7 +13,7 @@
 //!
 //! [speed]
 //! target_hz = 4.0
-//! kp_nm_s_per_rad = 0.02
+//! kp_nm_per_rad_s = 0.02
 //! ki_nm_per_rad = 0.2
 //!
 //! [limits]                # optional; each field defaults to the daemon's
@@ -345,7 +345,9 @@ struct RawTable {
 #[serde(deny_unknown_fields)]
 struct RawSpeed {
     target_hz: SpF,
-    kp_nm_s_per_rad: SpF,
+    // the spelling before the unit-suffix convention still loads
+    #[serde(alias = "kp_nm_s_per_rad")]
+    kp_nm_per_rad_s: SpF,
     ki_nm_per_rad: SpF,
 }
 
@@ -692,8 +694,8 @@ fn validate(
                 ok
             });
             let kp = rep.in_range(
-                &s.kp_nm_s_per_rad,
-                "speed.kp_nm_s_per_rad",
+                &s.kp_nm_per_rad_s,
+                "speed.kp_nm_per_rad_s",
                 0.0,
                 f64::MAX,
                 "a gain >= 0",
@@ -746,7 +748,7 @@ fn validate(
             }
             ProfileMode::Speed {
                 target_hz,
-                kp_nm_s_per_rad: kp?,
+                kp_nm_per_rad_s: kp?,
                 ki_nm_per_rad: ki?,
             }
         }
@@ -990,7 +992,7 @@ mod tests {
         parse_profile("p.toml", text, &LIMITS, &MODEL)
     }
 
-    const SPEED: &str = "name = \"s\"\nmode = \"speed\"\nramp_s = 2\n[speed]\ntarget_hz = 4.0\nkp_nm_s_per_rad = 0.02\nki_nm_per_rad = 0.2\n";
+    const SPEED: &str = "name = \"s\"\nmode = \"speed\"\nramp_s = 2\n[speed]\ntarget_hz = 4.0\nkp_nm_per_rad_s = 0.02\nki_nm_per_rad = 0.2\n";
 
     #[test]
     fn speed_profile_parses_and_inherits_daemon_limits() {
@@ -1131,7 +1133,7 @@ mod tests {
 
     #[test]
     fn all_problems_reported_at_once() {
-        let text = "name = \"\"\nmode = \"constant\"\nramp_s = inf\n[constant]\ntorque_nm = 0.7\n[speed]\ntarget_hz = 1\nkp_nm_s_per_rad = 0\nki_nm_per_rad = 0\n";
+        let text = "name = \"\"\nmode = \"constant\"\nramp_s = inf\n[constant]\ntorque_nm = 0.7\n[speed]\ntarget_hz = 1\nkp_nm_per_rad_s = 0\nki_nm_per_rad = 0\n";
         let e = check(text).unwrap_err();
         let fields: Vec<&str> = e.0.iter().map(|e| e.field.as_str()).collect();
         assert!(fields.contains(&"name"), "{e}");
@@ -1168,8 +1170,8 @@ mod tests {
             "{e}"
         );
         let e =
-            check(&SPEED.replace("kp_nm_s_per_rad = 0.02", "kp_nm_s_per_rad = [1]")).unwrap_err();
-        assert_eq!(e.0[0].field, "speed.kp_nm_s_per_rad", "{e}");
+            check(&SPEED.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = [1]")).unwrap_err();
+        assert_eq!(e.0[0].field, "speed.kp_nm_per_rad_s", "{e}");
         assert!(e.to_string().contains("expected f64"), "{e}");
     }
 

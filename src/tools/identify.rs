@@ -84,7 +84,7 @@ pub const PARAM_NAMES: [&str; 8] = [
     "masses_kg[3]",
     "masses_kg[4]",
     "rotor_inertia_kg_m2",
-    "friction.viscous_nm_s_per_rad",
+    "friction.viscous_nm_per_rad_s",
     "friction.coulomb_nm",
 ];
 
@@ -149,7 +149,7 @@ pub fn read_capture(path: &Path, cfg: &DaemonConfig) -> anyhow::Result<Series> {
             Message::EncoderEstimates(e) => {
                 let t = rec.timestamp_ns;
                 let t0 = *t0.get_or_insert(t);
-                let (q, qd) = enc.crank_from_motor(e.pos_turns as f64, e.vel_turns_per_s as f64);
+                let (q, qd) = enc.crank_from_motor(e.pos_turns as f64, e.vel_turns_s as f64);
                 s.t_s.push((t - t0) as f64 * 1e-9);
                 s.q_rad.push(q);
                 s.vel_est_rad_s.push(qd);
@@ -357,7 +357,7 @@ fn theta_of(p: &Params, rotor_j: f64) -> [f64; 8] {
         m[3],
         m[4],
         rotor_j,
-        p.friction.viscous_nm_s_per_rad,
+        p.friction.viscous_nm_per_rad_s,
         p.friction.coulomb_nm,
     ]
 }
@@ -513,7 +513,7 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
     };
     let mut params = base_params;
     params.masses_kg.copy_from_slice(&theta[..5]);
-    params.friction.viscous_nm_s_per_rad = theta[6];
+    params.friction.viscous_nm_per_rad_s = theta[6];
     params.friction.coulomb_nm = theta[7];
     let fitted_model =
         Model::new(params).context("the fitted parameters do not give a working mechanism")?;

@@ -27,8 +27,8 @@ fn codec(c: &mut Criterion) {
     });
     let crank = telemetry::CrankState {
         q_rad: 1.0,
-        qd_rad_per_s: 30.0,
-        qdd_pred_rad_per_s2: 100.0,
+        qd_rad_s: 30.0,
+        qdd_pred_rad_s2: 100.0,
         residual_rad: 1e-3,
     };
     c.bench_function("encode VS_Crank_State", |b| {

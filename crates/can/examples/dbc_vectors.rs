@@ -97,7 +97,7 @@ fn cansimple_vectors() -> Vec<Vector> {
     push(
         Message::EncoderEstimates(EncoderEstimates {
             pos_turns: pos,
-            vel_turns_per_s: vel,
+            vel_turns_s: vel,
         }),
         exact(&[("Pos_Estimate", pos as f64), ("Vel_Estimate", vel as f64)]),
     );
@@ -114,7 +114,7 @@ fn cansimple_vectors() -> Vec<Vector> {
     );
     push(
         Message::SetLimits(Limits {
-            vel_limit_turns_per_s: 50.25,
+            vel_limit_turns_s: 50.25,
             current_limit_a: 10.7,
         }),
         exact(&[
@@ -174,15 +174,15 @@ fn telemetry_vectors() -> Vec<Vector> {
         alpha_rad: -0.203_04,
         beta_rad: -0.431_17,
         zd_m_per_s: 1.234_56,
-        alphad_rad_per_s: -12.345_6,
-        betad_rad_per_s: 3.210_9,
+        alphad_rad_s: -12.345_6,
+        betad_rad_s: 3.210_9,
         peak_acc_g: 7.512_3,
     };
     let [pose, rates] = t::encode_platform(&m);
     let c = t::CrankState {
         q_rad: 2.5,
-        qd_rad_per_s: -150.123,
-        qdd_pred_rad_per_s2: 1234.4,
+        qd_rad_s: -150.123,
+        qdd_pred_rad_s2: 1234.4,
         residual_rad: -0.001_23,
     };
     let ls = t::LoopState {
@@ -214,16 +214,8 @@ fn telemetry_vectors() -> Vec<Vector> {
             message: TelemetryKind::PlatformRates.name(),
             signals: vec![
                 ("Zd", m.zd_m_per_s, half(t::ZD_RES_M_PER_S)),
-                (
-                    "Alphad",
-                    m.alphad_rad_per_s,
-                    half(t::ANGLE_RATE_RES_RAD_PER_S),
-                ),
-                (
-                    "Betad",
-                    m.betad_rad_per_s,
-                    half(t::ANGLE_RATE_RES_RAD_PER_S),
-                ),
+                ("Alphad", m.alphad_rad_s, half(t::ANGLE_RATE_RES_RAD_S)),
+                ("Betad", m.betad_rad_s, half(t::ANGLE_RATE_RES_RAD_S)),
             ],
         },
         Vector {
@@ -231,12 +223,8 @@ fn telemetry_vectors() -> Vec<Vector> {
             message: TelemetryKind::CrankState.name(),
             signals: vec![
                 ("Q", c.q_rad, half(t::Q_RES_RAD)),
-                ("Qd", c.qd_rad_per_s, half(t::QD_RES_RAD_PER_S)),
-                (
-                    "Qdd_Pred",
-                    c.qdd_pred_rad_per_s2,
-                    half(t::QDD_RES_RAD_PER_S2),
-                ),
+                ("Qd", c.qd_rad_s, half(t::QD_RES_RAD_S)),
+                ("Qdd_Pred", c.qdd_pred_rad_s2, half(t::QDD_RES_RAD_S2)),
                 ("Residual", c.residual_rad, half(t::RESIDUAL_RES_RAD)),
             ],
         },

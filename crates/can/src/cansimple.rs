@@ -603,15 +603,15 @@ pub struct EncoderEstimates {
     /// Position estimate, turns (wire unit).
     pub pos_turns: f32,
     /// Velocity estimate, turns/s (wire unit).
-    pub vel_turns_per_s: f32,
+    pub vel_turns_s: f32,
 }
 
 impl EncoderEstimates {
     /// Build from SI values.
-    pub fn from_rad(q_rad: f64, qd_rad_per_s: f64) -> EncoderEstimates {
+    pub fn from_rad(q_rad: f64, qd_rad_s: f64) -> EncoderEstimates {
         EncoderEstimates {
             pos_turns: rad_to_turns(q_rad),
-            vel_turns_per_s: rad_to_turns(qd_rad_per_s),
+            vel_turns_s: rad_to_turns(qd_rad_s),
         }
     }
     /// Position, rad.
@@ -619,8 +619,8 @@ impl EncoderEstimates {
         turns_to_rad(self.pos_turns)
     }
     /// Velocity, rad/s.
-    pub fn vel_rad_per_s(&self) -> f64 {
-        turns_to_rad(self.vel_turns_per_s)
+    pub fn vel_rad_s(&self) -> f64 {
+        turns_to_rad(self.vel_turns_s)
     }
 }
 
@@ -628,22 +628,22 @@ impl EncoderEstimates {
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Limits {
     /// Velocity limit, turns/s.
-    pub vel_limit_turns_per_s: f32,
+    pub vel_limit_turns_s: f32,
     /// Motor current limit, A.
     pub current_limit_a: f32,
 }
 
 impl Limits {
     /// Build from SI values (velocity in rad/s).
-    pub fn from_si(vel_limit_rad_per_s: f64, current_limit_a: f64) -> Limits {
+    pub fn from_si(vel_limit_rad_s: f64, current_limit_a: f64) -> Limits {
         Limits {
-            vel_limit_turns_per_s: rad_to_turns(vel_limit_rad_per_s),
+            vel_limit_turns_s: rad_to_turns(vel_limit_rad_s),
             current_limit_a: current_limit_a as f32,
         }
     }
     /// Velocity limit, rad/s.
-    pub fn vel_limit_rad_per_s(&self) -> f64 {
-        turns_to_rad(self.vel_limit_turns_per_s)
+    pub fn vel_limit_rad_s(&self) -> f64 {
+        turns_to_rad(self.vel_limit_turns_s)
     }
 }
 
@@ -754,11 +754,11 @@ impl Message {
         let pairs: [(f32, &'static str); 2] = match self {
             Message::EncoderEstimates(e) => [
                 (e.pos_turns, "Pos_Estimate"),
-                (e.vel_turns_per_s, "Vel_Estimate"),
+                (e.vel_turns_s, "Vel_Estimate"),
             ],
             Message::SetInputTorque { torque_nm } => [(*torque_nm, "Input_Torque"), (0.0, "")],
             Message::SetLimits(l) => [
-                (l.vel_limit_turns_per_s, "Velocity_Limit"),
+                (l.vel_limit_turns_s, "Velocity_Limit"),
                 (l.current_limit_a, "Current_Limit"),
             ],
             Message::Iq {
@@ -940,7 +940,7 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
         }
         Message::EncoderEstimates(e) => {
             put_f32(&mut b, 0, e.pos_turns);
-            put_f32(&mut b, 4, e.vel_turns_per_s);
+            put_f32(&mut b, 4, e.vel_turns_s);
             8
         }
         Message::SetControllerMode {
@@ -956,7 +956,7 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
             4
         }
         Message::SetLimits(l) => {
-            put_f32(&mut b, 0, l.vel_limit_turns_per_s);
+            put_f32(&mut b, 0, l.vel_limit_turns_s);
             put_f32(&mut b, 4, l.current_limit_a);
             8
         }
@@ -1119,7 +1119,7 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
         CmdId::SetAxisState => Message::SetAxisState(axis_state(get_u32(d, 0))?),
         CmdId::GetEncoderEstimates => Message::EncoderEstimates(EncoderEstimates {
             pos_turns: f(0, "Pos_Estimate")?,
-            vel_turns_per_s: f(4, "Vel_Estimate")?,
+            vel_turns_s: f(4, "Vel_Estimate")?,
         }),
         CmdId::SetControllerMode => {
             let c = get_u32(d, 0);
@@ -1141,7 +1141,7 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
             torque_nm: f(0, "Input_Torque")?,
         },
         CmdId::SetLimits => Message::SetLimits(Limits {
-            vel_limit_turns_per_s: f(0, "Velocity_Limit")?,
+            vel_limit_turns_s: f(0, "Velocity_Limit")?,
             current_limit_a: f(4, "Current_Limit")?,
         }),
         CmdId::GetIq => Message::Iq {
@@ -1215,7 +1215,7 @@ mod tests {
     }
 
     #[test]
-    fn set_limits_wire_carries_turns_per_s_and_amps() {
+    fn set_limits_wire_carries_turns_s_and_amps() {
         // ODrive's Set_Limits (0x0F): vel_limit f32 turns/s at byte 0, current_limit f32 A
         // at byte 4. 3 turn/s given as 6 pi rad/s must be 3.0f32 = 0x40400000 on the wire
         // (not 18.85, the rad/s number), 12.5 A = 0x41480000.
@@ -1225,7 +1225,7 @@ mod tests {
         assert_eq!(f.data(), &[0x00, 0x00, 0x40, 0x40, 0x00, 0x00, 0x48, 0x41]);
         let vel = f32::from_le_bytes(f.data()[0..4].try_into().unwrap());
         assert_eq!(vel, 3.0, "vel_limit on the wire, turns/s");
-        assert!((l.vel_limit_rad_per_s() - 3.0 * core::f64::consts::TAU).abs() < 1e-5);
+        assert!((l.vel_limit_rad_s() - 3.0 * core::f64::consts::TAU).abs() < 1e-5);
     }
 
     #[test]
@@ -1364,7 +1364,7 @@ mod tests {
     fn si_helpers() {
         let e = EncoderEstimates::from_rad(core::f64::consts::PI, -TAU);
         assert_eq!(e.pos_turns, 0.5);
-        assert_eq!(e.vel_turns_per_s, -1.0);
+        assert_eq!(e.vel_turns_s, -1.0);
         assert!((e.pos_rad() - core::f64::consts::PI).abs() < 1e-6);
     }
 

@@ -46,13 +46,13 @@ pub const PEAK_ACC_RES_G: f64 = 1e-3;
 /// Resolution of `zd`, m/s per LSB.
 pub const ZD_RES_M_PER_S: f64 = 1e-4;
 /// Resolution of `alphad` and `betad`, rad/s per LSB.
-pub const ANGLE_RATE_RES_RAD_PER_S: f64 = 1e-3;
+pub const ANGLE_RATE_RES_RAD_S: f64 = 1e-3;
 /// Resolution of the crank angle, rad per LSB (a full turn in 16 bits).
 pub const Q_RES_RAD: f64 = TAU / 65536.0;
 /// Resolution of the crank speed, rad/s per LSB.
-pub const QD_RES_RAD_PER_S: f64 = 1e-2;
+pub const QD_RES_RAD_S: f64 = 1e-2;
 /// Resolution of the predicted crank acceleration, rad/s² per LSB.
-pub const QDD_RES_RAD_PER_S2: f64 = 1.0;
+pub const QDD_RES_RAD_S2: f64 = 1.0;
 /// Resolution of the crank residual (measured − predicted angle), rad per LSB.
 pub const RESIDUAL_RES_RAD: f64 = 1e-4;
 /// Resolution of torque command and limit, N·m per LSB.
@@ -136,9 +136,9 @@ pub struct PlatformMotion {
     /// dz/dt, m/s.
     pub zd_m_per_s: f64,
     /// dalpha/dt, rad/s.
-    pub alphad_rad_per_s: f64,
+    pub alphad_rad_s: f64,
     /// dbeta/dt, rad/s.
-    pub betad_rad_per_s: f64,
+    pub betad_rad_s: f64,
     /// Peak platform acceleration over the last crank turn, in g (9.80665 m/s²).
     pub peak_acc_g: f64,
 }
@@ -149,9 +149,9 @@ pub struct CrankState {
     /// Crank angle, rad (sent wrapped to [0, 2π)).
     pub q_rad: f64,
     /// Crank speed, rad/s.
-    pub qd_rad_per_s: f64,
+    pub qd_rad_s: f64,
     /// Predicted crank acceleration from the model, rad/s².
-    pub qdd_pred_rad_per_s2: f64,
+    pub qdd_pred_rad_s2: f64,
     /// Measured minus predicted crank angle, rad.
     pub residual_rad: f64,
 }
@@ -205,9 +205,9 @@ pub enum Telemetry {
         /// m/s.
         zd_m_per_s: f64,
         /// rad/s.
-        alphad_rad_per_s: f64,
+        alphad_rad_s: f64,
         /// rad/s.
-        betad_rad_per_s: f64,
+        betad_rad_s: f64,
     },
     /// `VS_Crank_State`.
     CrankState(CrankState),
@@ -311,8 +311,8 @@ pub fn encode_platform(m: &PlatformMotion) -> [Frame; 2] {
     a[6..8].copy_from_slice(&q_u16(m.peak_acc_g, PEAK_ACC_RES_G).to_le_bytes());
     let mut b = [0u8; 8];
     b[0..2].copy_from_slice(&q_i16(m.zd_m_per_s, ZD_RES_M_PER_S).to_le_bytes());
-    b[2..4].copy_from_slice(&q_i16(m.alphad_rad_per_s, ANGLE_RATE_RES_RAD_PER_S).to_le_bytes());
-    b[4..6].copy_from_slice(&q_i16(m.betad_rad_per_s, ANGLE_RATE_RES_RAD_PER_S).to_le_bytes());
+    b[2..4].copy_from_slice(&q_i16(m.alphad_rad_s, ANGLE_RATE_RES_RAD_S).to_le_bytes());
+    b[4..6].copy_from_slice(&q_i16(m.betad_rad_s, ANGLE_RATE_RES_RAD_S).to_le_bytes());
     [
         frame(TelemetryKind::PlatformPose, &a),
         frame(TelemetryKind::PlatformRates, &b),
@@ -336,8 +336,8 @@ pub fn encode_crank(c: &CrankState) -> Frame {
         f64::NAN
     };
     a[0..2].copy_from_slice(&q.to_le_bytes());
-    a[2..4].copy_from_slice(&q_i16(c.qd_rad_per_s, QD_RES_RAD_PER_S).to_le_bytes());
-    a[4..6].copy_from_slice(&q_i16(c.qdd_pred_rad_per_s2, QDD_RES_RAD_PER_S2).to_le_bytes());
+    a[2..4].copy_from_slice(&q_i16(c.qd_rad_s, QD_RES_RAD_S).to_le_bytes());
+    a[4..6].copy_from_slice(&q_i16(c.qdd_pred_rad_s2, QDD_RES_RAD_S2).to_le_bytes());
     a[6..8].copy_from_slice(&q_i16(residual, RESIDUAL_RES_RAD).to_le_bytes());
     frame(TelemetryKind::CrankState, &a)
 }
@@ -393,13 +393,13 @@ pub fn decode(f: &Frame) -> Result<Telemetry, TelemetryError> {
         },
         TelemetryKind::PlatformRates => Telemetry::PlatformRates {
             zd_m_per_s: d_i16(i16_at(0), ZD_RES_M_PER_S),
-            alphad_rad_per_s: d_i16(i16_at(2), ANGLE_RATE_RES_RAD_PER_S),
-            betad_rad_per_s: d_i16(i16_at(4), ANGLE_RATE_RES_RAD_PER_S),
+            alphad_rad_s: d_i16(i16_at(2), ANGLE_RATE_RES_RAD_S),
+            betad_rad_s: d_i16(i16_at(4), ANGLE_RATE_RES_RAD_S),
         },
         TelemetryKind::CrankState => Telemetry::CrankState(CrankState {
             q_rad: u16_at(0) as f64 * Q_RES_RAD,
-            qd_rad_per_s: d_i16(i16_at(2), QD_RES_RAD_PER_S),
-            qdd_pred_rad_per_s2: d_i16(i16_at(4), QDD_RES_RAD_PER_S2),
+            qd_rad_s: d_i16(i16_at(2), QD_RES_RAD_S),
+            qdd_pred_rad_s2: d_i16(i16_at(4), QDD_RES_RAD_S2),
             residual_rad: d_i16(i16_at(6), RESIDUAL_RES_RAD),
         }),
         TelemetryKind::LoopState => Telemetry::LoopState(LoopState {
@@ -456,8 +456,8 @@ mod tests {
             alpha_rad: -0.2,
             beta_rad: -0.43,
             zd_m_per_s: 1.234,
-            alphad_rad_per_s: -12.3,
-            betad_rad_per_s: 3.21,
+            alphad_rad_s: -12.3,
+            betad_rad_s: 3.21,
             peak_acc_g: 7.5,
         };
         let [a, b] = encode_platform(&m);
@@ -478,12 +478,12 @@ mod tests {
         match decode(&b).unwrap() {
             Telemetry::PlatformRates {
                 zd_m_per_s,
-                alphad_rad_per_s,
-                betad_rad_per_s,
+                alphad_rad_s,
+                betad_rad_s,
             } => {
                 assert!((zd_m_per_s - 1.234).abs() < 1e-9);
-                assert!((alphad_rad_per_s + 12.3).abs() < 1e-9);
-                assert!((betad_rad_per_s - 3.21).abs() < 1e-9);
+                assert!((alphad_rad_s + 12.3).abs() < 1e-9);
+                assert!((betad_rad_s - 3.21).abs() < 1e-9);
             }
             other => panic!("{other:?}"),
         }
@@ -504,15 +504,15 @@ mod tests {
         }
         let f = encode_crank(&CrankState {
             q_rad: -0.5,
-            qd_rad_per_s: -1e6,
-            qdd_pred_rad_per_s2: f64::INFINITY,
+            qd_rad_s: -1e6,
+            qdd_pred_rad_s2: f64::INFINITY,
             residual_rad: 0.001,
         });
         match decode(&f).unwrap() {
             Telemetry::CrankState(c) => {
                 assert!((c.q_rad - (TAU - 0.5)).abs() <= Q_RES_RAD);
-                assert!((c.qd_rad_per_s - (i16::MIN + 1) as f64 * QD_RES_RAD_PER_S).abs() < 1e-9);
-                assert!(c.qdd_pred_rad_per_s2.is_nan());
+                assert!((c.qd_rad_s - (i16::MIN + 1) as f64 * QD_RES_RAD_S).abs() < 1e-9);
+                assert!(c.qdd_pred_rad_s2.is_nan());
                 assert!((c.residual_rad - 0.001).abs() < 1e-9);
             }
             other => panic!("{other:?}"),

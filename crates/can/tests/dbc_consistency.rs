@@ -157,14 +157,14 @@ fn dbc_layout_decodes_cansimple_frames_like_the_codec() {
         Message::set_input_torque(-0.0375),
         Message::EncoderEstimates(cansimple::EncoderEstimates {
             pos_turns: -3.5,
-            vel_turns_per_s: 12.25,
+            vel_turns_s: 12.25,
         }),
         Message::Torques {
             torque_target_nm: 0.5,
             torque_estimate_nm: -0.125,
         },
         Message::SetLimits(cansimple::Limits {
-            vel_limit_turns_per_s: 40.0,
+            vel_limit_turns_s: 40.0,
             current_limit_a: 7.5,
         }),
     ];
@@ -177,7 +177,7 @@ fn dbc_layout_decodes_cansimple_frames_like_the_codec() {
             Message::SetInputTorque { torque_nm } => vec![("Input_Torque", torque_nm as f64)],
             Message::EncoderEstimates(e) => vec![
                 ("Pos_Estimate", e.pos_turns as f64),
-                ("Vel_Estimate", e.vel_turns_per_s as f64),
+                ("Vel_Estimate", e.vel_turns_s as f64),
             ],
             Message::Torques {
                 torque_target_nm,
@@ -187,7 +187,7 @@ fn dbc_layout_decodes_cansimple_frames_like_the_codec() {
                 ("Torque_Estimate", torque_estimate_nm as f64),
             ],
             Message::SetLimits(l) => vec![
-                ("Velocity_Limit", l.vel_limit_turns_per_s as f64),
+                ("Velocity_Limit", l.vel_limit_turns_s as f64),
                 ("Current_Limit", l.current_limit_a as f64),
             ],
             other => panic!("{other:?}"),
@@ -212,8 +212,8 @@ fn dbc_scaling_decodes_telemetry_like_the_codec() {
         alpha_rad: 0.31,
         beta_rad: -0.42,
         zd_m_per_s: -0.77,
-        alphad_rad_per_s: 5.5,
-        betad_rad_per_s: -6.25,
+        alphad_rad_s: 5.5,
+        betad_rad_s: -6.25,
         peak_acc_g: 4.321,
     });
     let frames: [Frame; 6] = [
@@ -221,8 +221,8 @@ fn dbc_scaling_decodes_telemetry_like_the_codec() {
         rates,
         telemetry::encode_crank(&telemetry::CrankState {
             q_rad: 4.0,
-            qd_rad_per_s: -99.99,
-            qdd_pred_rad_per_s2: -2048.0,
+            qd_rad_s: -99.99,
+            qdd_pred_rad_s2: -2048.0,
             residual_rad: 0.0042,
         }),
         telemetry::encode_loop_state(&telemetry::LoopState {
@@ -256,17 +256,17 @@ fn dbc_scaling_decodes_telemetry_like_the_codec() {
             ],
             Telemetry::PlatformRates {
                 zd_m_per_s,
-                alphad_rad_per_s,
-                betad_rad_per_s,
+                alphad_rad_s,
+                betad_rad_s,
             } => vec![
                 ("Zd", zd_m_per_s),
-                ("Alphad", alphad_rad_per_s),
-                ("Betad", betad_rad_per_s),
+                ("Alphad", alphad_rad_s),
+                ("Betad", betad_rad_s),
             ],
             Telemetry::CrankState(c) => vec![
                 ("Q", c.q_rad),
-                ("Qd", c.qd_rad_per_s),
-                ("Qdd_Pred", c.qdd_pred_rad_per_s2),
+                ("Qd", c.qd_rad_s),
+                ("Qdd_Pred", c.qdd_pred_rad_s2),
                 ("Residual", c.residual_rad),
             ],
             Telemetry::LoopState(s) => vec![

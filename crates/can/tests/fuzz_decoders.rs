@@ -46,12 +46,12 @@ fn reencode_telemetry(t: &telemetry::Telemetry) -> Frame {
         })[0],
         T::PlatformRates {
             zd_m_per_s,
-            alphad_rad_per_s,
-            betad_rad_per_s,
+            alphad_rad_s,
+            betad_rad_s,
         } => telemetry::encode_platform(&telemetry::PlatformMotion {
             zd_m_per_s,
-            alphad_rad_per_s,
-            betad_rad_per_s,
+            alphad_rad_s,
+            betad_rad_s,
             ..Default::default()
         })[1],
         T::CrankState(c) => telemetry::encode_crank(&c),
@@ -161,7 +161,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
         (finite_f32(), finite_f32()).prop_map(|(p, v)| Message::EncoderEstimates(
             EncoderEstimates {
                 pos_turns: p,
-                vel_turns_per_s: v
+                vel_turns_s: v
             }
         )),
         (0u8..=3, 0u8..=8).prop_map(|(c, i)| Message::SetControllerMode {
@@ -170,7 +170,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
         }),
         finite_f32().prop_map(|t| Message::SetInputTorque { torque_nm: t }),
         (finite_f32(), finite_f32()).prop_map(|(v, c)| Message::SetLimits(Limits {
-            vel_limit_turns_per_s: v,
+            vel_limit_turns_s: v,
             current_limit_a: c
         })),
         (finite_f32(), finite_f32()).prop_map(|(s, m)| Message::Iq {
@@ -262,13 +262,13 @@ proptest! {
             other => prop_assert!(false, "{:?}", other),
         }
         let c = telemetry::encode_crank(&telemetry::CrankState {
-            q_rad: q, qd_rad_per_s: qd, ..Default::default()
+            q_rad: q, qd_rad_s: qd, ..Default::default()
         });
         match telemetry::decode(&c).unwrap() {
             telemetry::Telemetry::CrankState(s) => {
                 let dq = (s.q_rad - q).rem_euclid(std::f64::consts::TAU);
                 prop_assert!(dq.min(std::f64::consts::TAU - dq) <= telemetry::Q_RES_RAD / 2.0 + 1e-12);
-                prop_assert!((s.qd_rad_per_s - qd).abs() <= telemetry::QD_RES_RAD_PER_S / 2.0 + 1e-9);
+                prop_assert!((s.qd_rad_s - qd).abs() <= telemetry::QD_RES_RAD_S / 2.0 + 1e-9);
             }
             other => prop_assert!(false, "{:?}", other),
         }

@@ -817,9 +817,9 @@ impl Model {
         let f = &self.params.friction;
         let drive = tau_nm - t.p_kg_m2 * qd_rad_s * qd_rad_s - t.g_nm;
         let friction = if qd_rad_s > 0.0 {
-            f.viscous_nm_s_per_rad * qd_rad_s + f.coulomb_nm
+            f.viscous_nm_per_rad_s * qd_rad_s + f.coulomb_nm
         } else if qd_rad_s < 0.0 {
-            f.viscous_nm_s_per_rad * qd_rad_s - f.coulomb_nm
+            f.viscous_nm_per_rad_s * qd_rad_s - f.coulomb_nm
         } else if drive.abs() <= f.coulomb_nm {
             // Stuck: static friction balances whatever the drive and gravity apply.
             drive
@@ -855,7 +855,7 @@ impl Model {
         let (_, t) = self.checked_terms(q_rad)?;
         let f = &self.params.friction;
         let friction = if qd_rad_s != 0.0 {
-            f.viscous_nm_s_per_rad * qd_rad_s + f.coulomb_nm.copysign(qd_rad_s)
+            f.viscous_nm_per_rad_s * qd_rad_s + f.coulomb_nm.copysign(qd_rad_s)
         } else if qdd_rad_s2 != 0.0 {
             f.coulomb_nm.copysign(qdd_rad_s2)
         } else {

@@ -11,7 +11,7 @@
 //! [geometry]
 //! l3_m = 0.160
 //! [friction]
-//! viscous_nm_s_per_rad = 1e-4
+//! viscous_nm_per_rad_s = 1e-4
 //! [load]
 //! mass_kg = 0.05
 //! offset_m = [0.0, 0.0, 0.01]
@@ -126,7 +126,8 @@ impl Default for Geometry {
 #[serde(default, deny_unknown_fields)]
 pub struct Friction {
     /// Viscous coefficient, N*m per rad/s.
-    pub viscous_nm_s_per_rad: f64,
+    #[serde(alias = "viscous_nm_s_per_rad")]
+    pub viscous_nm_per_rad_s: f64,
     /// Coulomb (dry) friction torque level, N*m.
     pub coulomb_nm: f64,
 }
@@ -274,8 +275,8 @@ impl Params {
         }
         check_non_negative("gravity_m_s2", self.gravity_m_s2)?;
         check_non_negative(
-            "friction.viscous_nm_s_per_rad",
-            self.friction.viscous_nm_s_per_rad,
+            "friction.viscous_nm_per_rad_s",
+            self.friction.viscous_nm_per_rad_s,
         )?;
         check_non_negative("friction.coulomb_nm", self.friction.coulomb_nm)?;
         if let Some(load) = &self.load {

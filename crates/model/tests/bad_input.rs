@@ -26,8 +26,8 @@ fn zero_negative_and_nan_parameters_name_their_field() {
         (Box::new(|p| p.geometry.h_m = f64::INFINITY), "geometry.h_m"),
         (Box::new(|p| p.gravity_m_s2 = f64::NAN), "gravity_m_s2"),
         (
-            Box::new(|p| p.friction.viscous_nm_s_per_rad = -1.0),
-            "friction.viscous_nm_s_per_rad",
+            Box::new(|p| p.friction.viscous_nm_per_rad_s = -1.0),
+            "friction.viscous_nm_per_rad_s",
         ),
     ];
     for (mutate, field) in cases {

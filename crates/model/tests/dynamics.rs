@@ -172,7 +172,7 @@ fn zero_gravity_zero_torque_keeps_kinetic_energy() {
 fn friction_work_is_accounted_for() {
     let mut p = Params::reference();
     p.friction = Friction {
-        viscous_nm_s_per_rad: 2e-4,
+        viscous_nm_per_rad_s: 2e-4,
         coulomb_nm: 1e-3,
     };
     let m = Model::new(p).unwrap();
@@ -283,7 +283,7 @@ fn with_friction() -> &'static Model {
     MODEL.get_or_init(|| {
         let mut p = Params::reference();
         p.friction = Friction {
-            viscous_nm_s_per_rad: 1e-4,
+            viscous_nm_per_rad_s: 1e-4,
             coulomb_nm: 2e-3,
         };
         Model::new(p).unwrap()

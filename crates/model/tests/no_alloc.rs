@@ -17,7 +17,7 @@ fn count_allocations(f: impl FnOnce()) -> u64 {
 fn per_tick_paths_do_not_allocate() {
     let mut p = Params::reference();
     p.friction = Friction {
-        viscous_nm_s_per_rad: 1e-4,
+        viscous_nm_per_rad_s: 1e-4,
         coulomb_nm: 1e-3,
     };
     let m = Model::new(p).unwrap();
