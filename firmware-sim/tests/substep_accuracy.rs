@@ -40,7 +40,7 @@ fn demo_plant() -> PlantConfig {
     let mut c = PlantConfig::drawing();
     c.model.masses_kg[3] *= 1.05;
     c.model.friction.coulomb_nm = 0.003;
-    c.model.friction.viscous_nm_s_per_rad = 1e-4;
+    c.model.friction.viscous_nm_per_rad_s = 1e-4;
     c
 }
 
