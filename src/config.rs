@@ -145,7 +145,7 @@ pub enum ConfigError {
 pub use crate::can::cansimple::ProtocolVersion;
 
 /// `[bus]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct BusConfig {
     /// SocketCAN interface (`can0`, `vcan0`), or `virtual` for the in-process bus.
@@ -174,19 +174,21 @@ impl Default for BusConfig {
 }
 
 /// `[drive]`: the ODrive axis.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct DriveSection {
-    /// CANSimple node id (`axis0.config.can.node_id`), 0..=62.
+    /// CANSimple node id (`axis0.config.can.node_id`), 0..=62 (dimensionless).
     pub node_id: u8,
-    /// Firmware generation.
+    /// The drive's firmware generation, the CANSimple dialect: "0.6" (ODrive 0.6.x:
+    /// S1, Pro, Micro) or "0.5" (ODrive 0.5.x: v3.x boards).
+    #[schemars(with = "String")]
     pub protocol: ProtocolVersion,
     /// Motor torque constant, N*m/A (ODrive: 8.27 / KV). Used to send a current limit
     /// that matches the daemon's torque limit.
     pub torque_constant_nm_per_a: f64,
     /// The drive's own velocity limit is set to this multiple of the daemon's overspeed
     /// threshold (at the motor), so that the drive's torque-mode speed limiting never
-    /// acts before the daemon's overspeed fault does.
+    /// acts before the daemon's overspeed fault does (a dimensionless factor >= 1).
     pub vel_limit_margin: f64,
 }
 
@@ -203,7 +205,7 @@ impl Default for DriveSection {
 }
 
 /// `[loop]`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoopSection {
     /// Loop rate, Hz (100 ..= 4000).
@@ -225,10 +227,11 @@ impl Default for LoopSection {
 }
 
 /// `[rt]`: optional real-time setup; each item is reported when refused.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RtConfig {
-    /// SCHED_FIFO priority of the loop thread, 1..=99; 0 leaves the scheduler alone.
+    /// SCHED_FIFO priority of the loop thread, 1..=99 (dimensionless); 0 leaves the
+    /// scheduler alone.
     pub sched_fifo_priority: u8,
     /// CPUs the loop thread may run on (empty: any).
     pub cpu_affinity: Vec<usize>,
@@ -237,7 +240,7 @@ pub struct RtConfig {
 }
 
 /// `[operator]`: the control socket and persistence.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct OperatorSection {
     /// Control socket path.
@@ -268,7 +271,7 @@ impl Default for OperatorSection {
 }
 
 /// `[model]`: the controller's model of the mechanism.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelSection {
     /// A `vscreen_model::Params` TOML file (overrides on the reference prototype);
@@ -279,7 +282,7 @@ pub struct ModelSection {
 }
 
 /// The whole daemon configuration.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct DaemonConfig {
     /// The CAN bus.

@@ -190,3 +190,73 @@ fn generate_docs_names_an_unwritable_directory() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/proc/vscreen-no-such-dir"), "{err}");
 }
+
+/// vscreen.toml(5) comes from the configuration's own types; a field without a doc
+/// comment, or a number whose key names no unit and whose doc does not say it has
+/// none, fails here, so the page cannot fall behind the structs that parse the file.
+#[test]
+fn every_config_field_is_documented_with_unit_and_default() {
+    use vscreen::tools::docs::config_fields;
+    let fields = config_fields();
+    // each table's fields as the defaults serialize them: the page lists every one
+    let defaults = toml::Value::try_from(vscreen::config::DaemonConfig::default()).unwrap();
+    let mut serialized = 0;
+    for (section, table) in defaults.as_table().unwrap() {
+        for key in table.as_table().unwrap().keys() {
+            serialized += 1;
+            assert!(
+                fields
+                    .iter()
+                    .any(|f| &f.section == section && &f.key == key),
+                "[{section}] {key} is not on the page"
+            );
+        }
+    }
+    assert!(
+        fields.len() >= serialized && serialized >= 30,
+        "{serialized}"
+    );
+    for f in &fields {
+        let path = format!("{}.{}", f.section, f.key);
+        assert!(!f.doc.is_empty(), "{path} has no doc comment");
+        let numeric = f.kind.starts_with("integer") || f.kind.starts_with("number");
+        if numeric && f.unit.is_none() {
+            assert!(
+                f.doc.contains("dimensionless"),
+                "{path}: a number whose key names no unit must say it is dimensionless: {:?}",
+                f.doc
+            );
+        }
+        assert!(!f.default.is_empty(), "{path}");
+    }
+    // spot checks against the defaults in the source
+    let get = |s: &str, k: &str| {
+        fields
+            .iter()
+            .find(|f| f.section == s && f.key == k)
+            .unwrap()
+    };
+    assert_eq!(get("loop", "rate_hz").default, "1000");
+    assert_eq!(get("loop", "rate_hz").unit, Some("Hz"));
+    assert_eq!(get("bus", "iface").default, "\"can0\"");
+    assert_eq!(get("drive", "protocol").default, "\"0.6\"");
+    assert_eq!(get("limits", "torque_nm").unit, Some("N*m"));
+    assert_eq!(get("operator", "default_profile").default, "(none)");
+}
+
+#[test]
+fn the_config_page_is_installed_by_generate_docs_and_names_every_field() {
+    let dir = generate_docs();
+    let page = std::fs::read_to_string(dir.join("man/man5/vscreen.toml.5")).unwrap();
+    assert!(page.contains(".TH vscreen.toml 5"), "{}", &page[..200]);
+    for f in vscreen::tools::docs::config_fields() {
+        assert!(page.contains(&format!("[{}]", f.section)), "{}", f.section);
+        assert!(
+            page.contains(&f.key),
+            "{}.{} not on the page",
+            f.section,
+            f.key
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

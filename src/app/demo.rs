@@ -696,7 +696,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
     let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
     let plant_qd = std::cell::Cell::new(0.0f64);
     let mut capture_err: Option<std::io::Error> = None;
-    let mut progress = Progress::new(args.quiet);
+    let mut progress = Progress::new(args);
     ctl.inject_command(Command::Start);
     let exit = run_loop_with(
         &clock,
@@ -779,17 +779,25 @@ fn drain_capture(
     Ok(())
 }
 
-/// The simulated run's progress line on stderr, at most five times per wall second.
+/// The simulated run's progress bar (`tools::progress`: on a terminal only, never with
+/// --quiet or --json): simulated seconds done of `--seconds`, the rate (simulated
+/// seconds per wall second: the real-time factor), the time left, and the screen's
+/// state, at most five times per wall second.
 struct Progress {
-    enabled: bool,
+    bar: crate::tools::progress::Progress,
     wall0: std::time::Instant,
     last_s: f64,
 }
 
 impl Progress {
-    fn new(quiet: bool) -> Progress {
+    fn new(args: &Args) -> Progress {
+        let show = crate::tools::progress::Progress::wanted(args.quiet || args.json);
         Progress {
-            enabled: !quiet,
+            bar: crate::tools::progress::Progress::new(
+                args.seconds.max(0.0).ceil() as u64,
+                "s simulated",
+                show,
+            ),
             wall0: std::time::Instant::now(),
             last_s: 0.0,
         }
@@ -797,7 +805,7 @@ impl Progress {
 
     fn tick(&mut self, t_ns: u64, status: &StatusCell) {
         // Look at the wall clock only every 1024 ticks: it is the loop's hot path.
-        if !self.enabled || (t_ns / 1_000_000) % 1024 != 0 {
+        if !self.bar.is_visible() || (t_ns / 1_000_000) % 1024 != 0 {
             return;
         }
         let wall_s = self.wall0.elapsed().as_secs_f64();
@@ -806,25 +814,17 @@ impl Progress {
         }
         self.last_s = wall_s;
         let s = status.read();
-        let t_s = t_ns as f64 * 1e-9;
-        use std::io::Write;
-        let mut e = std::io::stderr().lock();
-        let _ = write!(
-            e,
-            "\r sim t {:9.1} s | x{:7.1} real time | crank {:5.2} Hz | screen {:5.2} g | {:<8}",
-            t_s,
-            t_s / wall_s.max(1e-9),
+        self.bar.set(t_ns / 1_000_000_000);
+        self.bar.message(format!(
+            "crank {:5.2} Hz | screen {:5.2} g | {}",
             s.crank_hz,
             s.peak_acc_g,
             s.state.name()
-        );
-        let _ = e.flush();
+        ));
     }
 
     fn finish(&self) {
-        if self.enabled && self.last_s > 0.0 {
-            eprintln!();
-        }
+        self.bar.finish();
     }
 }
 

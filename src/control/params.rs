@@ -36,7 +36,7 @@ fn check(
 }
 
 /// Limits the daemon enforces; profiles may only tighten them.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Limits {
     /// Largest |torque| commanded at R1, N*m.
@@ -63,12 +63,13 @@ impl Default for Limits {
 ///
 /// `q_rad = zero_offset_rad + direction * 2*pi * pos_turns / gear_ratio`, and the
 /// motor torque sent to the drive is `direction * tau_crank / gear_ratio`.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EncoderConfig {
-    /// Motor turns per crank turn (1 for a direct drive).
+    /// Motor turns per crank turn (dimensionless; 1 for a direct drive).
     pub gear_ratio: f64,
-    /// +1 if the motor's positive direction turns the crank counterclockwise about +x, else -1.
+    /// +1 if the motor's positive direction turns the crank counterclockwise about +x, else -1
+    /// (dimensionless).
     pub direction: i8,
     /// Crank angle when the drive reports position 0, rad.
     pub zero_offset_rad: f64,
@@ -85,7 +86,7 @@ impl Default for EncoderConfig {
 }
 
 /// When a condition becomes a latched fault.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct FaultThresholds {
     /// Encoder silent for more than this many loop periods is a fault.
@@ -139,7 +140,7 @@ impl Default for FaultThresholds {
 }
 
 /// How Stopping brings the crank to rest.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct StopConfig {
     /// Deceleration of the speed reference while stopping, rad/s^2.

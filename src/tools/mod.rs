@@ -8,6 +8,7 @@
 //!   printed as Table 3 with the convergence history (Fig. 9).
 //! - [`plot`]: the SVG line-chart helper every figure in the project goes through.
 //! - [`docs`]: man pages and shell completions from the clap definitions (for the package).
+//! - [`progress`]: the progress bar of long commands (on a terminal only).
 //!
 //! These are edges: they parse and validate the command line, load the configuration,
 //! call the pure model in [`crate::model`] and format its results. Grams, degrees and
@@ -17,4 +18,5 @@ pub mod docs;
 pub mod efficiency;
 pub mod optimize;
 pub mod plot;
+pub mod progress;
 pub mod simulate;

@@ -18,6 +18,7 @@ use serde_json::json;
 
 use super::common::{self, finite_f64, positive_f64, MM_PER_M, NMM_PER_NM};
 use super::plot::{self, Chart, Series};
+use super::progress::Progress;
 use crate::model::integrate::{self, State};
 use crate::model::{Method, Model, ModelError, Params, PlatformState};
 
@@ -180,6 +181,16 @@ pub struct Run {
 /// so a configuration that cannot be assembled over a full crank turn is refused before
 /// the first step.
 pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
+    simulate_observed(params, plan, |_| {})
+}
+
+/// [`simulate`], telling `on_step` the number of steps done after every step (for a
+/// progress bar).
+pub fn simulate_observed(
+    params: &Params,
+    plan: &Plan,
+    mut on_step: impl FnMut(u64),
+) -> Result<Run, ModelError> {
     let model = Model::new(*params)?;
     let capacity = usize::try_from(plan.steps + 1).unwrap_or(0);
     let mut samples: Vec<Sample> = Vec::with_capacity(capacity);
@@ -220,6 +231,7 @@ pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
                 drive_work_j,
                 platform: s.platform,
             });
+            on_step(samples.len() as u64 - 1);
         },
     )?;
     if let Some(e) = energy_err {
@@ -606,8 +618,17 @@ pub fn write_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let plan = Plan::from_args(&args)?;
     let params = common::load_params(args.config.as_deref())?;
-    let run = simulate(&params, &plan)
-        .with_context(|| common::context("simulating", args.config.as_deref()))?;
+    // A bar on a terminal for a long run (1e7 steps take tens of seconds); never with
+    // --json. Updated every 4096 steps: indicatif reads the clock on every update.
+    let bar = Progress::new(plan.steps, "steps", Progress::wanted(args.json));
+    let run = simulate_observed(&params, &plan, |done| {
+        if done % 4096 == 0 {
+            bar.set(done);
+        }
+    })
+    .with_context(|| common::context("simulating", args.config.as_deref()))?;
+    bar.message("writing");
+    bar.set(plan.steps);
     // Files only once the whole run has succeeded: a failed run leaves nothing behind.
     let plot_dir = args.plot.as_deref().map(common::plot_dir).transpose()?;
     if let Some(out) = &args.out {
@@ -617,6 +638,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(dir) = &plot_dir {
         write_plots(&run, dir)?;
     }
+    bar.finish();
     if args.json {
         common::print_json(&to_json(&run, &params, args.config.as_deref()))
     } else {

@@ -126,6 +126,7 @@ expect /usr/share/doc/vscreen/copyright f 644 root root
 for page in vscreen vscreen-run vscreen-demo vscreen-profile-check vscreen-plant; do
     expect "/usr/share/man/man1/$page.1.gz" f 644 root root
 done
+expect /usr/share/man/man5/vscreen.toml.5.gz f 644 root root
 expect /usr/share/bash-completion/completions/vscreen f 644 root root
 expect /usr/share/zsh/vendor-completions/_vscreen f 644 root root
 expect /usr/share/fish/vendor_completions.d/vscreen.fish f 644 root root
@@ -174,6 +175,11 @@ echo "--- man pages"
 for page in vscreen vscreen-run vscreen-demo vscreen-status vscreen-profile-apply vscreen-plant; do
     check "man -w $page: $(man -w "$page" 2>&1)" test "$(man -w "$page" 2>/dev/null)" = "/usr/share/man/man1/$page.1.gz"
 done
+check "man -w 5 vscreen.toml: $(man -w 5 vscreen.toml 2>&1)" \
+    test "$(man -w 5 vscreen.toml 2>/dev/null)" = /usr/share/man/man5/vscreen.toml.5.gz
+toml_page=$(MANPAGER=cat man 5 vscreen.toml 2>/dev/null)
+check "vscreen.toml(5) documents loop.rate_hz with unit and default" \
+    grep -qE 'Unit: Hz\. +Default: 1000\.' <<<"$(grep -A4 'rate_hz' <<<"$toml_page")"
 check "man vscreen-run shows its --config option" grep -q -- '--config' <<<"$(MANPAGER=cat man vscreen-run 2>/dev/null)"
 # every subcommand of the binary has its page
 for sub in $(vscreen --help | sed -n '/^Commands:/,/^$/p' | awk 'NR>1 && $1 != "help" {print $1}'); do
