@@ -285,12 +285,15 @@ pub struct ModelSection {
     /// `vscreen identify`.
     pub masses_kg: Option<[f64; 5]>,
     /// Inline geometry (a partial table keeps the reference's other lengths).
+    #[schemars(with = "Option<serde_json::Value>")]
     pub geometry: Option<vscreen_model::Geometry>,
     /// Inline gravity, m/s^2.
     pub gravity_m_s2: Option<f64>,
     /// Inline R1 friction.
+    #[schemars(with = "Option<serde_json::Value>")]
     pub friction: Option<vscreen_model::Friction>,
     /// Inline material load.
+    #[schemars(with = "Option<serde_json::Value>")]
     pub load: Option<vscreen_model::MaterialLoad>,
 }
 

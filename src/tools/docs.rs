@@ -97,7 +97,7 @@ pub struct ConfigField {
 }
 
 /// Key suffixes and their units, longest first (`_nm_s_per_rad` before `_rad`).
-const UNIT_SUFFIXES: [(&str, &str); 17] = [
+const UNIT_SUFFIXES: [(&str, &str); 19] = [
     ("_nm_s_per_rad", "N*m*s/rad"),
     ("_nm_per_rad", "N*m/rad"),
     ("_nm_per_a", "N*m/A"),
@@ -105,6 +105,8 @@ const UNIT_SUFFIXES: [(&str, &str); 17] = [
     ("_per_rad_s", "1/(rad/s) (a fraction of the speed)"),
     ("_kg_m2", "kg*m^2"),
     ("_rad_s2", "rad/s^2"),
+    ("_m_s2", "m/s^2"),
+    ("_kg", "kg"),
     ("_rad_s", "rad/s"),
     ("_rad", "rad"),
     ("_nm", "N*m"),
