@@ -28,5 +28,17 @@ if score=$(systemd-analyze security --offline=yes --no-pager --threshold=20 "$tm
 else
     echo "FAILED: exposure above 2.0: $score"; failed=$((failed + 1))
 fi
+# The bench rig's plant unit (systemd/vscreen-plant.service), the same two checks.
+sed "s|^ExecStart=/usr/bin/vscreen-plant |ExecStart=$(command -v true) |" systemd/vscreen-plant.service >"$tmp/vscreen-plant.service"
+out=$(systemd-analyze verify "$tmp/vscreen-plant.service" 2>&1) && [ -z "$out" ] && {
+    echo "ok: systemd-analyze verify vscreen-plant.service"; passed=$((passed + 1))
+} || {
+    echo "FAILED: systemd-analyze verify vscreen-plant.service:"; echo "$out"; failed=$((failed + 1))
+}
+if score=$(systemd-analyze security --offline=yes --no-pager --threshold=20 "$tmp/vscreen-plant.service" | tail -n 1); then
+    echo "ok: $score"; passed=$((passed + 1))
+else
+    echo "FAILED: vscreen-plant.service exposure above 2.0: $score"; failed=$((failed + 1))
+fi
 echo "systemd: $passed passed, $failed failed"
 [ "$failed" -eq 0 ]

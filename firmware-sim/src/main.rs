@@ -248,6 +248,14 @@ fn run(cli: Cli) -> Result<()> {
             .map(|s| format!(", for {s} s"))
             .unwrap_or_default()
     );
+    // Under systemd (vscreen-plant.service, Type=notify): the drive is "powered"
+    // once its model is built and the bus open, so a controller ordered after it
+    // finds encoder estimates coming (building the model checks a full turn of the
+    // mechanism, seconds under emulation). Outside systemd (no NOTIFY_SOCKET) this
+    // does nothing; a failure to notify is logged, never fatal for a simulator.
+    if let Err(e) = sd_notify::notify(&[sd_notify::NotifyState::Ready]) {
+        log::warn!("sd_notify READY: {e}");
+    }
     let rt = run_realtime(&mut plant, &MonotonicClock, &STOP, cli.seconds);
     let bus = plant.bus().stats();
     let summary = Summary {
