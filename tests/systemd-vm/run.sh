@@ -93,9 +93,9 @@ readme_block() { # the first ```sh block after the heading $1
     awk -v h="$1" '$0 == h { f = 1; next } f && /^```sh/ { g = 1; next } g && /^```/ { exit } g { print }' "$REPO/README.md"
 }
 install_sh=$WORK/install.sh
-main_block=$(readme_block "### Install (systemd)")
+main_block=$(readme_block "### Install from a source tree (no package)")
 bench_block=$(readme_block "### Bench rig (the virtual prototype on vcan0 instead of a drive on can0)")
-[ -n "$main_block" ] || die "README.md has no '### Install (systemd)' sh block"
+[ -n "$main_block" ] || die "README.md has no '### Install from a source tree (no package)' sh block"
 [ -n "$bench_block" ] || die "README.md has no '### Bench rig ...' sh block"
 subst() { # subst PATTERN REPLACEMENT TEXT: sed on one line that must exist
     grep -qE "$1" <<<"$3" || die "README install block changed: no line matching '$1'"
