@@ -357,35 +357,35 @@ fn bad_requests_get_clear_errors_and_the_connection_lives_on() {
         ("{not json", "malformed request"),
         ("[1,2]", "malformed request"),
         (
-            "{\"version\":1,\"request\":{\"command\":\"status\"}}",
+            "{\"version\":2,\"request\":{\"command\":\"status\"}}",
             "missing field `cmd`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"reboot\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"reboot\"}}",
             "unknown variant `reboot`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"status\",\"x\":1}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"status\",\"x\":1}}",
             "unknown field `x`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"profile-apply\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"profile-apply\"}}",
             "missing field `toml`",
         ),
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"profile-apply\",\"toml\":\"mode = 3\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"profile-apply\",\"toml\":\"mode = 3\"}}",
             "profile refused",
         ),
         // issue 10 item 13: the second "cmd" used to win and run start
         (
-            "{\"version\":1,\"request\":{\"cmd\":\"status\",\"cmd\":\"start\"}}",
+            "{\"version\":2,\"request\":{\"cmd\":\"status\",\"cmd\":\"start\"}}",
             "duplicate field `cmd`",
         ),
         // the CLI from before protocol versions is told so
         ("{\"cmd\":\"stop\"}", "unversioned protocol"),
         (
-            "{\"version\":2,\"request\":{\"cmd\":\"stop\"}}",
-            "the client speaks protocol version 2",
+            "{\"version\":3,\"request\":{\"cmd\":\"stop\"}}",
+            "the client speaks protocol version 3",
         ),
     ];
     for (line, want) in cases {
@@ -412,7 +412,7 @@ fn a_line_over_64_kib_is_refused_and_the_connection_closed() {
     let f = start("long", |_| {});
     let mut c = Conn::open(&f.socket());
     let big = format!(
-        "{{\"version\":1,\"request\":{{\"cmd\":\"profile-apply\",\"toml\":\"{}\"}}}}\n",
+        "{{\"version\":2,\"request\":{{\"cmd\":\"profile-apply\",\"toml\":\"{}\"}}}}\n",
         "x".repeat(70 * 1024)
     );
     // the server may close before reading it all; a broken pipe here is fine
@@ -425,9 +425,9 @@ fn a_line_over_64_kib_is_refused_and_the_connection_closed() {
     assert!(c.closed());
     // exactly 64 KiB of line is still served (here: refused as a profile, but answered)
     let mut c = Conn::open(&f.socket());
-    let pad = 64 * 1024 - "{\"version\":1,\"request\":{\"cmd\":\"status\",\"\":\"\"}}".len();
+    let pad = 64 * 1024 - "{\"version\":2,\"request\":{\"cmd\":\"status\",\"\":\"\"}}".len();
     let line = format!(
-        "{{\"version\":1,\"request\":{{\"cmd\":\"status\",\"{}\":\"\"}}}}\n",
+        "{{\"version\":2,\"request\":{{\"cmd\":\"status\",\"{}\":\"\"}}}}\n",
         "k".repeat(pad)
     );
     c.send_raw(&line);
@@ -475,7 +475,7 @@ fn a_client_that_never_reads_is_dropped() {
     let w = UnixStream::connect(f.socket()).unwrap();
     w.set_write_timeout(Some(Duration::from_secs(5))).unwrap();
     // requests whose replies fill the socket buffers; we never read them
-    let req = "{\"version\":1,\"request\":{\"cmd\":\"status\"}}\n".repeat(512);
+    let req = "{\"version\":2,\"request\":{\"cmd\":\"status\"}}\n".repeat(512);
     for _ in 0..200 {
         if (&w).write_all(req.as_bytes()).is_err() {
             break; // the server gave up on us and closed
@@ -620,7 +620,19 @@ fn another_user_is_refused_through_the_cli() {
             operator_gid: None,
         }
     });
-    let exe = env!("CARGO_BIN_EXE_vscreen");
+    // A copy of the binary in a directory anyone may enter, so that uid 65534 can run
+    // it wherever the checkout lives (a CI checkout under /root is not traversable).
+    let exe_dir = std::env::temp_dir().join(format!("vscreen-cli-uid-{}", std::process::id()));
+    std::fs::create_dir_all(&exe_dir).unwrap();
+    let exe_copy = exe_dir.join("vscreen");
+    std::fs::copy(env!("CARGO_BIN_EXE_vscreen"), &exe_copy).unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        for p in [&exe_dir, &exe_copy] {
+            std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o755)).unwrap();
+        }
+    }
+    let exe = exe_copy.to_str().unwrap();
     let sock = f.socket();
     let run_as = |uid: Option<u32>, args: &[&str]| {
         use std::os::unix::process::CommandExt;
@@ -635,7 +647,7 @@ fn another_user_is_refused_through_the_cli() {
         }
         cmd.output().unwrap()
     };
-    // nobody must be able to execute the binary where this checkout lives
+    // nobody must be able to execute the copy (not so if the temp dir is mounted noexec)
     let probe = {
         use std::os::unix::process::CommandExt;
         std::process::Command::new(exe)
@@ -648,8 +660,8 @@ fn another_user_is_refused_through_the_cli() {
     if support::require(
         runnable,
         &format!(
-            "uid 65534 cannot run {exe} here ({probe:?}): the checkout must be readable by \
-             others (the policy itself is covered by authorization_by_peer_credentials)"
+            "uid 65534 cannot run {exe} here ({probe:?}): the temp dir must allow others to \
+             execute (the policy itself is covered by authorization_by_peer_credentials)"
         ),
     )
     .is_err()
@@ -687,6 +699,7 @@ fn another_user_is_refused_through_the_cli() {
             .any(|l| l.contains("\"uid\":0") && l.contains("\"ok\":true")),
         "{log}"
     );
+    let _ = std::fs::remove_dir_all(&exe_dir);
 }
 
 #[test]
@@ -840,7 +853,7 @@ fn deeply_nested_input_is_refused_not_a_crash() {
     let n = 30_000;
     let json_bomb = format!(
         // buffered whole before the tag is looked at: the deepest parse
-        "{{\"version\":1,\"request\":{{\"cmd\":\"status\",\"x\":{}{}}}}}\n",
+        "{{\"version\":2,\"request\":{{\"cmd\":\"status\",\"x\":{}{}}}}}\n",
         "[".repeat(n),
         "]".repeat(n)
     );
