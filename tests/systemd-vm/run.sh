@@ -148,6 +148,8 @@ say "image $(du -h --apparent-size "$WORK/root.img" | cut -f1) (kernel $K), base
 
 # ---------------------------------------------------------------- 4. boots
 QEMU_NICE=$([ "$(id -u)" = 0 ] && echo -19 || echo 0)   # as tests/vcan-vm/run.sh
+# no_timer_check: at host load 25 the kernel's IO-APIC timer check failed under TCG
+# (panic "IO-APIC + timer doesn't work", seen once); the usual remedy for VMs.
 boot() { # boot N: one boot of the image, results from its second disk
     local n=$1 t0 rc
     truncate -s 0 "$WORK/results$n.img" && truncate -s 64M "$WORK/results$n.img"
@@ -158,7 +160,7 @@ boot() { # boot N: one boot of the image, results from its second disk
         -kernel "$VMLINUZ" -initrd "$INITRD"
         -drive "file=$WORK/root.img,if=virtio,format=raw"
         -drive "file=$WORK/results$n.img,if=virtio,format=raw"
-        -append "root=/dev/vda rw console=ttyS0 quiet systemd.show_status=0 panic=-1")
+        -append "root=/dev/vda rw console=ttyS0 quiet systemd.show_status=0 panic=-1 no_timer_check")
     if [ $VERBOSE = 1 ]; then "${qemu[@]}" </dev/null 2>&1 | tee "$OUT/console-boot$n.log"; rc=${PIPESTATUS[0]}
     else "${qemu[@]}" </dev/null > "$OUT/console-boot$n.log" 2>&1; rc=$?; fi
     set -e
