@@ -26,7 +26,7 @@ fn bench(c: &mut Criterion) {
         ))
         .unwrap();
     c.bench_function(
-        "plant service tick (1 ms: 10 RK4 substeps, torque command in, encoder out)",
+        "plant service tick (1 ms: default RK4 substeps, torque command in, encoder out)",
         |b| {
             b.iter(|| {
                 master

@@ -239,8 +239,14 @@ impl Default for EncoderConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
-    /// RK4 substep rate, Hz. Default 10000: ten steps per 1 kHz bus period, well above
-    /// the mechanism's dynamics (tens of Hz) and ODrive's 8 kHz current loop.
+    /// RK4 substep rate, Hz, chosen by accuracy for each plant (`tests/substep_accuracy.rs`).
+    /// Default 10000 for the prototype as built: its accuracy is first order in the
+    /// substep (the current loop's output is held over each substep), 1.7e-4 rad from a
+    /// 40 kHz run over a minute at 10 kHz and 3.9e-4 rad at 4 kHz, so it keeps the finer
+    /// rate. 4000 for [`PlantConfig::drawing`] (rigid, what the demo runs): the coarsest rate
+    /// within 1e-6 rad and 1e-6 rad/s of a 10 kHz run over a simulated minute (2 kHz misses
+    /// the speed bound by 6x). The encoder PLL runs at least at 8 kHz whatever this is
+    /// ([`crate::plant::PLL_MIN_RATE_HZ`]).
     pub substep_hz: u32,
     /// Service rate, Hz: how often the drive reads the bus, updates its state machine and
     /// torque, and may transmit. Default 1000 (so a 1 ms encoder period is honoured).
@@ -339,6 +345,12 @@ impl PlantConfig {
         PlantConfig {
             model: Params::reference(),
             build: BuildConfig::drawing(),
+            // Rigid and smooth: RK4's fourth order holds, and 4 kHz is within 1e-6 of
+            // 10 kHz over a minute (SimConfig::substep_hz).
+            sim: SimConfig {
+                substep_hz: 4_000,
+                ..SimConfig::default()
+            },
             ..PlantConfig::default()
         }
     }
@@ -517,15 +529,17 @@ impl PlantConfig {
                 "rates whose period is a whole number of ns",
             ));
         }
-        // The PLL is stepped once per substep. Its discrete update is stable only for
-        // bw*dt < 2*sqrt(2) - 2 = 0.83 (Jury test on the critically damped loop,
-        // kp = 2 bw, ki = bw^2); found by the VM test, where 1000 rad/s at 500 Hz
-        // put -inf speeds on the bus. Keep a margin: bw*dt <= 0.5.
-        if e.bandwidth_rad_s > 0.5 * s.substep_hz as f64 {
+        // The PLL is stepped at pll_hz (>= 8 kHz, a whole number of times per substep). Its
+        // discrete update is stable only for bw*dt < 2*sqrt(2) - 2 = 0.83 (Jury test on
+        // the critically damped loop, kp = 2 bw, ki = bw^2); found by the VM test, where
+        // 1000 rad/s stepped at 500 Hz put -inf speeds on the bus. Keep a margin: bw*dt <= 0.5.
+        let pll_hz =
+            s.substep_hz as f64 * crate::plant::pll_updates_per_substep(s.substep_hz) as f64;
+        if e.bandwidth_rad_s > 0.5 * pll_hz {
             return Err(PlantConfigError::invalid(
                 "encoder.bandwidth_rad_s",
                 e.bandwidth_rad_s,
-                "at most 0.5 * sim.substep_hz (the PLL's discrete update is unstable above 0.83 * substep_hz)",
+                "at most 0.5 * the PLL rate (sim.substep_hz times ceil(8000 / sim.substep_hz)); the PLL's discrete update is unstable above 0.83 * its rate",
             ));
         }
         finite_in("sim.q0_rad", s.q0_rad, -1e6, 1e6, "a finite angle")?;
@@ -617,7 +631,7 @@ mod tests {
             ("[encoder]\ncpr = 2", "encoder.cpr"),
             ("[sim]\nservice_hz = 3000", "sim.service_hz"),
             (
-                "[sim]\nsubstep_hz = 500\nservice_hz = 250",
+                "[encoder]\nbandwidth_rad_s = 5001.0",
                 "encoder.bandwidth_rad_s",
             ),
             (
