@@ -12,6 +12,9 @@ mod support;
 
 use vscreen::config::DaemonConfig;
 
+/// The units shipped in systemd/.
+const UNITS: [&str; 2] = ["vscreen", "vscreen-hmi"];
+
 fn systemd_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("systemd")
 }
@@ -47,15 +50,16 @@ fn values<'a>(d: &'a [(String, String)], key: &str) -> Vec<&'a str> {
 
 /// The unit in a temporary directory with ExecStart pointing at the built
 /// binary (verify checks that the executable exists).
-fn unit_for_analysis() -> (PathBuf, PathBuf) {
+fn unit_for_analysis(name: &str) -> (PathBuf, PathBuf) {
     let dir = std::env::temp_dir().join(format!(
         "vscreen-unit-{}-{:?}",
         std::process::id(),
         std::thread::current().id()
     ));
     std::fs::create_dir_all(&dir).unwrap();
-    let text = read("vscreen.service").replace("/usr/bin/vscreen", env!("CARGO_BIN_EXE_vscreen"));
-    let path = dir.join("vscreen.service");
+    let text =
+        read(&format!("{name}.service")).replace("/usr/bin/vscreen", env!("CARGO_BIN_EXE_vscreen"));
+    let path = dir.join(format!("{name}.service"));
     std::fs::write(&path, text).unwrap();
     (dir, path)
 }
@@ -70,26 +74,28 @@ fn unit_verifies_cleanly() {
     {
         return;
     }
-    let (dir, unit) = unit_for_analysis();
-    let out = Command::new("systemd-analyze")
-        .arg("verify")
-        .arg(&unit)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        out.status.success(),
-        "systemd-analyze verify failed:\n{stderr}"
-    );
-    let complaints: Vec<&str> = stderr
-        .lines()
-        .filter(|l| l.contains("vscreen.service"))
-        .collect();
-    assert!(
-        complaints.is_empty(),
-        "systemd-analyze verify complains:\n{stderr}"
-    );
-    let _ = std::fs::remove_dir_all(dir);
+    for name in UNITS {
+        let (dir, unit) = unit_for_analysis(name);
+        let out = Command::new("systemd-analyze")
+            .arg("verify")
+            .arg(&unit)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success(),
+            "systemd-analyze verify failed:\n{stderr}"
+        );
+        let complaints: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.contains(&format!("{name}.service")))
+            .collect();
+        assert!(
+            complaints.is_empty(),
+            "systemd-analyze verify complains about {name}.service:\n{stderr}"
+        );
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }
 
 #[test]
@@ -102,38 +108,92 @@ fn security_exposure_is_at_most_2_0() {
     {
         return;
     }
-    let (dir, unit) = unit_for_analysis();
-    let out = Command::new("systemd-analyze")
-        .args(["security", "--offline=yes", "--no-pager"])
-        .arg(&unit)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout
+    for name in UNITS {
+        let (dir, unit) = unit_for_analysis(name);
+        let out = Command::new("systemd-analyze")
+            .args(["security", "--offline=yes", "--no-pager"])
+            .arg(&unit)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let line = stdout
+            .lines()
+            .find(|l| l.contains(&format!("Overall exposure level for {name}.service:")))
+            .unwrap_or_else(|| {
+                panic!(
+                    "no exposure line:\n{stdout}\n{}",
+                    String::from_utf8_lossy(&out.stderr)
+                )
+            });
+        let score: f64 = line
+            .split(':')
+            .nth(1)
+            .and_then(|s| s.split_whitespace().next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("unparsable exposure line {line:?}"));
+        eprintln!("systemd-analyze security: {line}");
+        assert!(score <= 2.0, "exposure {score} > 2.0:\n{stdout}");
+        // systemd's own gate agrees (threshold in tenths)
+        let gate = Command::new("systemd-analyze")
+            .args(["security", "--offline=yes", "--no-pager", "--threshold=20"])
+            .arg(&unit)
+            .output()
+            .unwrap();
+        assert!(gate.status.success(), "--threshold=20 failed for {name}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+#[test]
+fn hmi_unit_runs_as_its_own_user_in_vscreen_status() {
+    let d = directives(&read("vscreen-hmi.service"));
+    let one = |k: &str| -> String {
+        let v = values(&d, k);
+        assert_eq!(v.len(), 1, "{k}= should appear once, found {v:?}");
+        v[0].to_string()
+    };
+    assert_eq!(one("User"), "vscreen-hmi");
+    assert_eq!(one("SupplementaryGroups"), "vscreen-status");
+    assert_eq!(one("RestrictAddressFamilies"), "AF_UNIX AF_INET AF_INET6");
+    assert_eq!(one("CapabilityBoundingSet"), "");
+    assert_eq!(one("NoNewPrivileges"), "yes");
+    assert_eq!(one("RestrictRealtime"), "yes");
+    let exec = one("ExecStart");
+    // the daemon's socket where vscreen.service creates it, the users file in
+    // its configuration directory
+    let daemon = directives(&read("vscreen.service"));
+    let runtime = values(&daemon, "RuntimeDirectory")[0];
+    let config_dir = values(&daemon, "ConfigurationDirectory")[0];
+    assert!(exec.starts_with("/usr/bin/vscreen hmi "), "{exec}");
+    assert!(
+        exec.contains(&format!("--socket /run/{runtime}/control.sock")),
+        "{exec}"
+    );
+    assert!(
+        exec.contains(&format!("--users /etc/{config_dir}/hmi-users")),
+        "{exec}"
+    );
+    // sysusers.d creates the user and puts it in vscreen-status
+    let sysusers = read("sysusers.d/vscreen.conf");
+    let lines: Vec<Vec<&str>> = sysusers
         .lines()
-        .find(|l| l.contains("Overall exposure level for vscreen.service"))
-        .unwrap_or_else(|| {
-            panic!(
-                "no exposure line:\n{stdout}\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        });
-    let score: f64 = line
-        .split(':')
-        .nth(1)
-        .and_then(|s| s.split_whitespace().next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("unparsable exposure line {line:?}"));
-    eprintln!("systemd-analyze security: {line}");
-    assert!(score <= 2.0, "exposure {score} > 2.0:\n{stdout}");
-    // systemd's own gate agrees (threshold in tenths)
-    let gate = Command::new("systemd-analyze")
-        .args(["security", "--offline=yes", "--no-pager", "--threshold=20"])
-        .arg(&unit)
-        .output()
-        .unwrap();
-    assert!(gate.status.success(), "--threshold=20 failed");
-    let _ = std::fs::remove_dir_all(dir);
+        .filter(|l| !l.trim_start().starts_with('#'))
+        .map(|l| l.split_whitespace().collect())
+        .collect();
+    assert!(lines
+        .iter()
+        .any(|e| e.len() >= 2 && e[0] == "u" && e[1] == "vscreen-hmi"));
+    assert!(lines
+        .iter()
+        .any(|e| e.len() >= 3 && e[0] == "m" && e[1] == "vscreen-hmi" && e[2] == "vscreen-status"));
+    // shipped, not enabled (the deb's metadata names it with enable = false)
+    let cargo =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml")).unwrap();
+    let line = cargo
+        .lines()
+        .find(|l| l.contains("unit-name = \"vscreen-hmi\""))
+        .expect("vscreen-hmi in [package.metadata.deb] systemd-units");
+    assert!(line.contains("enable = false"), "{line}");
 }
 
 #[test]
