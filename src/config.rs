@@ -488,11 +488,23 @@ impl DaemonConfig {
             ));
         }
         let m = self.drive.vel_limit_margin;
-        if !(m.is_finite() && m >= 1.0) {
+        // above 100 the drive's own limit protects nothing, and 1e300 made
+        // the velocity limit sent at start non-finite (issue 10 item 10)
+        if !(m.is_finite() && (1.0..=100.0).contains(&m)) {
             return Err(invalid(
                 "drive.vel_limit_margin",
                 m.to_string(),
-                "a factor >= 1",
+                "a factor in 1 ..= 100",
+            ));
+        }
+        // the current limit sent to the drive at start: no ODrive drives more
+        // than 120 A, so 1000 A is a typo bound (1e300 N*m faulted non_finite)
+        let amps = self.limits.torque_nm / self.drive.torque_constant_nm_per_a;
+        if !(amps.is_finite() && amps <= 1000.0) {
+            return Err(invalid(
+                "limits.torque_nm",
+                self.limits.torque_nm.to_string(),
+                "a torque whose current (limits.torque_nm / drive.torque_constant_nm_per_a) is at most 1000 A",
             ));
         }
         if self.rt.sched_fifo_priority > 99 {
@@ -510,11 +522,13 @@ impl DaemonConfig {
             ));
         }
         let j = self.model.rotor_inertia_kg_m2;
-        if !(j.is_finite() && j >= 0.0) {
+        // the prototype's whole mechanism is ~1e-2 kg*m^2 at the crank; a
+        // rotor of 1 kg*m^2 is a typo (1e300 faulted non_finite at start)
+        if !(j.is_finite() && (0.0..=1.0).contains(&j)) {
             return Err(invalid(
                 "model.rotor_inertia_kg_m2",
                 j.to_string(),
-                "an inertia >= 0, kg*m^2",
+                "an inertia in 0 ..= 1 kg*m^2",
             ));
         }
         self.control_params()

@@ -84,6 +84,10 @@ fn main() -> std::process::ExitCode {
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if vscreen::operator::cli::is_broken_pipe(&e) => {
+            // `vscreen ... | head -1`: the reader has what it wanted
+            std::process::ExitCode::SUCCESS
+        }
         Err(e) => {
             // `{:#}`: the whole context chain on one line (which file, field or
             // interface, then why), and no backtrace: this is an operator's tool.

@@ -250,3 +250,139 @@ fn the_saved_active_profile_still_checks_as_a_profile_file() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("\"speed-hold-4hz\""));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Issue 10 item 12: `vscreen status >/dev/full`, `profile check` and
+/// friends panicked on a write error, and `| head -1` on a broken pipe.
+/// Now: exit 1 with a message on a full disk, quietly on a closed pipe.
+#[test]
+fn the_cli_handles_write_errors_like_a_unix_tool() {
+    let exe = env!("CARGO_BIN_EXE_vscreen");
+    let profile = Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-5hz.toml");
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let out = std::process::Command::new(exe)
+        .args(["profile", "check"])
+        .arg(&profile)
+        .args(["--config", "/nonexistent/vscreen.toml"])
+        .stdout(full)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("writing to standard output") && err.contains("No space left"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    // a reader that closed its end before we wrote
+    let (reader, writer) = {
+        let mut fds = [0; 2];
+        assert_eq!(unsafe { libc::pipe(fds.as_mut_ptr()) }, 0);
+        use std::os::fd::FromRawFd;
+        unsafe {
+            (
+                std::fs::File::from_raw_fd(fds[0]),
+                std::fs::File::from_raw_fd(fds[1]),
+            )
+        }
+    };
+    drop(reader);
+    let out = std::process::Command::new(exe)
+        .args(["profile", "check"])
+        .arg(&profile)
+        .args(["--config", "/nonexistent/vscreen.toml"])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {err}", out.status);
+    assert!(err.is_empty(), "not quiet: {err}");
+}
+
+/// Issue 10 item 13: a 104 KB profile passed `check` and `apply` refused it
+/// ("request line over 65536 bytes"). One limit now, named in both.
+#[test]
+fn one_profile_size_limit_named_by_check_and_apply() {
+    let exe = env!("CARGO_BIN_EXE_vscreen");
+    let dir = std::env::temp_dir().join(format!("vscreen-big-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let big = dir.join("big.toml");
+    let mut text = String::from(
+        "name = \"big\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n",
+    );
+    while text.len() < 104_000 {
+        text.push_str("# padding padding padding padding padding padding padding padding\n");
+    }
+    std::fs::write(&big, &text).unwrap();
+    let limit = vscreen::protocol::MAX_PROFILE_BYTES;
+    for (args, extra) in [
+        (
+            &["profile", "check"][..],
+            ["--config", "/nonexistent/vscreen.toml"],
+        ),
+        (
+            &["profile", "apply"][..],
+            ["--socket", "/nonexistent/control.sock"],
+        ),
+    ] {
+        let out = std::process::Command::new(exe)
+            .args(args)
+            .arg(&big)
+            .args(extra)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {err}");
+        assert!(
+            err.contains(&format!("over the limit of {limit} bytes")),
+            "{args:?}: {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 10 item 10: values that make every start fail are refused by
+/// `vscreen config check`, naming the field.
+#[test]
+fn config_check_names_what_would_make_every_start_fail() {
+    let exe = env!("CARGO_BIN_EXE_vscreen");
+    let dir = std::env::temp_dir().join(format!("vscreen-cfgchk-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("c.toml");
+    for (text, field) in [
+        (
+            "[drive]\nvel_limit_margin = 1e300\n",
+            "drive.vel_limit_margin",
+        ),
+        ("[limits]\ntorque_nm = 1e300\n", "limits.torque_nm"),
+        (
+            "[model]\nrotor_inertia_kg_m2 = 1e300\n",
+            "model.rotor_inertia_kg_m2",
+        ),
+    ] {
+        std::fs::write(&f, text).unwrap();
+        let out = std::process::Command::new(exe)
+            .args(["config", "check"])
+            .arg(&f)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{text}: {err}");
+        assert!(err.contains(field), "{text}: {err}");
+    }
+    std::fs::write(&f, "[limits]\ntorque_nm = 0.5\n").unwrap();
+    let out = std::process::Command::new(exe)
+        .args(["config", "check"])
+        .arg(&f)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains(": ok: CAN on can0"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

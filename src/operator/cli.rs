@@ -61,6 +61,21 @@ pub enum Command {
     /// Check, apply or show torque profiles.
     #[command(subcommand)]
     Profile(ProfileCommand),
+    /// Check daemon configuration files.
+    #[command(subcommand)]
+    Config(ConfigCommand),
+}
+
+/// `vscreen config ...`.
+#[derive(clap::Subcommand, Debug)]
+pub enum ConfigCommand {
+    /// Validate a daemon configuration without starting anything: every
+    /// field the daemon's start would refuse is named (exit 1), including
+    /// values that make every start fail.
+    Check {
+        /// The configuration file (TOML).
+        file: PathBuf,
+    },
 }
 
 /// `vscreen profile ...`.
@@ -96,8 +111,49 @@ pub enum ProfileCommand {
     },
 }
 
+/// `println!` that returns the write error instead of panicking
+/// (`vscreen status >/dev/full`, `| head -1`): the caller adds context and
+/// `main` exits 1 with a message, or quietly on a broken pipe.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($t)*).context("writing to standard output")?
+    }};
+}
+
+/// `print!` likewise.
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        write!(std::io::stdout().lock(), $($t)*).context("writing to standard output")?
+    }};
+}
+
+/// Flushes standard output, so a write error is seen here, not lost at exit.
+fn flush_stdout() -> anyhow::Result<()> {
+    use std::io::Write as _;
+    std::io::stdout()
+        .lock()
+        .flush()
+        .context("writing to standard output")
+}
+
+/// True if `e` is a write to a closed pipe (`vscreen ... | head -1`): a
+/// Unix tool then ends quietly.
+pub fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 /// Run an operator command.
 pub fn run(cmd: Command) -> anyhow::Result<()> {
+    run_inner(cmd)?;
+    flush_stdout()
+}
+
+fn run_inner(cmd: Command) -> anyhow::Result<()> {
     match cmd {
         Command::Status { json, conn } => {
             let reply = ask(&conn, &Req::Status {})?;
@@ -105,9 +161,9 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
                 return unexpected("status", &reply);
             };
             if json {
-                println!("{}", serde_json::to_string_pretty(&st)?);
+                outln!("{}", serde_json::to_string_pretty(&st)?);
             } else {
-                print!("{}", render_status(&st));
+                out!("{}", render_status(&st));
             }
             Ok(())
         }
@@ -115,9 +171,30 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
         Command::Stop { conn } => simple(&conn, Req::Stop {}),
         Command::FaultReset { conn } => simple(&conn, Req::FaultReset {}),
         Command::Profile(ProfileCommand::Check { files, config }) => check(&files, &config),
+        Command::Config(ConfigCommand::Check { file }) => {
+            let cfg = DaemonConfig::load(&file)?;
+            // the model the daemon builds from it must build too
+            super::model_adapter::model_from_config(&cfg)
+                .with_context(|| format!("{}: the mechanism model", file.display()))?;
+            outln!(
+                "{}: ok: {} on {} (node {}), {} Hz",
+                file.display(),
+                if cfg.bus.iface == "virtual" {
+                    "the in-process bus"
+                } else {
+                    "CAN"
+                },
+                cfg.bus.iface,
+                cfg.drive.node_id,
+                cfg.loop_.rate_hz
+            );
+            Ok(())
+        }
         Command::Profile(ProfileCommand::Apply { file, conn }) => {
-            let text = std::fs::read_to_string(&file)
-                .with_context(|| format!("reading profile {}", file.display()))?;
+            // the one profile size limit, the same in check, apply and the daemon
+            let text =
+                super::safe_fs::read_text(&file, crate::protocol::MAX_PROFILE_BYTES as u64, None)
+                    .context("reading the profile")?;
             let name = file.display().to_string();
             let reply = ask(
                 &conn,
@@ -135,8 +212,8 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
             else {
                 return unexpected("profile-apply", &reply);
             };
-            println!("applied {}", profile.summary);
-            println!("daemon: {message}");
+            outln!("applied {}", profile.summary);
+            outln!("daemon: {message}");
             if let Some(w) = warning {
                 eprintln!("warning: {w}");
             }
@@ -148,18 +225,19 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
                 return unexpected("profile-show", &reply);
             };
             if json {
-                println!("{}", serde_json::to_string_pretty(&profile)?);
+                outln!("{}", serde_json::to_string_pretty(&profile)?);
             } else if let Some(p) = profile {
                 let who = p
                     .applied_by_uid
                     .map_or("restored at start-up".into(), |u| format!("uid {u}"));
-                println!(
+                outln!(
                     "# active: {} (hash {}, applied by {who})",
-                    p.summary, p.hash
+                    p.summary,
+                    p.hash
                 );
-                print!("{}", p.toml.as_deref().unwrap_or(""));
+                out!("{}", p.toml.as_deref().unwrap_or(""));
             } else {
-                println!("no active profile");
+                outln!("no active profile");
             }
             Ok(())
         }
@@ -208,7 +286,7 @@ fn simple(conn: &Conn, req: Req) -> anyhow::Result<()> {
     let Response::Done { message } = reply else {
         return unexpected(req.name(), &reply);
     };
-    println!("{message}");
+    outln!("{message}");
     Ok(())
 }
 
@@ -236,23 +314,25 @@ pub fn check_context(
 
 fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {
     let (limits, model, source) = check_context(config)?;
-    println!(
+    outln!(
         "checking against {source}: torque {} N*m, speed {} rad/s",
-        limits.torque_nm, limits.speed_rad_s
+        limits.torque_nm,
+        limits.speed_rad_s
     );
     let mut failed = 0;
     for f in files {
         let name = f.display().to_string();
-        let text = match std::fs::read_to_string(f) {
-            Ok(t) => t,
-            Err(e) => {
-                eprintln!("{name}: cannot read: {e}");
-                failed += 1;
-                continue;
-            }
-        };
+        let text =
+            match super::safe_fs::read_text(f, crate::protocol::MAX_PROFILE_BYTES as u64, None) {
+                Ok(t) => t,
+                Err(e) => {
+                    eprintln!("{e}");
+                    failed += 1;
+                    continue;
+                }
+            };
         match parse_profile(&name, &text, &limits, model.as_ref()) {
-            Ok(c) => println!("{name}: ok: {}", c.summary()),
+            Ok(c) => outln!("{name}: ok: {}", c.summary()),
             Err(e) => {
                 eprintln!("{e}");
                 failed += 1;

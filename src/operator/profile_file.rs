@@ -502,6 +502,16 @@ pub fn parse_profile(
     }
 }
 
+/// Characters that make a name display as something it is not (issue 10
+/// item 13: U+202E reverses the text after it in a terminal): the
+/// bidirectional embeddings, overrides, isolates and marks, and the
+/// zero-width and other invisible formatting characters.
+fn is_bidi_or_invisible(c: char) -> bool {
+    matches!(c,
+        '\u{061C}' | '\u{200B}'..='\u{200F}' | '\u{202A}'..='\u{202E}'
+        | '\u{2060}'..='\u{2069}' | '\u{FEFF}' | '\u{00AD}' | '\u{180E}')
+}
+
 fn validate(
     rep: &mut Report<'_>,
     raw: &RawProfile,
@@ -513,14 +523,16 @@ fn validate(
     let mut name = heapless::String::<64>::new();
     let name_raw = raw.name.get_ref().trim();
     if name_raw.is_empty()
-        || name_raw.chars().any(char::is_control)
+        || name_raw
+            .chars()
+            .any(|c| c.is_control() || is_bidi_or_invisible(c))
         || name.push_str(name_raw).is_err()
     {
         rep.push(
             Some(raw.name.span()),
             "name",
             Problem::BadText {
-                expected: "a non-empty name of at most 64 bytes without control characters",
+                expected: "a non-empty name of at most 64 bytes without control, bidirectional or invisible formatting characters",
             },
         );
     }
@@ -1177,5 +1189,25 @@ mod tests {
     fn fnv1a_known_vectors() {
         assert_eq!(content_hash(b""), 0xcbf2_9ce4_8422_2325);
         assert_eq!(content_hash(b"a"), 0xaf63_dc4c_8601_ec8c);
+    }
+
+    /// Issue 10 item 13: U+202E and other bidi controls were accepted in names.
+    #[test]
+    fn bidi_and_invisible_characters_are_refused_in_names() {
+        let model = crate::operator::model_adapter::reference_model().unwrap();
+        for bad in [
+            "a\u{202E}b",
+            "x\u{2066}y",
+            "zero\u{200B}width",
+            "\u{FEFF}bom",
+        ] {
+            let text = format!(
+                "name = \"{bad}\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n"
+            );
+            let e = parse_profile("t.toml", &text, &Limits::default(), model.as_ref()).unwrap_err();
+            assert!(e.to_string().contains("bidirectional"), "{bad:?}: {e}");
+        }
+        let ok = "name = \"Sieb-größe 2\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n";
+        assert!(parse_profile("t.toml", ok, &Limits::default(), model.as_ref()).is_ok());
     }
 }

@@ -1111,6 +1111,16 @@ fn simple(shared: &Shared, cred: &Who<'_>, what: &str, command: LoopCommand) -> 
 
 fn apply(shared: &Shared, cred: &Who<'_>, file: &str, text: &str) -> Response {
     let cfg = &shared.cfg;
+    if text.len() > crate::protocol::MAX_PROFILE_BYTES {
+        return refusal(
+            Refusal::ProfileRefused,
+            &format!(
+                "profile refused: {} bytes, over the limit of {} bytes",
+                text.len(),
+                crate::protocol::MAX_PROFILE_BYTES
+            ),
+        );
+    }
     let hash = super::profile_file::content_hash(text.as_bytes());
     let checked = match parse_profile(file, text, &cfg.limits, cfg.model.as_ref()) {
         Ok(c) => c,
