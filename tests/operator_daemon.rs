@@ -44,8 +44,14 @@ fn run_daemon(cfg: &Path) -> Child {
 fn status(sock: &Path) -> Option<serde_json::Value> {
     let mut s = UnixStream::connect(sock).ok()?;
     s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
-    s.write_all(b"{\"version\":1,\"request\":{\"cmd\":\"status\"}}\n")
-        .ok()?;
+    s.write_all(
+        format!(
+            "{{\"version\":{},\"request\":{{\"cmd\":\"status\"}}}}\n",
+            vscreen::protocol::PROTOCOL_VERSION
+        )
+        .as_bytes(),
+    )
+    .ok()?;
     let mut line = String::new();
     BufReader::new(s).read_line(&mut line).ok()?;
     let v: serde_json::Value = serde_json::from_str(&line).ok()?;

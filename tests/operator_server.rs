@@ -872,7 +872,8 @@ fn deeply_nested_input_is_refused_not_a_crash() {
             "[".repeat(n / 2),
             "]".repeat(n / 2)
         ),
-        format!("a = {}1{}\n", "{ b = ".repeat(5000), " }".repeat(5000)),
+        // under the one profile size limit, still far past toml's depth limit
+        format!("a = {}1{}\n", "{ b = ".repeat(4000), " }".repeat(4000)),
     ] {
         let r = c.ask(&json!({"cmd": "profile-apply", "toml": toml, "file": "deep\ntoml"}));
         let err = r["message"].as_str().unwrap();
