@@ -46,7 +46,7 @@
 //!   configurable `*_msg_rate_ms` (0 = off), on an absolute schedule.
 //!
 //! Behind the drive, [`mechanism`] integrates the screen **as built** (RK4, 10 kHz
-//! substeps): its own masses ([`PlantConfig::model`]) and link inertias, Coulomb, viscous
+//! substeps; 4 kHz for the rigid drawing, chosen by accuracy; the encoder PLL at 8 kHz): its own masses ([`PlantConfig::model`]) and link inertias, Coulomb, viscous
 //! and Stribeck friction in every joint reflected to the crank, the motor's delivered
 //! torque (torque-constant error, ripple and cogging at harmonics of the electrical
 //! angle, the current loop as a first-order lag), a compliant rotor-crank coupling (two
