@@ -15,9 +15,11 @@ fi
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 passed=0 failed=0
-for unit in vscreen vscreen-hmi; do
+# the daemon, the operators' page and the bench rig's plant (systemd/vscreen-plant.service)
+for unit in vscreen vscreen-hmi vscreen-plant; do
     # verify insists that ExecStart's binary exists: point it at one that does
-    sed "s|^ExecStart=/usr/bin/vscreen |ExecStart=$(command -v true) |" "systemd/$unit.service" >"$tmp/$unit.service"
+    sed -e "s|^ExecStart=/usr/bin/vscreen-plant |ExecStart=$(command -v true) |" \
+        -e "s|^ExecStart=/usr/bin/vscreen |ExecStart=$(command -v true) |" "systemd/$unit.service" >"$tmp/$unit.service"
     out=$(systemd-analyze verify "$tmp/$unit.service" 2>&1) && [ -z "$out" ] && {
         echo "ok: systemd-analyze verify $unit.service"; passed=$((passed + 1))
     } || {
@@ -25,9 +27,9 @@ for unit in vscreen vscreen-hmi; do
     }
     # --threshold is in tenths: exit non-zero above an exposure of 2.0
     if score=$(systemd-analyze security --offline=yes --no-pager --threshold=20 "$tmp/$unit.service" | tail -n 1); then
-        echo "ok: $score"; passed=$((passed + 1))
+        echo "ok: $unit.service $score"; passed=$((passed + 1))
     else
-        echo "FAILED: exposure above 2.0: $score"; failed=$((failed + 1))
+        echo "FAILED: $unit.service exposure above 2.0: $score"; failed=$((failed + 1))
     fi
 done
 echo "systemd: $passed passed, $failed failed"
