@@ -147,7 +147,7 @@ pub enum ConfigError {
 pub use crate::can::cansimple::ProtocolVersion;
 
 /// `[bus]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct BusConfig {
     /// SocketCAN interface (`can0`, `vcan0`), or `virtual` for the in-process bus.
@@ -176,19 +176,21 @@ impl Default for BusConfig {
 }
 
 /// `[drive]`: the ODrive axis.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct DriveSection {
-    /// CANSimple node id (`axis0.config.can.node_id`), 0..=62.
+    /// CANSimple node id (`axis0.config.can.node_id`), 0..=62 (dimensionless).
     pub node_id: u8,
-    /// Firmware generation.
+    /// The drive's firmware generation, the CANSimple dialect: "0.6" (ODrive 0.6.x:
+    /// S1, Pro, Micro) or "0.5" (ODrive 0.5.x: v3.x boards).
+    #[schemars(with = "String")]
     pub protocol: ProtocolVersion,
     /// Motor torque constant, N*m/A (ODrive: 8.27 / KV). Used to send a current limit
     /// that matches the daemon's torque limit.
     pub torque_constant_nm_per_a: f64,
     /// The drive's own velocity limit is set to this multiple of the daemon's overspeed
     /// threshold (at the motor), so that the drive's torque-mode speed limiting never
-    /// acts before the daemon's overspeed fault does.
+    /// acts before the daemon's overspeed fault does (a dimensionless factor >= 1).
     pub vel_limit_margin: f64,
 }
 
@@ -205,7 +207,7 @@ impl Default for DriveSection {
 }
 
 /// `[loop]`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoopSection {
     /// Loop rate, Hz (100 ..= 4000).
@@ -227,10 +229,11 @@ impl Default for LoopSection {
 }
 
 /// `[rt]`: optional real-time setup; each item is reported when refused.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RtConfig {
-    /// SCHED_FIFO priority of the loop thread, 1..=99; 0 leaves the scheduler alone.
+    /// SCHED_FIFO priority of the loop thread, 1..=99 (dimensionless); 0 leaves the
+    /// scheduler alone.
     pub sched_fifo_priority: u8,
     /// CPUs the loop thread may run on (empty: any).
     pub cpu_affinity: Vec<usize>,
@@ -239,7 +242,7 @@ pub struct RtConfig {
 }
 
 /// `[operator]`: the control socket and persistence.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct OperatorSection {
     /// Control socket path.
@@ -270,7 +273,7 @@ impl Default for OperatorSection {
 }
 
 /// `[model]`: the controller's model of the mechanism.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelSection {
     /// A `vscreen_model::Params` TOML file (overrides on the reference prototype);
@@ -282,17 +285,20 @@ pub struct ModelSection {
     /// `vscreen identify`.
     pub masses_kg: Option<[f64; 5]>,
     /// Inline geometry (a partial table keeps the reference's other lengths).
+    #[schemars(with = "Option<serde_json::Value>")]
     pub geometry: Option<vscreen_model::Geometry>,
     /// Inline gravity, m/s^2.
     pub gravity_m_s2: Option<f64>,
     /// Inline R1 friction.
+    #[schemars(with = "Option<serde_json::Value>")]
     pub friction: Option<vscreen_model::Friction>,
     /// Inline material load.
+    #[schemars(with = "Option<serde_json::Value>")]
     pub load: Option<vscreen_model::MaterialLoad>,
 }
 
 /// The whole daemon configuration.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct DaemonConfig {
     /// The CAN bus.
@@ -488,11 +494,23 @@ impl DaemonConfig {
             ));
         }
         let m = self.drive.vel_limit_margin;
-        if !(m.is_finite() && m >= 1.0) {
+        // above 100 the drive's own limit protects nothing, and 1e300 made
+        // the velocity limit sent at start non-finite (issue 10 item 10)
+        if !(m.is_finite() && (1.0..=100.0).contains(&m)) {
             return Err(invalid(
                 "drive.vel_limit_margin",
                 m.to_string(),
-                "a factor >= 1",
+                "a factor in 1 ..= 100",
+            ));
+        }
+        // the current limit sent to the drive at start: no ODrive drives more
+        // than 120 A, so 1000 A is a typo bound (1e300 N*m faulted non_finite)
+        let amps = self.limits.torque_nm / self.drive.torque_constant_nm_per_a;
+        if !(amps.is_finite() && amps <= 1000.0) {
+            return Err(invalid(
+                "limits.torque_nm",
+                self.limits.torque_nm.to_string(),
+                "a torque whose current (limits.torque_nm / drive.torque_constant_nm_per_a) is at most 1000 A",
             ));
         }
         if self.rt.sched_fifo_priority > 99 {
@@ -510,11 +528,13 @@ impl DaemonConfig {
             ));
         }
         let j = self.model.rotor_inertia_kg_m2;
-        if !(j.is_finite() && j >= 0.0) {
+        // the prototype's whole mechanism is ~1e-2 kg*m^2 at the crank; a
+        // rotor of 1 kg*m^2 is a typo (1e300 faulted non_finite at start)
+        if !(j.is_finite() && (0.0..=1.0).contains(&j)) {
             return Err(invalid(
                 "model.rotor_inertia_kg_m2",
                 j.to_string(),
-                "an inertia >= 0, kg*m^2",
+                "an inertia in 0 ..= 1 kg*m^2",
             ));
         }
         self.control_params()

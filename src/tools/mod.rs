@@ -10,6 +10,7 @@
 //!   machine as built (energy-form regression), with the residual thresholds that follow.
 //! - [`plot`]: the SVG line-chart helper every figure in the project goes through.
 //! - [`docs`]: man pages and shell completions from the clap definitions (for the package).
+//! - [`progress`]: the progress bar of long commands (on a terminal only).
 //!
 //! These are edges: they parse and validate the command line, load the configuration,
 //! call the pure model in [`crate::model`] and format its results. Grams, degrees and
@@ -20,4 +21,5 @@ pub mod efficiency;
 pub mod identify;
 pub mod optimize;
 pub mod plot;
+pub mod progress;
 pub mod simulate;
