@@ -13,7 +13,7 @@
 //!
 //! [speed]
 //! target_hz = 4.0
-//! kp_nm_s_per_rad = 0.02
+//! kp_nm_per_rad_s = 0.02
 //! ki_nm_per_rad = 0.2
 //!
 //! [limits]                # optional; each field defaults to the daemon's
@@ -345,7 +345,9 @@ struct RawTable {
 #[serde(deny_unknown_fields)]
 struct RawSpeed {
     target_hz: SpF,
-    kp_nm_s_per_rad: SpF,
+    // the spelling before the unit-suffix convention still loads
+    #[serde(alias = "kp_nm_s_per_rad")]
+    kp_nm_per_rad_s: SpF,
     ki_nm_per_rad: SpF,
 }
 
@@ -502,6 +504,16 @@ pub fn parse_profile(
     }
 }
 
+/// Characters that make a name display as something it is not (issue 10
+/// item 13: U+202E reverses the text after it in a terminal): the
+/// bidirectional embeddings, overrides, isolates and marks, and the
+/// zero-width and other invisible formatting characters.
+fn is_bidi_or_invisible(c: char) -> bool {
+    matches!(c,
+        '\u{061C}' | '\u{200B}'..='\u{200F}' | '\u{202A}'..='\u{202E}'
+        | '\u{2060}'..='\u{2069}' | '\u{FEFF}' | '\u{00AD}' | '\u{180E}')
+}
+
 fn validate(
     rep: &mut Report<'_>,
     raw: &RawProfile,
@@ -513,14 +525,16 @@ fn validate(
     let mut name = heapless::String::<64>::new();
     let name_raw = raw.name.get_ref().trim();
     if name_raw.is_empty()
-        || name_raw.chars().any(char::is_control)
+        || name_raw
+            .chars()
+            .any(|c| c.is_control() || is_bidi_or_invisible(c))
         || name.push_str(name_raw).is_err()
     {
         rep.push(
             Some(raw.name.span()),
             "name",
             Problem::BadText {
-                expected: "a non-empty name of at most 64 bytes without control characters",
+                expected: "a non-empty name of at most 64 bytes without control, bidirectional or invisible formatting characters",
             },
         );
     }
@@ -692,8 +706,8 @@ fn validate(
                 ok
             });
             let kp = rep.in_range(
-                &s.kp_nm_s_per_rad,
-                "speed.kp_nm_s_per_rad",
+                &s.kp_nm_per_rad_s,
+                "speed.kp_nm_per_rad_s",
                 0.0,
                 f64::MAX,
                 "a gain >= 0",
@@ -746,7 +760,7 @@ fn validate(
             }
             ProfileMode::Speed {
                 target_hz,
-                kp_nm_s_per_rad: kp?,
+                kp_nm_per_rad_s: kp?,
                 ki_nm_per_rad: ki?,
             }
         }
@@ -990,7 +1004,7 @@ mod tests {
         parse_profile("p.toml", text, &LIMITS, &MODEL)
     }
 
-    const SPEED: &str = "name = \"s\"\nmode = \"speed\"\nramp_s = 2\n[speed]\ntarget_hz = 4.0\nkp_nm_s_per_rad = 0.02\nki_nm_per_rad = 0.2\n";
+    const SPEED: &str = "name = \"s\"\nmode = \"speed\"\nramp_s = 2\n[speed]\ntarget_hz = 4.0\nkp_nm_per_rad_s = 0.02\nki_nm_per_rad = 0.2\n";
 
     #[test]
     fn speed_profile_parses_and_inherits_daemon_limits() {
@@ -1131,7 +1145,7 @@ mod tests {
 
     #[test]
     fn all_problems_reported_at_once() {
-        let text = "name = \"\"\nmode = \"constant\"\nramp_s = inf\n[constant]\ntorque_nm = 0.7\n[speed]\ntarget_hz = 1\nkp_nm_s_per_rad = 0\nki_nm_per_rad = 0\n";
+        let text = "name = \"\"\nmode = \"constant\"\nramp_s = inf\n[constant]\ntorque_nm = 0.7\n[speed]\ntarget_hz = 1\nkp_nm_per_rad_s = 0\nki_nm_per_rad = 0\n";
         let e = check(text).unwrap_err();
         let fields: Vec<&str> = e.0.iter().map(|e| e.field.as_str()).collect();
         assert!(fields.contains(&"name"), "{e}");
@@ -1168,8 +1182,8 @@ mod tests {
             "{e}"
         );
         let e =
-            check(&SPEED.replace("kp_nm_s_per_rad = 0.02", "kp_nm_s_per_rad = [1]")).unwrap_err();
-        assert_eq!(e.0[0].field, "speed.kp_nm_s_per_rad", "{e}");
+            check(&SPEED.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = [1]")).unwrap_err();
+        assert_eq!(e.0[0].field, "speed.kp_nm_per_rad_s", "{e}");
         assert!(e.to_string().contains("expected f64"), "{e}");
     }
 
@@ -1177,5 +1191,25 @@ mod tests {
     fn fnv1a_known_vectors() {
         assert_eq!(content_hash(b""), 0xcbf2_9ce4_8422_2325);
         assert_eq!(content_hash(b"a"), 0xaf63_dc4c_8601_ec8c);
+    }
+
+    /// Issue 10 item 13: U+202E and other bidi controls were accepted in names.
+    #[test]
+    fn bidi_and_invisible_characters_are_refused_in_names() {
+        let model = crate::operator::model_adapter::reference_model().unwrap();
+        for bad in [
+            "a\u{202E}b",
+            "x\u{2066}y",
+            "zero\u{200B}width",
+            "\u{FEFF}bom",
+        ] {
+            let text = format!(
+                "name = \"{bad}\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n"
+            );
+            let e = parse_profile("t.toml", &text, &Limits::default(), model.as_ref()).unwrap_err();
+            assert!(e.to_string().contains("bidirectional"), "{bad:?}: {e}");
+        }
+        let ok = "name = \"Sieb-größe 2\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n";
+        assert!(parse_profile("t.toml", ok, &Limits::default(), model.as_ref()).is_ok());
     }
 }
