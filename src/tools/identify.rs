@@ -127,6 +127,22 @@ pub struct Series {
 
 /// Read a capture: encoder estimates of the drive's node and the torque commands to it.
 pub fn read_capture(path: &Path, cfg: &DaemonConfig) -> anyhow::Result<Series> {
+    read_capture_shown(path, cfg, false)
+}
+
+/// As [`read_capture`], with a progress bar over the capture's lines when
+/// `show` (a long capture takes minutes to read on a small controller).
+fn read_capture_shown(path: &Path, cfg: &DaemonConfig, show: bool) -> anyhow::Result<Series> {
+    let bar = if show {
+        // one cheap pass to count the lines: the bar's total
+        let lines = std::fs::read(path)
+            .map(|b| b.iter().filter(|&&c| c == b'\n').count() as u64)
+            .unwrap_or(0);
+        super::progress::Progress::new(lines, "frames", true)
+    } else {
+        super::progress::Progress::hidden()
+    };
+    let mut records = 0u64;
     let mut r = CandumpReader::open(path).with_context(|| format!("capture {}", path.display()))?;
     let version: ProtocolVersion = cfg.drive.protocol;
     let node = cfg.drive.node_id;
@@ -138,6 +154,10 @@ pub fn read_capture(path: &Path, cfg: &DaemonConfig) -> anyhow::Result<Series> {
         .next_record()
         .with_context(|| format!("capture {}", path.display()))?
     {
+        records += 1;
+        if records % 4096 == 0 {
+            bar.set(records);
+        }
         let Ok((n, msg)) = cansimple::decode(&rec.frame, version) else {
             continue; // telemetry and other nodes' frames
         };
@@ -688,7 +708,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => DaemonConfig::load(p)?,
         None => DaemonConfig::default(),
     };
-    let s = read_capture(&args.capture, &base)?;
+    let show = super::progress::Progress::wanted(args.json);
+    let s = read_capture_shown(&args.capture, &base, show)?;
     let fit = fit(&s, &base).with_context(|| format!("capture {}", args.capture.display()))?;
     let out = fitted_config(&base, &fit);
     let r = &fit.report;
