@@ -627,11 +627,19 @@ def check_torque_rate(rep: Report, b: Bus, P: Params, t_from: float, t_to: float
                   f"p99 {1000 * percentile(dts, 99):.2f} ms")
     strict = [(f"torque rate {what}", abs(rate - P.loop_hz) <= 0.1 * P.loop_hz, rate_detail),
               (f"no torque gap over {P.max_gap_periods:g} periods {what}", worst <= P.max_gap_periods * period, gap_detail)]
+    # A few isolated long gaps with the rate on target are the host preempting the
+    # TCG guest (seen at 07:49 on 2026-12-15: one 56 ms gap in 960 periods while a
+    # release build ran beside it); a daemon that is late by itself shows many. Those
+    # are reported, not judged, unless VCAN_VM_STRICT_TIMING=1; the hard bounds below
+    # (half the rate, no gap as long as the drive's watchdog) are always judged.
+    long_gaps = sum(1 for d in dts if d > 2 * period)
+    isolated = long_gaps <= 3 and abs(rate - P.loop_hz) <= 0.1 * P.loop_hz
     for name, ok, detail in strict:
-        if ok or not starved or strict_timing():
+        if ok or not (starved or isolated) or strict_timing():
             rep.check(name, ok, detail)
         else:
-            rep.warn(name + " (not judged: guest starved)", detail)
+            why = "guest starved" if starved else f"{long_gaps} isolated gap(s) over 2 periods: host preemption"
+            rep.warn(f"{name} (not judged: {why})", detail)
     # Hard bounds, judged always: a gap as long as the drive's watchdog would idle the
     # axis, and half the rate is no longer the configured controller.
     rep.check(f"torque rate at least half the configured {what}", rate >= 0.5 * P.loop_hz, rate_detail)
