@@ -32,18 +32,12 @@ const STRANGER: u32 = 65534;
 const STATUS_GID: u32 = 42_4243;
 const OPERATOR_GID: u32 = 42_4242;
 
-fn in_ci() -> bool {
-    std::env::var("CI").is_ok_and(|v| v == "true")
-}
+mod support;
 
 /// Returns false (after saying why) if the test cannot run here; panics
-/// instead under CI=true.
+/// instead under CI=true (the shared rule of `tests/support`).
 fn can_run(what: &str, ok: bool) -> bool {
-    if !ok {
-        assert!(!in_ci(), "CI=true: this test needs {what}");
-        eprintln!("skipped: needs {what}");
-    }
-    ok
+    support::require(ok, &format!("this test needs {what}")).is_ok()
 }
 
 fn have(tool: &str) -> bool {
@@ -520,8 +514,7 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
         .expect("start the flood");
         let _ = flood.wait();
     } else {
-        assert!(!in_ci(), "CI=true: the connection flood needs root");
-        eprintln!("connection flood skipped: needs root to run as uid 65534");
+        let _ = support::require(false, "the connection flood needs root to run as uid 65534");
     }
     // the summary of the last refusals is written by the accept thread
     std::thread::sleep(Duration::from_millis(1200));

@@ -8,16 +8,11 @@ const EXE: &str = env!("CARGO_BIN_EXE_vscreen");
 /// 200 000 Euler steps: long enough for several redraws, a second or two.
 const LONG: &str = "simulate --t-end 2 --dt 1e-5";
 
+mod support;
+
 fn have_script() -> bool {
     let ok = Command::new("script").arg("--version").output().is_ok();
-    if !ok {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI=true: util-linux `script` is needed for the terminal test"
-        );
-        eprintln!("skipped: util-linux `script` is not installed");
-    }
-    ok
+    support::require(ok, "util-linux `script` for the terminal test").is_ok()
 }
 
 /// Run `vscreen ARGS` with stdout and stderr on a pseudo-terminal; all it drew.
