@@ -30,6 +30,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 USER, PASSWORD = "alice", "correct horse battery staple"
 # generous: CI shares 2 cores with the build, Chromium starts slowly
 WAIT_S = 60.0
+# the test profile's target and ramp (written into hmi-test.toml below)
+TARGET_HZ, RAMP_S = 2.0, 3.0
 
 results = []  # (name, ok, detail)
 
@@ -133,11 +135,11 @@ default_profile = "{os.path.join(tmp, 'hmi-test.toml')}"
     # here, not the controller's tuning)
     with open(os.path.join(tmp, "hmi-test.toml"), "w") as f:
         f.write(
-            """name = "hmi-test-2hz"
+            f"""name = "hmi-test-2hz"
 mode = "speed"
-ramp_s = 3.0
+ramp_s = {RAMP_S}
 [speed]
-target_hz = 2.0
+target_hz = {TARGET_HZ}
 kp_nm_s_per_rad = 0.03
 ki_nm_per_rad = 0.25
 [limits]
@@ -295,7 +297,13 @@ def page_checks(args, d, hmi, prom, tmp):
     b = (field(d, "crank_hz"), field(d, "ticks"), field(d, "crank_q_deg"))
     check("ticks advance on the page", int(b[1]) > int(a[1]), f"{a[1]} -> {b[1]}")
     check("crank_hz on the page changes while it runs up", a[0] != b[0] or a[2] != b[2], f"crank_hz {a[0]} -> {b[0]}, angle {a[2]} -> {b[2]} deg")
-    check("crank_hz on the page is a live frequency", float(b[0]) > 0.5, b[0] + " Hz")
+    # a soft speed loop under a 0.4 N*m limit slows through the crank's heavy
+    # angles during the run-up (the page once read 0.55 then 0.12 Hz, 1.5 s
+    # apart, on CI): judge the frequency once the run-up is over, near target
+    live = wait_for(
+        "the run-up to end", lambda: float(field(d, "crank_hz")) > 0.5 * TARGET_HZ, timeout=RAMP_S + WAIT_S
+    )
+    check("crank_hz on the page is a live frequency", live, field(d, "crank_hz") + f" Hz (target {TARGET_HZ} Hz)")
 
     # the screenshot of the running page (the README's docs/hmi.png comes from it)
     time.sleep(2.0)  # a few seconds of motion in the plot
