@@ -104,6 +104,9 @@ pub enum ConfigError {
     /// The reference prototype's model could not be built (a bug, not an operator's error).
     #[error("the reference prototype's model: {0}")]
     ReferenceModel(String),
+    /// The speed loop could not be described from the model (its inertia).
+    #[error("the speed loop's plant: {0}")]
+    SpeedLoop(#[source] crate::control::stability::SpeedLoopError),
     /// The drive's node id is out of CANSimple's range.
     #[error("drive.node_id: {0}")]
     NodeId(#[from] crate::can::cansimple::NodeIdError),
@@ -407,6 +410,18 @@ impl DaemonConfig {
             self.mechanism_model()?,
             self.model.rotor_inertia_kg_m2,
         ))
+    }
+
+    /// The speed loop the profiles' and the stop's PI gains are judged against
+    /// ([`crate::control::stability`]): the mechanism's inertia range over a turn plus
+    /// the rotor, at `loop.rate_hz`. Builds the model (start-up and checks only).
+    pub fn speed_loop(&self) -> Result<crate::control::stability::SpeedLoop, ConfigError> {
+        crate::control::stability::SpeedLoop::from_model(
+            &self.mechanism_model()?,
+            self.model.rotor_inertia_kg_m2,
+            f64::from(self.loop_.rate_hz),
+        )
+        .map_err(ConfigError::SpeedLoop)
     }
 
     /// The drive's CANSimple node id (an error, never a silent node 0, when out of range).

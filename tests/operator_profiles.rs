@@ -7,9 +7,16 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use vscreen::config::Limits;
+use vscreen::control::stability::{Judge, SpeedLoop};
 use vscreen::operator::model_adapter::reference_model;
 use vscreen::operator::persist::{self, PersistError};
 use vscreen::operator::profile_file::parse_profile;
+
+/// The speed loop an empty daemon configuration has (reference model, 1 kHz).
+fn judge() -> &'static Judge {
+    static J: std::sync::OnceLock<Judge> = std::sync::OnceLock::new();
+    J.get_or_init(|| Judge::new(&SpeedLoop::reference()))
+}
 
 fn profiles_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles")
@@ -63,10 +70,97 @@ fn every_shipped_profile_checks_clean() {
             &text,
             &Limits::default(),
             model.as_ref(),
+            judge(),
         ) {
             panic!("shipped profile refused:\n{e}");
         }
     }
+}
+
+/// The shipped profiles also pass against the shipped daemon configuration (what the
+/// package installs as /etc/vscreen/vscreen.toml), whose loop judges their gains.
+#[test]
+fn every_shipped_profile_passes_against_the_shipped_config() {
+    let exe = env!("CARGO_BIN_EXE_vscreen");
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("systemd/vscreen.toml.example");
+    let out = std::process::Command::new(exe)
+        .args(["profile", "check", "--config"])
+        .arg(&cfg)
+        .args(shipped())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // it says what it judged against
+    assert!(stdout.contains("vscreen.toml.example"), "{stdout}");
+    assert!(stdout.contains("1000 Hz loop"), "{stdout}");
+}
+
+/// Issue 10 item 6, through the real CLI: `kp = 3.0` with `ramp_s = 0` at 5 Hz, and
+/// kp = ki = f64::MAX, are refused with the field, the bound and the loop named; the
+/// bound follows the configuration's loop rate (a 100 Hz loop refuses even the
+/// shipped gains, which a 1 kHz loop accepts).
+#[test]
+fn typo_gains_are_refused_naming_the_bound_and_the_loop() {
+    let exe = env!("CARGO_BIN_EXE_vscreen");
+    let dir = temp_dir("gains");
+    let good = std::fs::read_to_string(profiles_dir().join("speed-5hz.toml")).unwrap();
+    let typo = good
+        .replace("ramp_s = 3.0", "ramp_s = 0")
+        .replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = 3.0");
+    let max = good
+        .replace(
+            "kp_nm_per_rad_s = 0.02",
+            "kp_nm_per_rad_s = 1.7976931348623157e308",
+        )
+        .replace(
+            "ki_nm_per_rad = 0.2",
+            "ki_nm_per_rad = 1.7976931348623157e308",
+        );
+    let check = |cfg: &str, text: &str| {
+        let f = dir.join("p.toml");
+        std::fs::write(&f, text).unwrap();
+        let out = std::process::Command::new(exe)
+            .args(["profile", "check", "--config", cfg])
+            .arg(&f)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned()
+                + &String::from_utf8_lossy(&out.stderr),
+        )
+    };
+    for (text, what) in [(&typo, "kp 3"), (&max, "f64::MAX")] {
+        assert_ne!(text, &good, "{what}: the replacement must apply");
+        let (ok, out) = check("/nonexistent/vscreen.toml", text);
+        assert!(!ok, "{what}: {out}");
+        for want in [
+            "speed.kp_nm_per_rad_s",
+            "above the bound",
+            "N*m*s/rad",
+            "1000 Hz loop",
+        ] {
+            assert!(out.contains(want), "{what}: no {want:?} in {out}");
+        }
+    }
+    assert!(check("/nonexistent/vscreen.toml", &good).0);
+    let slow = dir.join("slow.toml");
+    std::fs::write(
+        &slow,
+        "[loop]\nrate_hz = 100\ntelemetry_hz = 10\nstatus_hz = 10\n",
+    )
+    .unwrap();
+    let (ok, out) = check(slow.to_str().unwrap(), &good);
+    assert!(
+        !ok && out.contains("100 Hz loop") && out.contains("slow.toml"),
+        "{out}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -122,13 +216,13 @@ fn every_truncated_save_is_refused_never_a_wrong_profile() {
     let text = std::fs::read_to_string(profiles_dir().join("table-3hz.toml")).unwrap();
     let path = persist::save_active(&dir, &text).unwrap();
     let whole = std::fs::read(&path).unwrap();
-    let expected = persist::load_active(&dir, &limits, model.as_ref())
+    let expected = persist::load_active(&dir, &limits, model.as_ref(), judge())
         .unwrap()
         .unwrap();
     assert_eq!(expected.text, text);
     for k in 0..whole.len() {
         std::fs::write(&path, &whole[..k]).unwrap();
-        match persist::load_active(&dir, &limits, model.as_ref()) {
+        match persist::load_active(&dir, &limits, model.as_ref(), judge()) {
             Err(PersistError::Torn { .. }) => {}
             Err(e) => panic!("truncation at {k}: unexpected error kind {e}"),
             Ok(r) => panic!(
@@ -140,7 +234,7 @@ fn every_truncated_save_is_refused_never_a_wrong_profile() {
     }
     // garbage
     std::fs::write(&path, b"\x00\xff garbage\n").unwrap();
-    let e = persist::load_active(&dir, &limits, model.as_ref()).unwrap_err();
+    let e = persist::load_active(&dir, &limits, model.as_ref(), judge()).unwrap_err();
     assert!(
         e.to_string()
             .contains("refusing a torn or foreign active-profile file"),
@@ -161,7 +255,7 @@ fn a_power_cut_mid_save_keeps_the_old_profile() {
     let encoded = persist::encode(&new).unwrap();
     let tmp = dir.join(".active-profile.toml.tmp.4242");
     std::fs::write(&tmp, &encoded.as_bytes()[..encoded.len() / 3]).unwrap();
-    let r = persist::load_active(&dir, &limits, model.as_ref())
+    let r = persist::load_active(&dir, &limits, model.as_ref(), judge())
         .unwrap()
         .unwrap();
     assert_eq!(r.text, old);
@@ -169,7 +263,7 @@ fn a_power_cut_mid_save_keeps_the_old_profile() {
     // a completed save replaces it whole
     persist::save_active(&dir, &new).unwrap();
     assert_eq!(
-        persist::load_active(&dir, &limits, model.as_ref())
+        persist::load_active(&dir, &limits, model.as_ref(), judge())
             .unwrap()
             .unwrap()
             .text,
@@ -197,7 +291,7 @@ fn a_saved_profile_outside_tightened_limits_is_refused_whole() {
         torque_nm: 0.3,
         ..Limits::default()
     };
-    let e = persist::load_active(&dir, &tight, model.as_ref()).unwrap_err();
+    let e = persist::load_active(&dir, &tight, model.as_ref(), judge()).unwrap_err();
     assert!(matches!(e, PersistError::Invalid(_)), "{e}");
     assert!(e.to_string().contains("limits.torque_nm"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -208,7 +302,7 @@ fn no_saved_profile_is_none_not_an_error() {
     let dir = temp_dir("none");
     let model = reference_model().unwrap();
     assert!(
-        persist::load_active(&dir, &Limits::default(), model.as_ref())
+        persist::load_active(&dir, &Limits::default(), model.as_ref(), judge())
             .unwrap()
             .is_none()
     );
@@ -261,14 +355,14 @@ fn a_profile_with_the_old_gain_spelling_still_loads() {
     assert!(text.contains("kp_nm_per_rad_s"));
     let old = text.replace("kp_nm_per_rad_s", "kp_nm_s_per_rad");
     let model = reference_model().unwrap();
-    let new = parse_profile("new", &text, &Limits::default(), model.as_ref()).unwrap();
-    let old = parse_profile("old", &old, &Limits::default(), model.as_ref()).unwrap();
+    let new = parse_profile("new", &text, &Limits::default(), model.as_ref(), judge()).unwrap();
+    let old = parse_profile("old", &old, &Limits::default(), model.as_ref(), judge()).unwrap();
     // the same profile (only the content hash of the differing text differs)
     assert_eq!(
         format!("{:?}", new.profile.mode),
         format!("{:?}", old.profile.mode)
     );
-    assert!(format!("{:?}", old.profile.mode).contains("kp_nm_per_rad_s: 0.03"));
+    assert!(format!("{:?}", old.profile.mode).contains("kp_nm_per_rad_s: 0.02"));
 }
 
 /// Issue 10 item 12: `vscreen status >/dev/full`, `profile check` and

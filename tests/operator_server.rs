@@ -269,6 +269,9 @@ fn apply_persists_logs_and_shows_the_profile() {
         &f.dir,
         &Limits::default(),
         reference_model().unwrap().as_ref(),
+        &vscreen::control::stability::Judge::new(
+            &vscreen::control::stability::SpeedLoop::reference(),
+        ),
     )
     .unwrap()
     .unwrap();
@@ -324,6 +327,49 @@ fn refused_profile_leaves_the_running_one_untouched() {
         log.lines().filter(|l| l.contains("\"ok\":false")).count(),
         2,
         "{log}"
+    );
+}
+
+/// Issue 10 item 6: a live switch to a 5 Hz speed-hold with `kp = 3.0` (100x the
+/// shipped gain) and `ramp_s = 0` faulted within a second, and so did kp = ki =
+/// f64::MAX. The server refuses both, naming the gain and its bound for its loop, and
+/// the running profile stays.
+#[test]
+fn gains_that_would_trip_the_screen_are_refused_naming_the_bound() {
+    let f = start("gains", |_| {});
+    let good = profile_text("speed-5hz.toml");
+    let mut c = Conn::open(&f.socket());
+    assert!(ok(&c.ask(&apply_req(&good))));
+    let typo = good
+        .replace("ramp_s = 3.0", "ramp_s = 0")
+        .replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = 3.0");
+    let max = good
+        .replace(
+            "kp_nm_per_rad_s = 0.02",
+            "kp_nm_per_rad_s = 1.7976931348623157e308",
+        )
+        .replace(
+            "ki_nm_per_rad = 0.2",
+            "ki_nm_per_rad = 1.7976931348623157e308",
+        );
+    for (bad, what) in [(typo, "kp 3"), (max, "kp = ki = f64::MAX")] {
+        assert_ne!(bad, good, "{what}: the replacement must apply");
+        let r = c.ask(&apply_req(&bad));
+        assert!(!ok(&r), "{what}: {r}");
+        let err = r["message"].as_str().unwrap();
+        for want in [
+            "speed.kp_nm_per_rad_s",
+            "above the bound",
+            "1000 Hz loop",
+            "J = ",
+        ] {
+            assert!(err.contains(want), "{what}: no {want:?} in {err}");
+        }
+    }
+    assert_eq!(f.state.applied.lock().unwrap().len(), 1);
+    assert_eq!(
+        c.ask(&json!({"cmd": "profile-show"}))["profile"]["toml"],
+        good.as_str()
     );
 }
 

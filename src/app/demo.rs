@@ -492,11 +492,14 @@ fn demo_controller(
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("--profile {}", path.display()))?;
             let model = cfg.model().context("the controller's model")?;
+            let judge =
+                crate::control::stability::Judge::new(&cfg.speed_loop().context("the speed loop")?);
             let checked = crate::operator::profile_file::parse_profile(
                 &path.display().to_string(),
                 &text,
                 &cfg.limits,
                 &model,
+                &judge,
             )
             .map_err(|e| anyhow::anyhow!("--profile {}: {e}", path.display()))?;
             let p = checked.profile;

@@ -29,6 +29,7 @@ pub mod params;
 pub mod profile;
 pub mod residual;
 pub mod safety;
+pub mod stability;
 pub mod turns;
 
 pub use self::core::{Command, ControlCore, DriveActions, DriveState, Heartbeat, StepOutput};

@@ -429,9 +429,8 @@ pub fn check_profile(config: &Path, file: &str, text: &str) -> Result<String, St
             text.len()
         ));
     }
-    let (limits, model, _) =
-        crate::operator::cli::check_context(config).map_err(|e| format!("{e:#}"))?;
-    parse_profile(file, text, &limits, model.as_ref())
+    let ctx = crate::operator::cli::check_context(config).map_err(|e| format!("{e:#}"))?;
+    parse_profile(file, text, &ctx.limits, ctx.model.as_ref(), &ctx.judge)
         .map(|c| c.summary())
         .map_err(|e| e.to_string())
 }

@@ -15,6 +15,7 @@ use anyhow::{bail, Context};
 use super::client::{self, DEFAULT_SOCKET};
 use super::profile_file::{parse_profile, InverseDynamics};
 use crate::config::{DaemonConfig, Limits};
+use crate::control::stability::{Judge, SpeedLoop};
 
 /// How the client reaches the daemon.
 #[derive(clap::Args, Debug, Clone)]
@@ -290,34 +291,55 @@ fn simple(conn: &Conn, req: Req) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The limits and model `profile check` validates against: the daemon's
-/// configuration if `config` exists, else the built-in defaults.
-pub fn check_context(
-    config: &Path,
-) -> anyhow::Result<(Limits, Arc<dyn InverseDynamics + Send + Sync>, String)> {
+/// What `profile check` validates against: the daemon's limits, model and speed loop.
+pub struct CheckContext {
+    /// The daemon's limits.
+    pub limits: Limits,
+    /// The mechanism model (speed-hold targets).
+    pub model: Arc<dyn InverseDynamics + Send + Sync>,
+    /// The speed loop (the PI gains' stability).
+    pub judge: Judge,
+    /// Where they came from, in words.
+    pub source: String,
+}
+
+/// The context `profile check` validates against: the daemon's configuration if
+/// `config` exists, else the built-in defaults (an empty configuration's).
+pub fn check_context(config: &Path) -> anyhow::Result<CheckContext> {
     if !config.exists() {
         let model = super::model_adapter::reference_model()?;
-        let why = format!(
-            "built-in default limits and the reference model ({} not found)",
+        let source = format!(
+            "built-in default limits, the reference model and a 1 kHz loop ({} not found)",
             config.display()
         );
-        return Ok((Limits::default(), model, why));
+        return Ok(CheckContext {
+            limits: Limits::default(),
+            model,
+            judge: Judge::new(&SpeedLoop::reference()),
+            source,
+        });
     }
     let cfg = DaemonConfig::load(config)?;
     let model = super::model_adapter::model_from_config(&cfg)?;
-    Ok((
-        cfg.limits,
+    let speed_loop = cfg
+        .speed_loop()
+        .with_context(|| format!("{}: the speed loop", config.display()))?;
+    Ok(CheckContext {
+        limits: cfg.limits,
         model,
-        format!("the limits and model of {}", config.display()),
-    ))
+        judge: Judge::new(&speed_loop),
+        source: format!("the limits, model and loop of {}", config.display()),
+    })
 }
 
 fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {
-    let (limits, model, source) = check_context(config)?;
+    let ctx = check_context(config)?;
     outln!(
-        "checking against {source}: torque {} N*m, speed {} rad/s",
-        limits.torque_nm,
-        limits.speed_rad_s
+        "checking against {}: torque {} N*m, speed {} rad/s; speed-loop gains judged on {}",
+        ctx.source,
+        ctx.limits.torque_nm,
+        ctx.limits.speed_rad_s,
+        ctx.judge.speed_loop().describe()
     );
     let mut failed = 0;
     for f in files {
@@ -331,7 +353,7 @@ fn check(files: &[PathBuf], config: &Path) -> anyhow::Result<()> {
                     continue;
                 }
             };
-        match parse_profile(&name, &text, &limits, model.as_ref()) {
+        match parse_profile(&name, &text, &ctx.limits, ctx.model.as_ref(), &ctx.judge) {
             Ok(c) => outln!("{name}: ok: {}", c.summary()),
             Err(e) => {
                 eprintln!("{e}");

@@ -224,6 +224,7 @@ pub fn load_active(
     state_dir: &Path,
     limits: &Limits,
     model: &dyn InverseDynamics,
+    judge: &crate::control::stability::Judge,
 ) -> Result<Option<Restored>, PersistError> {
     remove_leftover_temps(state_dir);
     let path = state_dir.join(ACTIVE_PROFILE_FILE);
@@ -244,7 +245,7 @@ pub fn load_active(
         path: path.clone(),
         reason,
     })?;
-    let checked = parse_profile(&path.display().to_string(), body, limits, model)
+    let checked = parse_profile(&path.display().to_string(), body, limits, model, judge)
         .map_err(PersistError::Invalid)?;
     Ok(Some(Restored {
         checked,

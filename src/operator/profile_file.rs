@@ -39,6 +39,7 @@ use toml::Spanned;
 
 use crate::config::Limits;
 use crate::control::profile::{ProfileLimits, ProfileMode, TorqueProfile, MAX_TABLE_POINTS};
+use crate::control::stability::{check_gains, GainError, Judge};
 
 /// Longest accepted ramp, s. Ten minutes is longer than any screen needs to
 /// come up to speed; a larger value is almost surely milliseconds typed as
@@ -108,6 +109,10 @@ pub enum Problem {
         /// The daemon's value.
         daemon: f64,
     },
+    /// The speed loop's gains make it unstable or poorly damped on the daemon's loop
+    /// and the mechanism's inertia range (the message names the bound).
+    #[error("{0}")]
+    Gains(GainError),
     /// The section for the chosen mode is missing.
     #[error("mode \"{mode}\" needs a [{mode}] section")]
     MissingSection {
@@ -412,6 +417,36 @@ impl Report<'_> {
     }
 }
 
+impl Report<'_> {
+    /// A speed loop's PI gains from `[section]`: each finite and >= 0, then the pair
+    /// judged for stability and damping on the daemon's loop (`judge`); a refused pair
+    /// is reported at the gain to change, naming its bound. Every mode that closes a
+    /// speed loop calls this.
+    fn speed_gains(
+        &mut self,
+        section: &str,
+        kp: &SpF,
+        ki: &SpF,
+        judge: &Judge,
+    ) -> Option<(f64, f64)> {
+        let kp_field = format!("{section}.kp_nm_per_rad_s");
+        let ki_field = format!("{section}.ki_nm_per_rad");
+        let kp_v = self.in_range(kp, &kp_field, 0.0, f64::MAX, "a gain >= 0");
+        let ki_v = self.in_range(ki, &ki_field, 0.0, f64::MAX, "a gain >= 0");
+        let (kp_v, ki_v) = (kp_v?, ki_v?);
+        if let Err(e) = check_gains(judge, kp_v, ki_v) {
+            let (span, field) = if e.is_kp() {
+                (kp.span(), kp_field)
+            } else {
+                (ki.span(), ki_field)
+            };
+            self.push(Some(span), &field, Problem::Gains(e));
+            return None;
+        }
+        Some((kp_v, ki_v))
+    }
+}
+
 /// 1-based line and column of byte `offset` in `text`.
 pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let offset = offset.min(text.len());
@@ -471,12 +506,14 @@ fn field_at(text: &str, offset: usize) -> String {
 
 /// Parses and validates a profile file's `text` (named `file` in errors)
 /// against the daemon's `daemon_limits`, using `model` to check that a
-/// speed-hold target can be held. All problems are returned at once.
+/// speed-hold target can be held and `judge` (the daemon's speed loop) to check
+/// that its gains are stable and well damped. All problems are returned at once.
 pub fn parse_profile(
     file: &str,
     text: &str,
     daemon_limits: &Limits,
     model: &dyn InverseDynamics,
+    judge: &Judge,
 ) -> Result<CheckedProfile, ProfileErrors> {
     let mut rep = Report {
         file,
@@ -497,7 +534,7 @@ pub fn parse_profile(
             return Err(ProfileErrors(rep.errors));
         }
     };
-    let checked = validate(&mut rep, &raw, text, daemon_limits, model);
+    let checked = validate(&mut rep, &raw, text, daemon_limits, model, judge);
     match checked {
         Some(c) if rep.errors.is_empty() => Ok(c),
         _ => Err(ProfileErrors(rep.errors)),
@@ -520,6 +557,7 @@ fn validate(
     text: &str,
     daemon: &Limits,
     model: &dyn InverseDynamics,
+    judge: &Judge,
 ) -> Option<CheckedProfile> {
     // name
     let mut name = heapless::String::<64>::new();
@@ -705,20 +743,7 @@ fn validate(
                 }
                 ok
             });
-            let kp = rep.in_range(
-                &s.kp_nm_per_rad_s,
-                "speed.kp_nm_per_rad_s",
-                0.0,
-                f64::MAX,
-                "a gain >= 0",
-            );
-            let ki = rep.in_range(
-                &s.ki_nm_per_rad,
-                "speed.ki_nm_per_rad",
-                0.0,
-                f64::MAX,
-                "a gain >= 0",
-            );
+            let gains = rep.speed_gains("speed", &s.kp_nm_per_rad_s, &s.ki_nm_per_rad, judge);
             let target_hz = target_hz?;
             let speed_rad_s = std::f64::consts::TAU * target_hz;
             if let Some(limit_rad_s) = speed_limit {
@@ -758,10 +783,11 @@ fn validate(
                     ),
                 }
             }
+            let (kp, ki) = gains?;
             ProfileMode::Speed {
                 target_hz,
-                kp_nm_per_rad_s: kp?,
-                ki_nm_per_rad: ki?,
+                kp_nm_per_rad_s: kp,
+                ki_nm_per_rad: ki,
             }
         }
     };
@@ -1000,8 +1026,14 @@ mod tests {
     };
     const MODEL: FakeModel = FakeModel { slope: 0.001 };
 
+    /// The reference prototype's 1 kHz loop, prepared once for all tests.
+    fn judge() -> &'static Judge {
+        static J: std::sync::OnceLock<Judge> = std::sync::OnceLock::new();
+        J.get_or_init(|| Judge::new(&crate::control::stability::SpeedLoop::reference()))
+    }
+
     fn check(text: &str) -> Result<CheckedProfile, ProfileErrors> {
-        parse_profile("p.toml", text, &LIMITS, &MODEL)
+        parse_profile("p.toml", text, &LIMITS, &MODEL, judge())
     }
 
     const SPEED: &str = "name = \"s\"\nmode = \"speed\"\nramp_s = 2\n[speed]\ntarget_hz = 4.0\nkp_nm_per_rad_s = 0.02\nki_nm_per_rad = 0.2\n";
@@ -1077,7 +1109,14 @@ mod tests {
     #[test]
     fn speed_the_drive_cannot_hold_is_refused() {
         // 0.01 + 0.02 * 2*pi*4 = 0.51 N*m > 0.5
-        let e = parse_profile("p.toml", SPEED, &LIMITS, &FakeModel { slope: 0.02 }).unwrap_err();
+        let e = parse_profile(
+            "p.toml",
+            SPEED,
+            &LIMITS,
+            &FakeModel { slope: 0.02 },
+            judge(),
+        )
+        .unwrap_err();
         assert!(e.any(|p| matches!(p, Problem::SpeedNotHoldable { at_deg, .. } if (*at_deg - 90.0).abs() < 1.0)), "{e}");
         // and a speed over the speed limit
         let e = check(&SPEED.replace("4.0", "12.0")).unwrap_err();
@@ -1206,10 +1245,11 @@ mod tests {
             let text = format!(
                 "name = \"{bad}\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n"
             );
-            let e = parse_profile("t.toml", &text, &Limits::default(), model.as_ref()).unwrap_err();
+            let e = parse_profile("t.toml", &text, &Limits::default(), model.as_ref(), judge())
+                .unwrap_err();
             assert!(e.to_string().contains("bidirectional"), "{bad:?}: {e}");
         }
         let ok = "name = \"Sieb-größe 2\"\nmode = \"constant\"\nramp_s = 1\n[constant]\ntorque_nm = 0.01\n";
-        assert!(parse_profile("t.toml", ok, &Limits::default(), model.as_ref()).is_ok());
+        assert!(parse_profile("t.toml", ok, &Limits::default(), model.as_ref(), judge()).is_ok());
     }
 }

@@ -47,6 +47,7 @@ use super::persist;
 use super::profile_file::{parse_profile, InverseDynamics};
 use crate::can::cansimple::ProtocolVersion;
 use crate::config::{DaemonConfig, Limits};
+use crate::control::stability::{Judge, SpeedLoop};
 use crate::daemon::handoff::{LoopCommand, LoopReply, LoopRequest, StatusSource};
 use crate::protocol::{
     decode_request_envelope, encode_reply, Command, LoopStatus, ProfileInfo, Refusal, Response,
@@ -92,6 +93,9 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// The model that checks speed-hold targets.
     pub model: Arc<dyn InverseDynamics + Send + Sync>,
+    /// The daemon's speed loop, which judges speed profiles' PI gains (default: the
+    /// reference prototype's at 1 kHz; [`ServerConfig::from_daemon`]: the config's).
+    pub speed_loop: Arc<Judge>,
     /// The loop's tolerance of encoder silence, s (reported in `status`).
     pub encoder_silent_s: f64,
     /// The drive's firmware generation, which names its axis error bits in
@@ -143,6 +147,7 @@ impl ServerConfig {
             access: AccessPolicy::default(),
             limits,
             model,
+            speed_loop: Arc::new(Judge::new(&SpeedLoop::reference())),
             firmware: ProtocolVersion::V0_6,
             encoder_silent_s: 0.005,
             max_clients: 16,
@@ -193,6 +198,9 @@ impl ServerConfig {
             status_gid: gid("operator.status_group", &op.status_group)?,
             operator_gid: gid("operator.operator_group", &op.operator_group)?,
         };
+        s.speed_loop = Arc::new(Judge::new(
+            &cfg.speed_loop().map_err(ServerError::SpeedLoop)?,
+        ));
         s.firmware = cfg.drive.protocol;
         s.encoder_silent_s =
             f64::from(cfg.faults.encoder_silent_periods) / f64::from(cfg.loop_.rate_hz.max(1));
@@ -212,6 +220,9 @@ pub enum ServerError {
     /// Something that is not a socket is in the way.
     #[error("{}: exists and is not a socket; refusing to replace it", .0.display())]
     NotASocket(PathBuf),
+    /// The speed loop that judges profiles' gains could not be described.
+    #[error("{0}")]
+    SpeedLoop(#[source] crate::config::ConfigError),
     /// A configured group does not exist.
     #[error("config {field} = \"{name}\": no such group (create it, e.g. with systemd-sysusers, or remove the setting)")]
     UnknownGroup {
@@ -533,7 +544,12 @@ fn bind(path: &Path, mode: u32, group: Option<u32>) -> Result<UnixListener, Serv
 
 fn restore(shared: &Shared) {
     let cfg = &shared.cfg;
-    let restored = match persist::load_active(&cfg.state_dir, &cfg.limits, cfg.model.as_ref()) {
+    let restored = match persist::load_active(
+        &cfg.state_dir,
+        &cfg.limits,
+        cfg.model.as_ref(),
+        &cfg.speed_loop,
+    ) {
         Ok(Some(r)) => Some((r.checked, r.text, r.path.display().to_string())),
         Ok(None) => match &cfg.default_profile {
             None => {
@@ -557,6 +573,7 @@ fn restore(shared: &Shared) {
                     &text,
                     &cfg.limits,
                     cfg.model.as_ref(),
+                    &cfg.speed_loop,
                 ) {
                     Ok(c) => Some((c, text, format!("default profile {}", path.display()))),
                     Err(e) => {
@@ -1122,7 +1139,8 @@ fn apply(shared: &Shared, cred: &Who<'_>, file: &str, text: &str) -> Response {
         );
     }
     let hash = super::profile_file::content_hash(text.as_bytes());
-    let checked = match parse_profile(file, text, &cfg.limits, cfg.model.as_ref()) {
+    let checked = match parse_profile(file, text, &cfg.limits, cfg.model.as_ref(), &cfg.speed_loop)
+    {
         Ok(c) => c,
         Err(errors) => {
             let msg = format!("profile refused:\n{errors}");

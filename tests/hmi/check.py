@@ -140,8 +140,8 @@ mode = "speed"
 ramp_s = {RAMP_S}
 [speed]
 target_hz = {TARGET_HZ}
-kp_nm_s_per_rad = 0.03
-ki_nm_per_rad = 0.25
+kp_nm_s_per_rad = 0.02
+ki_nm_per_rad = 0.2
 [limits]
 torque_nm = 0.4
 speed_rad_s = 60.0
