@@ -251,10 +251,9 @@ impl Default for EncoderConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// RK4 substep rate, Hz, chosen by accuracy for each plant (`tests/substep_accuracy.rs`).
-    /// Default 10000 for the prototype as built: its accuracy is first order in the
-    /// substep (the current loop's output is held over each substep), 1.7e-4 rad from a
-    /// 40 kHz run over a minute at 10 kHz and 3.9e-4 rad at 4 kHz, so it keeps the finer
-    /// rate. 4000 for [`PlantConfig::drawing`] (rigid, what the demo runs): the coarsest rate
+    /// Default 10000 for the prototype as built: fourth order (the current loop's output
+    /// is taken at each RK4 stage's time), 9.0e-7 rad from a 40 kHz run over a minute at
+    /// 10 kHz and 2.1e-5 rad at 5 kHz, where the 400 Hz compliant coupling decides. 4000 for [`PlantConfig::drawing`] (rigid, what the demo runs): the coarsest rate
     /// within 1e-6 rad and 1e-6 rad/s of a 10 kHz run over a simulated minute (2 kHz misses
     /// the speed bound by 6x). The encoder PLL runs at least at 8 kHz whatever this is
     /// ([`crate::plant::PLL_MIN_RATE_HZ`]).

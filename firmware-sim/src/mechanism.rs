@@ -640,20 +640,28 @@ impl Mechanism {
         })
     }
 
-    /// Advance by `dt_s` under the drive's torque command `tau_nm` (one RK4 substep;
-    /// the current loop's output is updated exactly for the lag and held over it).
+    /// Advance by `dt_s` under the drive's torque command `tau_nm` (one RK4 substep).
+    ///
+    /// The command is held over the substep, so the current loop's output is known in
+    /// closed form, `i(t) = τ + (i₀ − τ) e^{−t/T_c}`; each RK4 stage takes it at its own
+    /// time (0, h/2, h/2, h). Holding one value over the substep instead made the whole
+    /// integration first order in the substep (tests/substep_accuracy.rs).
     pub fn step(&mut self, tau_nm: f64, dt_s: f64) -> Result<(), MechanismError> {
         let bw = self.torque.current_bandwidth_hz;
-        self.current_nm = if bw > 0.0 {
-            let decay = (-dt_s * core::f64::consts::TAU * bw).exp();
-            tau_nm + (self.current_nm - tau_nm) * decay
-        } else {
-            tau_nm
+        let i0 = self.current_nm;
+        let current_at = |t_s: f64| -> f64 {
+            if bw > 0.0 {
+                tau_nm + (i0 - tau_nm) * (-t_s * core::f64::consts::TAU * bw).exp()
+            } else {
+                tau_nm
+            }
         };
-        let i = self.current_nm;
+        let i_start = current_at(0.0);
+        let i_mid = current_at(0.5 * dt_s);
+        let i_end = current_at(dt_s);
         let s0 = self.s;
         if self.stuck {
-            let e = self.eval(&s0, i, true)?;
+            let e = self.eval(&s0, i_start, true)?;
             if e.hold_nm.abs() > e.static_nm {
                 self.stuck = false;
             }
@@ -667,10 +675,12 @@ impl Mechanism {
             }
             o
         };
-        let k1 = self.eval(&s0, i, held)?.d;
-        let k2 = self.eval(&add(&s0, &k1, 0.5 * h), i, held)?.d;
-        let k3 = self.eval(&add(&s0, &k2, 0.5 * h), i, held)?.d;
-        let k4 = self.eval(&add(&s0, &k3, h), i, held)?.d;
+        let k1 = self.eval(&s0, i_start, held)?.d;
+        let k2 = self.eval(&add(&s0, &k1, 0.5 * h), i_mid, held)?.d;
+        let k3 = self.eval(&add(&s0, &k2, 0.5 * h), i_mid, held)?.d;
+        let k4 = self.eval(&add(&s0, &k3, h), i_end, held)?.d;
+        self.current_nm = i_end;
+        let i = i_end;
         let mut s1 = s0;
         for j in 0..N {
             s1[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);

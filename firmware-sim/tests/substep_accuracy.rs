@@ -13,12 +13,11 @@
 //! 1.3e-8 / 1.5e-7 at 5 kHz: RK4's fourth order (x16 per halving). 4 kHz is the
 //! coarsest rate that meets both bounds, so the drawing runs at 4 kHz.
 //!
-//! The prototype as built ([`PlantConfig::default`]) keeps 10 kHz: there the error is
-//! first order in the substep, because the current loop's output is updated once per
-//! substep and held over it (with the lag off it is fourth order again: 1.0e-5 rad at
-//! 4 kHz); against a 40 kHz run its max |dq| is 3.9e-4 rad at 4 kHz, 1.7e-4 at 10 kHz,
-//! 6.4e-5 at 20 kHz. No affordable fixed step reaches 1e-6 there until the lag is
-//! integrated within the RK4 stages (measured at 06:35 UTC, same duty).
+//! The prototype as built ([`PlantConfig::default`]) runs at 10 kHz: its 400 Hz compliant
+//! coupling needs it (the third test). Its error was first order in the substep while
+//! the current loop's output was held over each substep (1.7e-4 rad at 10 kHz against
+//! 40 kHz); with the output taken at each RK4 stage's time it is fourth order
+//! (9.0e-7 rad at 10 kHz).
 //!
 //! Starting from rest and stopping to rest is different: stick-slip events (the crank
 //! held by static friction) are detected at substep boundaries, a first-order error in
@@ -147,5 +146,61 @@ fn stick_slip_at_start_and_stop_stays_within_a_few_encoder_counts() {
         dq <= 1e-3,
         "substep {} Hz: |dq| {dq:e} rad",
         cfg.sim.substep_hz
+    );
+}
+
+/// The prototype as built: every deviation on (current lag, ripple, cogging, a 400 Hz
+/// compliant coupling, joint friction). Its substep (10 kHz) against a 40 kHz run over
+/// the same minute. Measured 08:50 UTC (release): max |dq| 2.1e-3 / 6.1e-5 / 2.1e-5 /
+/// 2.4e-6 / 9.0e-7 / 4.6e-8 rad at 2 / 4 / 5 / 8 / 10 / 20 kHz, fourth order (x16 per
+/// halving or better) since the current loop's output is taken at each RK4 stage's own
+/// time; holding it over the substep had made it first order (1.7e-4 rad at 10 kHz).
+/// The crank speed carries the coupling's lightly damped ringing, excited by every 1 ms
+/// torque step: 1.2e-5 rad/s at 10 kHz, 6.8e-7 at 20 kHz. 10 kHz is kept for the as-built
+/// plant (the angle within 1e-6 rad); the speed bound here is the measured one with a
+/// margin, so that a return to first order (x190 on the angle) fails.
+#[test]
+fn as_built_substep_is_fourth_order_and_within_1e6_rad_of_a_40_khz_reference() {
+    let mut cfg = PlantConfig::default();
+    assert_eq!(
+        cfg.sim.substep_hz, 10_000,
+        "the as-built plant's rate, chosen here"
+    );
+    assert!(
+        cfg.build.torque.current_bandwidth_hz > 0.0,
+        "the current lag is on"
+    );
+    assert!(
+        cfg.build.coupling.stiffness_nm_per_rad > 0.0,
+        "the coupling is compliant"
+    );
+    cfg.sim.qd0_rad_s = TARGET_RAD_S;
+    let swing = |t: f64| TARGET_RAD_S * (1.0 + 0.1 * (t / 10.0).min(1.0) * (0.5 * t).sin());
+    let reference = run(&cfg, 40_000, swing);
+    let half = run(&cfg, cfg.sim.substep_hz / 2, swing);
+    let chosen = run(&cfg, cfg.sim.substep_hz, swing);
+    let (dq_half, _) = max_diff(&half.q, &reference.q);
+    let (dq, iq) = max_diff(&chosen.q, &reference.q);
+    let (dqd, iqd) = max_diff(&chosen.qd, &reference.qd);
+    println!(
+        "as built: {} Hz max |dq| {dq_half:.2e} rad; {} Hz max |dq| {dq:.2e} rad at {iq} ms, \
+         max |dqd| {dqd:.2e} rad/s at {iqd} ms",
+        cfg.sim.substep_hz / 2,
+        cfg.sim.substep_hz
+    );
+    assert!(
+        reference.q.last().unwrap() - cfg.sim.q0_rad > 1000.0,
+        "the duty ran"
+    );
+    assert!(dq <= 1e-6, "|dq| {dq:e} rad at {} Hz", cfg.sim.substep_hz);
+    assert!(
+        dqd <= 3e-5,
+        "|dqd| {dqd:e} rad/s at {} Hz",
+        cfg.sim.substep_hz
+    );
+    // Halving the rate must cost at least x8 (fourth order gives x16; first order x2).
+    assert!(
+        dq_half >= 8.0 * dq,
+        "order: {dq_half:e} at half the rate vs {dq:e}: not fourth order"
     );
 }
