@@ -344,6 +344,12 @@ impl<B: CanBus> Plant<B> {
         }
     }
 
+    /// The clock time that is plant time 0, ns (its service deadlines are multiples of
+    /// [`Plant::tick_ns`] after it).
+    pub fn epoch_ns(&self) -> u64 {
+        self.epoch_ns
+    }
+
     /// Service period, ns.
     pub fn tick_ns(&self) -> u64 {
         self.tick_ns

@@ -30,9 +30,7 @@ use crate::control::safety::SafetyState;
 use crate::daemon::controller::{Controller, Links, TickReport};
 use crate::daemon::events::Logger;
 use crate::daemon::rt;
-use crate::daemon::runner::{
-    install_signal_handlers, run_loop, run_loop_with, LoopExit, StopControl,
-};
+use crate::daemon::runner::{install_signal_handlers, run_loop_with, LoopExit, StopControl};
 use crate::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon};
 use crate::daemon::status::StatusCell;
 use anyhow::Context;
@@ -71,6 +69,11 @@ pub struct Args {
     /// (49) threads ask for it, and the summary says whether it was granted.
     #[arg(long)]
     pub no_rt: bool,
+    /// Do not give the loop and the plant a CPU each, nor start the loop half a period
+    /// off the plant's service (both on by default with SCHED_FIFO and two CPUs; the
+    /// summary's `rt` says what was done). For comparing what the split buys.
+    #[arg(long)]
+    pub no_pin: bool,
     /// Run in lock-step simulated time, as fast as the CPU allows (one thread, no
     /// sleeping, deterministic); the summary adds wall_s and real_time_factor.
     #[arg(long)]
@@ -111,6 +114,7 @@ impl Default for Args {
             target_hz: 3.0,
             quiet: true,
             no_rt: false,
+            no_pin: false,
             simulated: false,
             protocol: "0.6".into(),
             drive_start_turns: 0.0,
@@ -646,6 +650,10 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     }
     let wall_start = std::time::Instant::now();
     let mut rt_lines = Vec::new();
+    // Computed before any thread is pinned: every thread spawned later inherits the mask.
+    let cpus = (!args.no_rt && !args.no_pin)
+        .then(|| rt::split_cpus(&rt::allowed_cpus()))
+        .flatten();
     if !args.no_rt {
         let r = rt::apply(&crate::config::RtConfig {
             sched_fifo_priority: 50,
@@ -693,25 +701,33 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let plant_q = Arc::new(f64_cell(0.0));
     let plant_qd = Arc::new(f64_cell(0.0));
     let plant_t = Arc::new(AtomicU64::new(0));
+    let plant_epoch = Arc::new(AtomicU64::new(0));
+    let plant_tick_ns = plant.tick_ns();
 
     // The plant: serviced on absolute 1 ms deadlines; publishes its true crank state.
     let plant_thread = {
         let stop = stop_all.clone();
         let (pq, pqd, pt) = (plant_q.clone(), plant_qd.clone(), plant_t.clone());
+        let pe = plant_epoch.clone();
         let want_rt = !args.no_rt;
+        let plant_cpu = cpus.map(|(_, p)| p);
         std::thread::Builder::new()
             .name("vscreen-plant".into())
             .spawn(move || {
                 let rt_report = want_rt.then(|| {
                     rt::apply(&crate::config::RtConfig {
                         sched_fifo_priority: 49,
-                        cpu_affinity: vec![],
+                        // off the loop's CPU: a plant service never preempts a tick
+                        cpu_affinity: plant_cpu.into_iter().collect(),
                         mlockall: false,
                     })
                 });
-                // the plant's own real-time service; it publishes its true crank state
-                // and when it was serviced
+                // the plant's own real-time service; it publishes its true crank state,
+                // when it was serviced, and (once) its deadlines' epoch
                 vscreen_plant::run_realtime_with(&mut plant, &clock, &stop, None, |p| {
+                    if pe.load(Ordering::Relaxed) == 0 {
+                        pe.store(p.epoch_ns().max(1), Ordering::Release);
+                    }
                     pq.store(p.mechanism().q_rad().to_bits(), Ordering::Relaxed);
                     pqd.store(p.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
                     pt.store(clock.now_ns(), Ordering::Release);
@@ -805,17 +821,53 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
     let stop = demo_stop_control(args, t0, stop_at_s);
     let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
+    // The loop alone on its CPU, half a loop period off the plant's deadlines, so that
+    // the two never wake, lock the bus or send at once (issue 14: what the loop adds
+    // over a bare SCHED_FIFO thread). Pinned only now: the helper threads spawned above
+    // keep the whole mask.
+    let mut first_deadline_ns = None;
+    if let Some((loop_cpu, plant_cpu)) = cpus {
+        let r = rt::apply(&crate::config::RtConfig {
+            sched_fifo_priority: 0,
+            cpu_affinity: vec![loop_cpu],
+            mlockall: false,
+        });
+        match r.affinity {
+            Some(Ok(())) => rt_lines.push(format!("loop: CPU {loop_cpu}, plant: CPU {plant_cpu}")),
+            Some(Err(e)) => rt_lines.push(format!("loop: CPU affinity refused ({e})")),
+            None => {}
+        }
+        let epoch = plant_epoch.load(Ordering::Acquire);
+        if epoch > 0 {
+            let period = ctl.period_ns();
+            let first =
+                rt::half_period_phase_ns(epoch, plant_tick_ns, period, clock.now_ns() + period);
+            first_deadline_ns = Some(first);
+            rt_lines.push(format!(
+                "loop: deadlines {:.0} us after the plant's",
+                (period / 2) as f64 * 1e-3
+            ));
+        }
+    }
     // Start at the first tick: Arming waits for the drive's heartbeat to confirm.
     ctl.inject_command(Command::Start);
-    let exit = run_loop(&clock, &mut ctl_bus, &mut ctl, &stop, |rep, t_ns| {
-        // The plant thread published its state at its own last service tick: carry
-        // its angle to the tick's time at its speed (the two threads are not in step).
-        let at = plant_t.load(Ordering::Acquire);
-        let q = f64::from_bits(plant_q.load(Ordering::Relaxed));
-        let qd = f64::from_bits(plant_qd.load(Ordering::Relaxed));
-        let dt_s = (t_ns as f64 - at as f64) * 1e-9;
-        rec.on_tick(rep, t_ns, q + qd * dt_s, qd)
-    });
+    let exit = run_loop_with(
+        &clock,
+        &mut ctl_bus,
+        &mut ctl,
+        &stop,
+        first_deadline_ns,
+        |_| {},
+        |rep, t_ns| {
+            // The plant thread published its state at its own last service tick: carry
+            // its angle to the tick's time at its speed (the two threads are not in step).
+            let at = plant_t.load(Ordering::Acquire);
+            let q = f64::from_bits(plant_q.load(Ordering::Relaxed));
+            let qd = f64::from_bits(plant_qd.load(Ordering::Relaxed));
+            let dt_s = (t_ns as f64 - at as f64) * 1e-9;
+            rec.on_tick(rep, t_ns, q + qd * dt_s, qd)
+        },
+    );
     let t_end = clock.now_ns();
     stop_all.store(true, Ordering::Relaxed);
     let (plant_stats, drive_watchdog_expiries, plant_rt) = plant_thread
@@ -935,6 +987,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
         &mut ctl_bus,
         &mut ctl,
         &stop,
+        None,
         |t_ns| {
             plant.advance_to(t_ns);
             plant_qd.set(plant.mechanism().qd_rad_s());

@@ -81,6 +81,52 @@ pub fn apply(cfg: &RtConfig) -> RtReport {
     r
 }
 
+/// The CPUs this thread may run on (`sched_getaffinity`), ascending; empty if unknown.
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: cpu_set_t is plain data; the kernel fills at most its size.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
+/// Where two periodic threads on one machine should run so that neither delays the
+/// other: the loop alone on the last allowed CPU, the plant (and everything else it
+/// spawns) on the first. `None` with fewer than two CPUs (then both share one and the
+/// scheduler's priorities decide).
+pub fn split_cpus(allowed: &[usize]) -> Option<(usize, usize)> {
+    match (allowed.first(), allowed.last()) {
+        (Some(&plant), Some(&lp)) if plant != lp => Some((lp, plant)),
+        _ => None,
+    }
+}
+
+/// The first loop deadline at or after `not_before_ns` that falls half a loop period
+/// after a deadline of a plant serviced every `plant_period_ns` from `plant_epoch_ns`:
+/// the two threads then never wake, lock the bus or send at the same instant. When the
+/// plant's period is a multiple of the loop's, every later loop deadline keeps the
+/// half-period offset from every plant deadline.
+pub fn half_period_phase_ns(
+    plant_epoch_ns: u64,
+    plant_period_ns: u64,
+    loop_period_ns: u64,
+    not_before_ns: u64,
+) -> u64 {
+    let plant_period_ns = plant_period_ns.max(1);
+    let offset = loop_period_ns / 2;
+    let base = plant_epoch_ns + offset;
+    if not_before_ns <= base {
+        return base;
+    }
+    let k = (not_before_ns - base).div_ceil(plant_period_ns);
+    base + k * plant_period_ns
+}
+
 /// Put the calling thread back on the default scheduler (helper threads spawned
 /// by a SCHED_FIFO thread inherit its policy; a logger must not compete with the loop).
 pub fn reset_to_default_scheduler() {
@@ -99,6 +145,33 @@ pub fn vm_rss_kib() -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_loop_gets_the_last_cpu_and_the_plant_the_first() {
+        assert_eq!(split_cpus(&[0, 1]), Some((1, 0)));
+        assert_eq!(split_cpus(&[2, 5, 7]), Some((7, 2)));
+        assert_eq!(split_cpus(&[3]), None);
+        assert_eq!(split_cpus(&[]), None);
+        assert!(!allowed_cpus().is_empty(), "this thread runs somewhere");
+    }
+
+    /// Plant at 1 kHz from t = 1 000 000 ns, loop at 4 kHz: the loop's deadlines sit
+    /// 125 us after a plant deadline, and 125 us off every later one.
+    #[test]
+    fn the_loop_starts_half_a_period_off_the_plant() {
+        let (epoch, plant, lp) = (1_000_000, 1_000_000, 250_000);
+        assert_eq!(half_period_phase_ns(epoch, plant, lp, 0), 1_125_000);
+        assert_eq!(half_period_phase_ns(epoch, plant, lp, 1_125_000), 1_125_000);
+        assert_eq!(half_period_phase_ns(epoch, plant, lp, 1_125_001), 2_125_000);
+        let first = half_period_phase_ns(epoch, plant, lp, 7_777_777);
+        assert_eq!(first, 8_125_000);
+        for j in 0..100u64 {
+            let d = first + j * lp;
+            let off = (d - epoch) % plant;
+            let to_plant = off.min(plant - off) % lp;
+            assert_eq!(to_plant.min(lp - to_plant), lp / 2, "loop deadline {d}");
+        }
+    }
 
     #[test]
     fn nothing_asked_nothing_done() {

@@ -95,17 +95,21 @@ where
     D: CrankDynamics,
     F: FnMut(&TickReport, u64),
 {
-    run_loop_with(clock, bus, ctl, stop, |_| {}, on_tick)
+    run_loop_with(clock, bus, ctl, stop, None, |_| {}, on_tick)
 }
 
-/// As [`run_loop`], with `before_tick` called with each wake-up time just before
-/// the tick: in lock-step simulated time (`vscreen demo --simulated`) it advances
-/// the plant to the tick's time, as [`crate::daemon::sim::SimRig::step`] does.
+/// As [`run_loop`], with the first deadline at `first_deadline_ns` (default: one period
+/// from now; the demo sets it half a period off its plant's service, see
+/// [`crate::daemon::rt::half_period_phase_ns`]), and `before_tick` called with each
+/// wake-up time just before the tick: in lock-step simulated time
+/// (`vscreen demo --simulated`) it advances the plant to the tick's time, as
+/// [`crate::daemon::sim::SimRig::step`] does.
 pub fn run_loop_with<C, B, D, P, F>(
     clock: &C,
     bus: &mut B,
     ctl: &mut Controller<D>,
     stop: &StopControl,
+    first_deadline_ns: Option<u64>,
     mut before_tick: P,
     mut on_tick: F,
 ) -> LoopExit
@@ -122,7 +126,8 @@ where
     let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
     let mut forced = false;
     let mut stop_confirmed = None;
-    let mut deadlines = Deadlines::starting_at(clock.now_ns() + period, period);
+    let first = first_deadline_ns.unwrap_or_else(|| clock.now_ns() + period);
+    let mut deadlines = Deadlines::starting_at(first, period);
     // A panic anywhere in a tick must still leave the bus with zero torque: catch
     // it, shut down, then let it continue.
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| loop {
