@@ -4,9 +4,10 @@
 //! false trip, jam and broken strut still caught within 200 ms. Everything in
 //! simulated time through the real binary (`vscreen demo --simulated`).
 //!
-//! The capture is taken as at commissioning: the model is not known yet, so the run
-//! uses a config with the residual fault relaxed (`RELAXED`); the fitted config then
-//! carries the thresholds the fit derived.
+//! The capture is taken as at commissioning: the shipped excitation
+//! `profiles/identify.toml` (a speed sequence: ramps up and down between holds at 1 to
+//! 5 Hz), and as the model is not known yet, with a config whose residual fault is
+//! relaxed (`RELAXED`); the fitted config then carries the thresholds the fit derived.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -39,7 +40,26 @@ fn run(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// The shipped identification profile.
+fn identify_profile() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/identify.toml")
+}
+
+/// Long enough for the identify sequence (25 s to its last target), 4 s of its final
+/// 3 Hz hold and the stop.
+const SEQUENCE_RUN_S: &str = "32";
+
 fn demo(plant: &Path, config: &Path, seconds: &str, capture: Option<&Path>) -> serde_json::Value {
+    demo_with(plant, config, seconds, capture, None)
+}
+
+fn demo_with(
+    plant: &Path,
+    config: &Path,
+    seconds: &str,
+    capture: Option<&Path>,
+    profile: Option<&Path>,
+) -> serde_json::Value {
     let mut a = vec![
         "demo",
         "--simulated",
@@ -55,6 +75,10 @@ fn demo(plant: &Path, config: &Path, seconds: &str, capture: Option<&Path>) -> s
     if let Some(c) = capture {
         a.push("--capture");
         a.push(c.to_str().unwrap());
+    }
+    if let Some(p) = profile {
+        a.push("--profile");
+        a.push(p.to_str().unwrap());
     }
     let (ok, out, err) = run(&a);
     assert!(ok, "demo failed: {err}");
@@ -270,8 +294,51 @@ fn seeded_random_plants_are_learned_too() {
     }
 }
 
+/// Item 3: the identify sequence excites what the fit needs better than the demo's
+/// speed-hold run with its ramps: the (inertia, viscous, Coulomb) columns' condition
+/// number is much lower (measured 2026-12-15 08:30 UTC on the as-built default:
+/// sequence 7.3, speed-hold run 20.4).
+#[test]
+fn the_identify_sequence_excites_better_than_a_speed_hold_run() {
+    let d = dir("excite");
+    let plant_file = d.join("plant.toml");
+    std::fs::write(&plant_file, "").unwrap();
+    let relaxed = d.join("relaxed.toml");
+    std::fs::write(&relaxed, RELAXED).unwrap();
+    let cond = |cap: &Path| -> f64 {
+        let (ok, out, err) = run(&[
+            "identify",
+            "--capture",
+            cap.to_str().unwrap(),
+            "--config",
+            relaxed.to_str().unwrap(),
+            "--out",
+            d.join("f.toml").to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(ok, "identify failed: {err}");
+        let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+        r["cond_inertia_friction"].as_f64().unwrap()
+    };
+    let seq = d.join("seq.log");
+    demo_with(
+        &plant_file,
+        &relaxed,
+        SEQUENCE_RUN_S,
+        Some(&seq),
+        Some(&identify_profile()),
+    );
+    let hold = d.join("hold.log");
+    demo(&plant_file, &relaxed, "20", Some(&hold));
+    let (cs, ch) = (cond(&seq), cond(&hold));
+    eprintln!("condition number (inertia, viscous, Coulomb): identify sequence {cs:.1}, speed-hold run {ch:.1}");
+    assert!(cs < 10.0, "sequence {cs}");
+    assert!(cs < 0.5 * ch, "sequence {cs} vs speed hold {ch}");
+    let _ = std::fs::remove_dir_all(d);
+}
+
 /// A capture of the hold alone (one speed, no ramp) cannot tell inertia, viscous and
-/// Coulomb friction apart: refused, saying why.
+/// Coulomb friction apart: refused, saying why, and pointing to the shipped excitation.
 #[test]
 fn a_capture_at_one_speed_is_refused_saying_why() {
     let d = dir("onespeed");
@@ -305,6 +372,11 @@ fn a_capture_at_one_speed_is_refused_saying_why() {
     assert!(!ok);
     assert!(err.contains("does not excite enough"), "{err}");
     assert!(err.contains("condition number"), "{err}");
+    assert!(err.contains("run profiles/identify.toml"), "{err}");
+    assert!(
+        identify_profile().exists(),
+        "the refusal points to a file that is shipped"
+    );
     assert!(
         !d.join("f.toml").exists(),
         "nothing written for a refused capture"

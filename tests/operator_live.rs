@@ -258,3 +258,54 @@ fn operator_drives_the_real_controller_through_the_socket() {
     rig.join().unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Issue 12 item 3: the identification excitation is a profile like any other:
+/// applied through the socket, its speed reference visits the steps' targets in
+/// order, it ends holding the last one, `profile-show` gives its file back, and a
+/// stop idles the axis.
+#[test]
+fn the_identify_sequence_is_applied_and_run_through_the_socket() {
+    let dir = std::env::temp_dir().join(format!("vscreen-live-seq-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let sock: PathBuf = dir.join("control.sock");
+    let mut cfg = daemon_config_for_sim(1000);
+    cfg.operator.socket_path = sock.clone();
+    cfg.operator.state_dir = dir.clone();
+    let quit = Arc::new(AtomicBool::new(false));
+    let (rig, parts) = start_rig(&cfg, &quit);
+    let side = attach(&cfg, parts.requests, parts.replies, parts.status).unwrap();
+
+    let text = profile("identify.toml");
+    let r = ask(
+        &sock,
+        &json!({"cmd": "profile-apply", "toml": text, "file": "identify.toml"}),
+    );
+    assert!(ok(&r), "{r}");
+    assert!(ok(&ask(&sock, &json!({"cmd": "start"}))));
+    // The step targets in the file's order; the reference passes through each
+    // (held 2 s of simulated time: many status polls at any host load).
+    let targets = [1.0, 4.5, 2.0, 5.0, 1.5, 3.5, 2.5, 3.0];
+    for (i, hz) in targets.iter().enumerate() {
+        wait_status(&sock, &format!("step {i}: reference at {hz} Hz"), |s| {
+            s["state"] == "running"
+                && s["profile_name"] == "identify"
+                && s["speed_ref_rad_s"]
+                    .as_f64()
+                    .is_some_and(|w| (w / std::f64::consts::TAU - hz).abs() < 1e-6)
+        });
+    }
+    // then the last target is held, by the same speed loop
+    wait_status(&sock, "3 Hz held at the end", |s| held(s, 3.0, 0.05));
+    assert_eq!(
+        ask(&sock, &json!({"cmd": "profile-show"}))["profile"]["toml"],
+        text.as_str()
+    );
+    assert!(ok(&ask(&sock, &json!({"cmd": "stop"}))));
+    let s = wait_status(&sock, "idle at rest", |s| s["state"] == "idle");
+    assert_eq!(s["status"]["fault"], Value::Null, "{s}");
+    side.shutdown();
+    quit.store(true, Ordering::SeqCst);
+    rig.join().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}

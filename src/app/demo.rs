@@ -25,7 +25,7 @@ use crate::control::core::Command;
 use crate::control::dynamics::ModelDynamics;
 use crate::control::fault::FaultRecord;
 use crate::control::histogram::Percentiles;
-use crate::control::profile::{ProfileLimits, TorqueProfile};
+use crate::control::profile::{ProfileLimits, ProfileMode, TorqueProfile};
 use crate::control::safety::SafetyState;
 use crate::daemon::controller::{Controller, Links, TickReport};
 use crate::daemon::events::Logger;
@@ -514,14 +514,26 @@ fn apply_demo_profile(
     mut ctl: Controller<ModelDynamics>,
     profile: TorqueProfile,
 ) -> anyhow::Result<(Controller<ModelDynamics>, f64)> {
-    let ramp_s = profile.ramp_s;
+    // A sequence's "ramp" is the whole sequence up to its last target's hold.
+    let ramp_s = match &profile.mode {
+        ProfileMode::Sequence { steps, .. } => {
+            let n = steps.len();
+            steps
+                .iter()
+                .enumerate()
+                .map(|(i, s)| s.ramp_s + if i + 1 < n { s.hold_s } else { 0.0 })
+                .sum()
+        }
+        _ => profile.ramp_s,
+    };
     ctl.core_mut()
         .apply_profile(profile, 0)
         .map_err(|e| anyhow::anyhow!("demo profile: {e}"))?;
     Ok((ctl, ramp_s))
 }
 
-/// A speed profile file's target replaces `--target-hz` (tracking and stop timing).
+/// A speed profile file's target (a sequence's last one) replaces `--target-hz`
+/// (tracking and stop timing).
 fn effective_args(args: &Args) -> anyhow::Result<Args> {
     let mut a = args.clone();
     if let Some(path) = &args.config {
@@ -536,6 +548,16 @@ fn effective_args(args: &Args) -> anyhow::Result<Args> {
             .get("speed")
             .and_then(|s| s.get("target_hz"))
             .and_then(|t| t.as_float())
+        {
+            a.target_hz = t;
+        }
+        if let Some(t) = v
+            .get("sequence")
+            .and_then(|s| s.get("steps"))
+            .and_then(|s| s.as_array())
+            .and_then(|s| s.last())
+            .and_then(|s| s.get("target_hz"))
+            .and_then(|t| t.as_float().or(t.as_integer().map(|i| i as f64)))
         {
             a.target_hz = t;
         }

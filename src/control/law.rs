@@ -9,6 +9,8 @@
 //!   dynamics at the reference speed and the reference's acceleration (what the
 //!   mechanism needs to follow the reference exactly), plus PI feedback on the
 //!   speed error for what the model does not know (friction, load, mismatch).
+//! - **Sequence**: the same speed loop, its reference a list of steps (ramp
+//!   linearly to a target, hold it), run once; the last target is then held.
 //!
 //! Switching is bumpless: a new profile starts from the torque and the speed in
 //! force. Torque profiles blend linearly from the torque in force to theirs over
@@ -83,6 +85,15 @@ enum Plan {
         from_rad_s: f64,
         to_rad_s: f64,
         ramp_s: f64,
+        kp: f64,
+        ki: f64,
+    },
+    /// A speed sequence: step `step` of the profile's steps, which began at
+    /// `step_start_ns` from the reference `from_rad_s`; PI gains.
+    Sequence {
+        step: usize,
+        step_start_ns: u64,
+        from_rad_s: f64,
         kp: f64,
         ki: f64,
     },
@@ -176,6 +187,7 @@ impl TorqueLaw {
                 matches!(p.mode, ProfileMode::Speed { target_hz, kp_nm_per_rad_s, ki_nm_per_rad }
                     if target_hz * TAU == to_rad_s && kp == kp_nm_per_rad_s && ki == ki_nm_per_rad)
             }
+            (Plan::Sequence { .. }, Some(_)) => true,
         }
     }
 
@@ -246,6 +258,31 @@ impl TorqueLaw {
                 let ff = if ff.is_finite() { ff } else { 0.0 };
                 self.integ_nm = tau_nm - ff - kp_nm_per_rad_s * (from - qd_rad_s);
             }
+            ProfileMode::Sequence {
+                ref steps,
+                kp_nm_per_rad_s,
+                ki_nm_per_rad,
+            } => {
+                let from = if self.last_ref_rad_s.is_finite() {
+                    self.last_ref_rad_s
+                } else {
+                    qd_rad_s
+                };
+                self.plan = Plan::Sequence {
+                    step: 0,
+                    step_start_ns: now_ns,
+                    from_rad_s: from,
+                    kp: kp_nm_per_rad_s,
+                    ki: ki_nm_per_rad,
+                };
+                let qdd_ref = match steps.first() {
+                    Some(st) if st.ramp_s > 0.0 => (st.target_hz * TAU - from) / st.ramp_s,
+                    _ => 0.0,
+                };
+                let ff = model.inverse(q_rad, from, qdd_ref).unwrap_or(0.0);
+                let ff = if ff.is_finite() { ff } else { 0.0 };
+                self.integ_nm = tau_nm - ff - kp_nm_per_rad_s * (from - qd_rad_s);
+            }
         }
     }
 
@@ -299,6 +336,8 @@ impl TorqueLaw {
             None => (limits.torque_nm, limits.speed_rad_s),
         };
         let mut pi_terms: Option<(f64, f64, f64)> = None; // (ki, error, unclamped total)
+                                                          // Speed loops (speed, sequence, stop): (reference, its acceleration, kp, ki).
+        let mut speed_loop: Option<(f64, f64, f64, f64)> = None;
         let raw = match (self.plan, &self.profile) {
             (Plan::Zero, _) | (Plan::Torque { .. }, None) => {
                 out.ramp_done = true;
@@ -311,7 +350,8 @@ impl TorqueLaw {
                         angle_rad,
                         torque_nm,
                     } => table_torque_nm(angle_rad, torque_nm, inp.q_rad),
-                    ProfileMode::Speed { .. } => 0.0, // unreachable: speed profiles use Plan::Speed
+                    // unreachable: speed loops use Plan::Speed or Plan::Sequence
+                    ProfileMode::Speed { .. } | ProfileMode::Sequence { .. } => 0.0,
                 };
                 let s = ramp_fraction(inp.now_ns, self.start_ns, p.ramp_s);
                 out.ramp_done = s >= 1.0;
@@ -335,6 +375,63 @@ impl TorqueLaw {
                 } else {
                     0.0
                 };
+                speed_loop = Some((reference, qdd_ref, kp, ki));
+                0.0
+            }
+            (
+                Plan::Sequence {
+                    mut step,
+                    mut step_start_ns,
+                    mut from_rad_s,
+                    kp,
+                    ki,
+                },
+                Some(TorqueProfile {
+                    mode: ProfileMode::Sequence { steps, .. },
+                    ..
+                }),
+            ) if !steps.is_empty() => {
+                // Advance past the steps whose ramp and hold are over (at most the
+                // step count per tick; the last step is never left).
+                while step + 1 < steps.len() {
+                    let st = steps[step];
+                    let dur_ns = ((st.ramp_s + st.hold_s) * 1e9) as u64;
+                    if inp.now_ns.saturating_sub(step_start_ns) < dur_ns {
+                        break;
+                    }
+                    from_rad_s = st.target_hz * TAU;
+                    step_start_ns = step_start_ns.saturating_add(dur_ns);
+                    step += 1;
+                }
+                self.plan = Plan::Sequence {
+                    step,
+                    step_start_ns,
+                    from_rad_s,
+                    kp,
+                    ki,
+                };
+                let st = steps[step];
+                let to_rad_s = st.target_hz * TAU;
+                let s = ramp_fraction(inp.now_ns, step_start_ns, st.ramp_s);
+                out.ramp_done = s >= 1.0 && step + 1 == steps.len();
+                let reference = from_rad_s + (to_rad_s - from_rad_s) * s;
+                let qdd_ref = if s < 1.0 && st.ramp_s > 0.0 {
+                    (to_rad_s - from_rad_s) / st.ramp_s
+                } else {
+                    0.0
+                };
+                speed_loop = Some((reference, qdd_ref, kp, ki));
+                0.0
+            }
+            (Plan::Sequence { .. }, _) => {
+                // a sequence plan without its sequence profile: nothing to follow
+                self.halt();
+                out.ramp_done = true;
+                0.0
+            }
+        };
+        let raw = match speed_loop {
+            Some((reference, qdd_ref, kp, ki)) => {
                 let ff = match model.inverse(inp.q_rad, reference, qdd_ref) {
                     Ok(v) if v.is_finite() => v,
                     _ => {
@@ -352,6 +449,7 @@ impl TorqueLaw {
                 pi_terms = Some((ki, err, total));
                 total
             }
+            None => raw,
         };
 
         // Speed limit in torque modes, as a drive's vel_limit does in torque control:
@@ -629,6 +727,166 @@ mod tests {
         law.engage(Some(p), 0, 0.0, 0.0, 0.0, &J);
         let (qd, _) = simulate(&mut law, 5.0, 0.0);
         assert!(qd < 20.5 && qd > 15.0, "qd {qd}");
+    }
+
+    fn sequence(steps: &[(f64, f64, f64)]) -> TorqueProfile {
+        let mut v = heapless::Vec::new();
+        for &(target_hz, ramp_s, hold_s) in steps {
+            v.push(crate::control::profile::SequenceStep {
+                target_hz,
+                ramp_s,
+                hold_s,
+            })
+            .unwrap();
+        }
+        TorqueProfile {
+            name: heapless::String::new(),
+            mode: ProfileMode::Sequence {
+                steps: v,
+                kp_nm_per_rad_s: 0.03,
+                ki_nm_per_rad: 0.25,
+            },
+            ramp_s: 1.0,
+            limits: ProfileLimits {
+                torque_nm: 0.5,
+                speed_rad_s: 60.0,
+            },
+            content_hash: 0,
+        }
+    }
+
+    /// The reference of a sequence, by hand: 0 -> 2 Hz over 1 s, hold 1 s; -> 1 Hz
+    /// over 0.5 s, hold 0.5 s; -> 3 Hz at once (ramp 0), then held for ever.
+    #[test]
+    fn sequence_reference_ramps_and_holds_each_step_in_turn() {
+        let mut law = TorqueLaw::new();
+        law.engage(
+            Some(sequence(&[
+                (2.0, 1.0, 1.0),
+                (1.0, 0.5, 0.5),
+                (3.0, 0.0, 0.2),
+            ])),
+            0,
+            0.0,
+            0.0,
+            0.0,
+            &J,
+        );
+        let stop = StopConfig::default();
+        let (mut q, mut qd, mut tau) = (0.0, 0.0, 0.0);
+        let dt = 1e-3;
+        let w = |hz: f64| hz * TAU;
+        let want = |t: f64| -> (f64, f64) {
+            match t {
+                t if t < 1.0 => (w(2.0) * t, w(2.0)),
+                t if t < 2.0 => (w(2.0), 0.0),
+                t if t < 2.5 => (w(2.0) - w(1.0) * (t - 2.0) / 0.5, -w(1.0) / 0.5),
+                t if t < 3.0 => (w(1.0), 0.0),
+                _ => (w(3.0), 0.0),
+            }
+        };
+        let mut max_err: f64 = 0.0;
+        for k in 0..6000u64 {
+            let t = k as f64 * dt;
+            let out = law.evaluate(
+                &LawInput {
+                    now_ns: k * 1_000_000,
+                    dt_s: dt,
+                    q_rad: q,
+                    qd_rad_s: qd,
+                    prev_torque_nm: tau,
+                },
+                &LIM,
+                &stop,
+                &J,
+            );
+            // away from the corners (one tick either side) the reference is exact
+            let near_corner = [1.0, 2.0, 2.5, 3.0].iter().any(|c| (t - c).abs() < 1.5e-3);
+            if !near_corner {
+                let (r, a) = want(t);
+                assert!(
+                    (out.speed_ref_rad_s - r).abs() < 1e-9,
+                    "t {t}: ref {} want {r}",
+                    out.speed_ref_rad_s
+                );
+                // the feedforward is the model's at the reference and its acceleration
+                let ff = J.inertia_kg_m2 * a + J.load_nm;
+                assert!(
+                    (out.feedforward_nm - ff).abs() < 1e-12,
+                    "t {t}: ff {}",
+                    out.feedforward_nm
+                );
+            }
+            assert_eq!(out.ramp_done, t >= 3.0, "t {t}");
+            if t > 4.0 {
+                max_err = max_err.max((qd - w(3.0)).abs());
+            }
+            tau = out.torque_nm;
+            qd += (tau - 0.03) / J.inertia_kg_m2 * dt;
+            q += qd * dt;
+        }
+        // the same PI holds the last target despite the model's load error
+        assert!(max_err < 0.01 * w(3.0), "speed error {max_err}");
+        assert!(law.is_following_profile());
+    }
+
+    #[test]
+    fn a_sequence_starts_from_the_reference_in_force_and_stops_like_any() {
+        let mut law = TorqueLaw::new();
+        let p = TorqueProfile::speed_hold(
+            "t",
+            2.0,
+            0.0,
+            ProfileLimits {
+                torque_nm: 0.5,
+                speed_rad_s: 60.0,
+            },
+        );
+        law.engage(Some(p), 0, 0.0, w2(), 0.02, &J);
+        let stop = StopConfig::default();
+        let inp = |now_ns: u64| LawInput {
+            now_ns,
+            dt_s: 1e-3,
+            q_rad: 0.0,
+            qd_rad_s: w2(),
+            prev_torque_nm: 0.02,
+        };
+        law.evaluate(&inp(0), &LIM, &stop, &J);
+        // switch to a sequence whose first step ramps to 4 Hz over 2 s: it starts at 2 Hz
+        law.engage(
+            Some(sequence(&[(4.0, 2.0, 1.0)])),
+            1_000_000,
+            0.0,
+            w2(),
+            0.02,
+            &J,
+        );
+        let out = law.evaluate(&inp(1_000_000), &LIM, &stop, &J);
+        assert!(
+            (out.speed_ref_rad_s - w2()).abs() < 1e-9,
+            "{}",
+            out.speed_ref_rad_s
+        );
+        assert!(
+            (out.torque_nm - 0.02).abs() < 1e-3,
+            "bumpless: {}",
+            out.torque_nm
+        );
+        let out = law.evaluate(&inp(1_001_000_000), &LIM, &stop, &J);
+        assert!(
+            (out.speed_ref_rad_s - 3.0 * TAU).abs() < 1e-6,
+            "{}",
+            out.speed_ref_rad_s
+        );
+        // a stop ramps down from the reference in force
+        law.begin_stop(1_001_000_000, 0.0, 3.0 * TAU, 0.02, &stop, &J);
+        assert!(!law.is_following_profile());
+        let (qd, _) = simulate(&mut law, 3.0, 3.0 * TAU);
+        assert!(qd.abs() < 0.2, "qd {qd}");
+    }
+
+    fn w2() -> f64 {
+        2.0 * TAU
     }
 
     #[test]

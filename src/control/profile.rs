@@ -7,6 +7,23 @@
 /// Most points a periodic torque table may have.
 pub const MAX_TABLE_POINTS: usize = 256;
 
+/// Most steps a speed sequence may have (an identification run needs ~10).
+pub const MAX_SEQUENCE_STEPS: usize = 32;
+
+/// One step of a speed sequence: ramp the speed reference linearly from the
+/// previous step's target (the first step: from the speed in force) to
+/// `target_hz` over `ramp_s`, then hold it for `hold_s`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SequenceStep {
+    /// Target screen (= crank) frequency, Hz.
+    pub target_hz: f64,
+    /// Time to ramp to the target, s (0: a step in the reference).
+    pub ramp_s: f64,
+    /// Time to hold the target before the next step, s (the last step's target
+    /// is held until the operator stops or applies another profile).
+    pub hold_s: f64,
+}
+
 /// How the loop computes the R1 torque.
 // The table variant is ~4 KiB on purpose: fixed-size, so a profile moves into
 // the loop by value and is dropped there without touching the heap.
@@ -36,6 +53,37 @@ pub enum ProfileMode {
         /// Integral gain, N*m per rad of integrated speed error.
         ki_nm_per_rad: f64,
     },
+    /// A sequence of speed targets, each reached by a linear ramp and held, with
+    /// the same feedforward and PI as `Speed` (an excitation for `vscreen
+    /// identify`: accelerations, decelerations and holds at several speeds).
+    Sequence {
+        /// The steps, run once in order; the last target is then held.
+        steps: heapless::Vec<SequenceStep, MAX_SEQUENCE_STEPS>,
+        /// Proportional gain, N*m per rad/s of speed error.
+        kp_nm_per_rad_s: f64,
+        /// Integral gain, N*m per rad of integrated speed error.
+        ki_nm_per_rad: f64,
+    },
+}
+
+impl ProfileMode {
+    /// The speed loop's PI gains (kp N*m per rad/s, ki N*m per rad), for the
+    /// modes that close a speed loop.
+    pub fn speed_gains(&self) -> Option<(f64, f64)> {
+        match self {
+            ProfileMode::Speed {
+                kp_nm_per_rad_s,
+                ki_nm_per_rad,
+                ..
+            }
+            | ProfileMode::Sequence {
+                kp_nm_per_rad_s,
+                ki_nm_per_rad,
+                ..
+            } => Some((*kp_nm_per_rad_s, *ki_nm_per_rad)),
+            ProfileMode::Constant { .. } | ProfileMode::Table { .. } => None,
+        }
+    }
 }
 
 /// A profile's own limits; they can only tighten the daemon's configured limits.
@@ -86,6 +134,9 @@ pub enum ProfileError {
     /// A gain or the ramp time is negative.
     #[error("profile field {0} is negative")]
     Negative(&'static str),
+    /// A speed sequence without steps.
+    #[error("profile sequence has no steps")]
+    EmptySequence,
 }
 
 impl TorqueProfile {
@@ -155,6 +206,37 @@ impl TorqueProfile {
                     return Err(ProfileError::SpeedAboveLimit);
                 }
             }
+            ProfileMode::Sequence {
+                steps,
+                kp_nm_per_rad_s,
+                ki_nm_per_rad,
+            } => {
+                finite(*kp_nm_per_rad_s, "kp_nm_per_rad_s")?;
+                finite(*ki_nm_per_rad, "ki_nm_per_rad")?;
+                if *kp_nm_per_rad_s < 0.0 {
+                    return Err(ProfileError::Negative("kp_nm_per_rad_s"));
+                }
+                if *ki_nm_per_rad < 0.0 {
+                    return Err(ProfileError::Negative("ki_nm_per_rad"));
+                }
+                if steps.is_empty() {
+                    return Err(ProfileError::EmptySequence);
+                }
+                for s in steps {
+                    finite(s.target_hz, "sequence.target_hz")?;
+                    finite(s.ramp_s, "sequence.ramp_s")?;
+                    finite(s.hold_s, "sequence.hold_s")?;
+                    if s.ramp_s < 0.0 {
+                        return Err(ProfileError::Negative("sequence.ramp_s"));
+                    }
+                    if s.hold_s < 0.0 {
+                        return Err(ProfileError::Negative("sequence.hold_s"));
+                    }
+                    if (s.target_hz * core::f64::consts::TAU).abs() > self.limits.speed_rad_s {
+                        return Err(ProfileError::SpeedAboveLimit);
+                    }
+                }
+            }
         }
         Ok(())
     }
@@ -185,5 +267,64 @@ impl TorqueProfile {
             limits,
             content_hash: 0,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seq(steps: &[(f64, f64, f64)]) -> TorqueProfile {
+        let mut v = heapless::Vec::new();
+        for &(target_hz, ramp_s, hold_s) in steps {
+            v.push(SequenceStep {
+                target_hz,
+                ramp_s,
+                hold_s,
+            })
+            .unwrap();
+        }
+        TorqueProfile {
+            name: heapless::String::new(),
+            mode: ProfileMode::Sequence {
+                steps: v,
+                kp_nm_per_rad_s: 0.03,
+                ki_nm_per_rad: 0.25,
+            },
+            ramp_s: 1.0,
+            limits: ProfileLimits {
+                torque_nm: 0.4,
+                speed_rad_s: 30.0,
+            },
+            content_hash: 0,
+        }
+    }
+
+    /// The loop trusts nothing it receives: a sequence is checked again there.
+    #[test]
+    fn the_loop_refuses_a_bad_sequence() {
+        let daemon = crate::control::params::Limits::default();
+        assert_eq!(
+            seq(&[(1.0, 1.0, 1.0), (4.0, 0.0, 2.0)]).validate(&daemon),
+            Ok(())
+        );
+        assert_eq!(seq(&[]).validate(&daemon), Err(ProfileError::EmptySequence));
+        assert_eq!(
+            seq(&[(1.0, 1.0, -1.0)]).validate(&daemon),
+            Err(ProfileError::Negative("sequence.hold_s"))
+        );
+        assert_eq!(
+            seq(&[(1.0, f64::NAN, 1.0)]).validate(&daemon),
+            Err(ProfileError::NonFinite("sequence.ramp_s"))
+        );
+        // 5 Hz = 31.4 rad/s, above the profile's 30
+        assert_eq!(
+            seq(&[(1.0, 1.0, 1.0), (5.0, 1.0, 1.0)]).validate(&daemon),
+            Err(ProfileError::SpeedAboveLimit)
+        );
+        assert_eq!(
+            seq(&[(1.0, 1.0, 1.0)]).mode.speed_gains(),
+            Some((0.03, 0.25))
+        );
     }
 }

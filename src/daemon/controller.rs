@@ -774,7 +774,8 @@ fn profile_error_text(e: crate::control::profile::ProfileError) -> &'static str 
         E::BadTable => "profile refused: table empty, mismatched or angles not strictly increasing in [0, 2*pi)",
         E::TorqueAboveLimit => "profile refused: torque exceeds its torque limit",
         E::SpeedAboveLimit => "profile refused: target speed exceeds its speed limit",
-        E::Negative(_) => "profile refused: a gain or the ramp time is negative",
+        E::Negative(_) => "profile refused: a gain, a ramp or a hold time is negative",
+        E::EmptySequence => "profile refused: the speed sequence has no steps",
     }
 }
 

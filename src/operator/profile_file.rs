@@ -2,13 +2,15 @@
 //! [`TorqueProfile`] the loop runs.
 //!
 //! A profile says how the crank (joint R1) is driven: a `constant` torque, a
-//! periodic `table` of torque over crank angle, or `speed`-hold at a target
-//! screen frequency (one screen cycle per crank turn). It carries its own
+//! periodic `table` of torque over crank angle, `speed`-hold at a target
+//! screen frequency (one screen cycle per crank turn), or a `sequence` of speed
+//! targets, each ramped to and held by the same speed loop (the excitation
+//! `vscreen identify` needs: `profiles/identify.toml`). It carries its own
 //! limits, which may only tighten the daemon's configured ones.
 //!
 //! ```toml
 //! name = "speed-hold-4hz"
-//! mode = "speed"          # constant | table | speed
+//! mode = "speed"          # constant | table | speed | sequence
 //! ramp_s = 3.0            # time to ramp from what is in force, s
 //!
 //! [speed]
@@ -24,7 +26,12 @@
 //! A `table` profile gives `angle_deg = [...]` (degrees at this human edge,
 //! radians inside) and either `torque_nm = [...]` or `torque_nmm = [...]`
 //! (N*mm, as the paper quotes its drive torque). A `constant` profile gives
-//! `torque_nm` or `torque_nmm` in its `[constant]` section.
+//! `torque_nm` or `torque_nmm` in its `[constant]` section. A `sequence`
+//! profile gives the speed loop's gains and `steps = [{ target_hz, hold_s,
+//! ramp_s }, ...]` in its `[sequence]` section; a step's `ramp_s` (from the
+//! previous step's target, the first from the speed in force) defaults to the
+//! profile's `ramp_s`. Every step's target must be holdable and every ramp
+//! followable within the torque limit by the model.
 //!
 //! Every problem is reported with the file, the line and column, the field,
 //! and what was expected, and all problems of a file are reported at once, so
@@ -53,6 +60,17 @@ pub const MAX_TABLE_GAP_DEG: f64 = 90.0;
 
 /// Fewest table points: a periodic cubic needs at least three.
 pub const MIN_TABLE_POINTS: usize = 3;
+
+/// Longest hold of one sequence step, s: an hour is longer than any
+/// identification needs; more is almost surely a unit typo.
+pub const MAX_HOLD_S: f64 = 3600.0;
+
+/// Speeds sampled along a sequence ramp for its feasibility check (both ends
+/// included); with [`RAMP_CHECK_ANGLES`] crank angles at each.
+pub const RAMP_CHECK_SPEEDS: usize = 5;
+
+/// Crank angles sampled over a turn at each speed of a ramp check (2 deg).
+pub const RAMP_CHECK_ANGLES: usize = 180;
 
 /// Crank angles sampled over one turn for the speed-hold feasibility check
 /// (1 deg steps: the model's torque varies smoothly, well below 1 deg scale).
@@ -87,7 +105,7 @@ pub enum Problem {
         found: f64,
     },
     /// `mode` named no known mode.
-    #[error("unknown mode \"{found}\": expected one of \"constant\", \"table\", \"speed\"")]
+    #[error("unknown mode \"{found}\": expected one of \"constant\", \"table\", \"speed\", \"sequence\"")]
     UnknownMode {
         /// The mode found.
         found: String,
@@ -214,6 +232,32 @@ pub enum Problem {
         /// The torque limit in force, N*m.
         limit_nm: f64,
     },
+    /// Too few or too many sequence steps.
+    #[error("{found} steps: expected 1 to {max}")]
+    SequenceSize {
+        /// Steps given.
+        found: usize,
+        /// Most allowed.
+        max: usize,
+    },
+    /// The model says the drive cannot follow a sequence ramp within the torque limit.
+    #[error("ramping from {from_hz} Hz to {to_hz} Hz in {ramp_s} s needs up to {peak_nm:.4} N*m (at {at_hz:.2} Hz, crank angle {at_deg:.0} deg) by the model, above the torque limit {limit_nm} N*m: lengthen the ramp")]
+    RampNotFollowable {
+        /// Speed the ramp starts from, Hz.
+        from_hz: f64,
+        /// Speed it ends at, Hz.
+        to_hz: f64,
+        /// Its length, s.
+        ramp_s: f64,
+        /// Largest |torque| needed along it, N*m.
+        peak_nm: f64,
+        /// Where: speed, Hz.
+        at_hz: f64,
+        /// Where: crank angle, deg.
+        at_deg: f64,
+        /// The torque limit in force, N*m.
+        limit_nm: f64,
+    },
     /// The model could not evaluate the hold torque.
     #[error("the model cannot evaluate the hold torque at crank angle {at_deg:.0} deg: {reason}")]
     ModelFailed {
@@ -286,6 +330,7 @@ pub struct CheckedProfile {
     pub profile: TorqueProfile,
     /// For speed-hold: the largest |torque| the model needs over a turn at
     /// the target speed, N*m (the rest of the limit is the PI's headroom).
+    /// For a sequence: the largest over its holds and ramps.
     pub hold_peak_nm: Option<f64>,
 }
 
@@ -302,6 +347,19 @@ impl CheckedProfile {
                 }
                 None => format!("speed-hold {target_hz} Hz"),
             },
+            ProfileMode::Sequence { steps, .. } => {
+                let (lo, hi) = steps.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), s| {
+                    (lo.min(s.target_hz), hi.max(s.target_hz))
+                });
+                let total_s: f64 = steps.iter().map(|s| s.ramp_s + s.hold_s).sum();
+                let peak = self
+                    .hold_peak_nm
+                    .map_or(String::new(), |p| format!(", model needs up to {p:.4} N*m"));
+                format!(
+                    "speed sequence of {} steps, {lo} .. {hi} Hz over {total_s} s{peak}",
+                    steps.len()
+                )
+            }
         };
         format!(
             "\"{}\": {what}, ramp {} s, limits {} N*m / {} rad/s, hash {:016x}",
@@ -323,6 +381,7 @@ struct RawProfile {
     constant: Option<Spanned<RawConstant>>,
     table: Option<Spanned<RawTable>>,
     speed: Option<Spanned<RawSpeed>>,
+    sequence: Option<Spanned<RawSequence>>,
     limits: Option<Spanned<RawLimits>>,
 }
 
@@ -349,6 +408,22 @@ struct RawSpeed {
     #[serde(alias = "kp_nm_s_per_rad")]
     kp_nm_per_rad_s: SpF,
     ki_nm_per_rad: SpF,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSequence {
+    kp_nm_per_rad_s: SpF,
+    ki_nm_per_rad: SpF,
+    steps: Spanned<Vec<Spanned<RawStep>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStep {
+    target_hz: SpF,
+    hold_s: SpF,
+    ramp_s: Option<SpF>,
 }
 
 #[derive(Deserialize)]
@@ -591,7 +666,7 @@ fn validate(
 
     // mode and its section; the other sections must be absent
     let mode_name = raw.mode.get_ref().as_str();
-    let known = ["constant", "table", "speed"];
+    let known = ["constant", "table", "speed", "sequence"];
     if !known.contains(&mode_name) {
         rep.push(
             Some(raw.mode.span()),
@@ -606,6 +681,7 @@ fn validate(
         ("constant", raw.constant.as_ref().map(|s| s.span())),
         ("table", raw.table.as_ref().map(|s| s.span())),
         ("speed", raw.speed.as_ref().map(|s| s.span())),
+        ("sequence", raw.sequence.as_ref().map(|s| s.span())),
     ];
     for (section, span) in present {
         if section != mode_name {
@@ -679,6 +755,20 @@ fn validate(
                 return None;
             };
             validate_table(rep, tb, torque_limit)?
+        }
+        "sequence" => {
+            let Some(sq) = raw.sequence.as_ref() else {
+                rep.push(
+                    Some(raw.mode.span()),
+                    "mode",
+                    Problem::MissingSection { mode: "sequence" },
+                );
+                return None;
+            };
+            let (mode, peak) =
+                validate_sequence(rep, sq, ramp_s?, torque_limit, speed_limit, model)?;
+            hold_peak_nm = peak;
+            mode
         }
         _ => {
             let Some(sp) = raw.speed.as_ref() else {
@@ -803,6 +893,214 @@ pub fn hold_torque_peak(
         }
     }
     Ok(peak)
+}
+
+/// Largest |inverse-dynamics torque| along a linear speed ramp from
+/// `from_rad_s` to `to_rad_s` over `ramp_s` (its constant acceleration applied
+/// at every sampled speed). Returns (peak N*m, speed rad/s, crank angle deg),
+/// or (angle, reason).
+pub fn ramp_torque_peak(
+    model: &dyn InverseDynamics,
+    from_rad_s: f64,
+    to_rad_s: f64,
+    ramp_s: f64,
+) -> Result<(f64, f64, f64), (f64, String)> {
+    let qdd = (to_rad_s - from_rad_s) / ramp_s;
+    let mut peak = (0.0_f64, from_rad_s, 0.0_f64);
+    for k in 0..RAMP_CHECK_SPEEDS {
+        let qd = from_rad_s + (to_rad_s - from_rad_s) * k as f64 / (RAMP_CHECK_SPEEDS - 1) as f64;
+        for i in 0..RAMP_CHECK_ANGLES {
+            let q_rad = std::f64::consts::TAU * i as f64 / RAMP_CHECK_ANGLES as f64;
+            let at_deg = q_rad.to_degrees();
+            let tau = model
+                .inverse(q_rad, qd, qdd)
+                .map_err(|e| (at_deg, e.to_string()))?;
+            if !tau.is_finite() {
+                return Err((at_deg, format!("non-finite torque {tau}")));
+            }
+            if tau.abs() > peak.0 {
+                peak = (tau.abs(), qd, at_deg);
+            }
+        }
+    }
+    Ok(peak)
+}
+
+/// The `[sequence]` section: gains, and every step's target, ramp and hold, each
+/// checked against the limits and, by the model, for the torque it needs. The
+/// first step's ramp is judged from rest (where a start begins). Returns the mode
+/// and the largest torque the model needs over the holds and ramps.
+fn validate_sequence(
+    rep: &mut Report<'_>,
+    sq: &Spanned<RawSequence>,
+    default_ramp_s: f64,
+    torque_limit: Option<f64>,
+    speed_limit: Option<f64>,
+    model: &dyn InverseDynamics,
+) -> Option<(ProfileMode, Option<f64>)> {
+    use crate::control::profile::{SequenceStep, MAX_SEQUENCE_STEPS};
+    let q = sq.get_ref();
+    let kp = rep.in_range(
+        &q.kp_nm_per_rad_s,
+        "sequence.kp_nm_per_rad_s",
+        0.0,
+        f64::MAX,
+        "a gain >= 0",
+    );
+    let ki = rep.in_range(
+        &q.ki_nm_per_rad,
+        "sequence.ki_nm_per_rad",
+        0.0,
+        f64::MAX,
+        "a gain >= 0",
+    );
+    let raw_steps = q.steps.get_ref();
+    if raw_steps.is_empty() || raw_steps.len() > MAX_SEQUENCE_STEPS {
+        rep.push(
+            Some(q.steps.span()),
+            "sequence.steps",
+            Problem::SequenceSize {
+                found: raw_steps.len(),
+                max: MAX_SEQUENCE_STEPS,
+            },
+        );
+        return None;
+    }
+    let mut steps = heapless::Vec::<SequenceStep, MAX_SEQUENCE_STEPS>::new();
+    let mut ok = true;
+    let mut peak_all = 0.0f64;
+    let mut prev_rad_s = 0.0f64; // the first ramp is judged from rest
+    for (i, st) in raw_steps.iter().enumerate() {
+        let st = st.get_ref();
+        let f_target = format!("sequence.steps[{i}].target_hz");
+        let f_ramp = format!("sequence.steps[{i}].ramp_s");
+        let f_hold = format!("sequence.steps[{i}].hold_s");
+        let target_hz = rep.finite(&st.target_hz, &f_target).filter(|&f| {
+            let good = f > 0.0;
+            if !good {
+                rep.push(
+                    Some(st.target_hz.span()),
+                    &f_target,
+                    Problem::OutOfRange {
+                        expected: "a positive frequency, Hz".into(),
+                        found: f,
+                    },
+                );
+            }
+            good
+        });
+        let ramp = match &st.ramp_s {
+            Some(r) => rep.in_range(r, &f_ramp, 0.0, MAX_RAMP_S, "a ramp time from 0 to 600 s"),
+            None => Some(default_ramp_s),
+        };
+        let hold = rep.in_range(
+            &st.hold_s,
+            &f_hold,
+            0.0,
+            MAX_HOLD_S,
+            "a hold time from 0 to 3600 s",
+        );
+        let (Some(target_hz), Some(ramp_s), Some(hold_s)) = (target_hz, ramp, hold) else {
+            ok = false;
+            continue;
+        };
+        let speed_rad_s = std::f64::consts::TAU * target_hz;
+        let span = Some(st.target_hz.span());
+        if let Some(limit_rad_s) = speed_limit {
+            if speed_rad_s > limit_rad_s {
+                rep.push(
+                    span.clone(),
+                    &f_target,
+                    Problem::SpeedAboveLimit {
+                        target_hz,
+                        speed_rad_s,
+                        limit_rad_s,
+                    },
+                );
+                ok = false;
+            }
+        }
+        if let Some(limit_nm) = torque_limit {
+            match hold_torque_peak(model, speed_rad_s) {
+                Ok((peak_nm, at_deg)) => {
+                    peak_all = peak_all.max(peak_nm);
+                    if peak_nm > limit_nm {
+                        rep.push(
+                            span.clone(),
+                            &f_target,
+                            Problem::SpeedNotHoldable {
+                                target_hz,
+                                peak_nm,
+                                at_deg,
+                                limit_nm,
+                            },
+                        );
+                        ok = false;
+                    }
+                }
+                Err((at_deg, reason)) => {
+                    rep.push(
+                        span.clone(),
+                        &f_target,
+                        Problem::ModelFailed { at_deg, reason },
+                    );
+                    ok = false;
+                }
+            }
+            if ramp_s > 0.0 {
+                match ramp_torque_peak(model, prev_rad_s, speed_rad_s, ramp_s) {
+                    Ok((peak_nm, at_rad_s, at_deg)) => {
+                        peak_all = peak_all.max(peak_nm);
+                        if peak_nm > limit_nm {
+                            let field = if st.ramp_s.is_some() {
+                                &f_ramp
+                            } else {
+                                "ramp_s"
+                            };
+                            let span = st.ramp_s.as_ref().map_or(span.clone(), |r| Some(r.span()));
+                            rep.push(
+                                span,
+                                field,
+                                Problem::RampNotFollowable {
+                                    from_hz: prev_rad_s / std::f64::consts::TAU,
+                                    to_hz: target_hz,
+                                    ramp_s,
+                                    peak_nm,
+                                    at_hz: at_rad_s / std::f64::consts::TAU,
+                                    at_deg,
+                                    limit_nm,
+                                },
+                            );
+                            ok = false;
+                        }
+                    }
+                    Err((at_deg, reason)) => {
+                        rep.push(span, &f_target, Problem::ModelFailed { at_deg, reason });
+                        ok = false;
+                    }
+                }
+            }
+        }
+        prev_rad_s = speed_rad_s;
+        // capacity checked above (len <= MAX_SEQUENCE_STEPS)
+        let _ = steps.push(SequenceStep {
+            target_hz,
+            ramp_s,
+            hold_s,
+        });
+    }
+    let (kp, ki) = (kp?, ki?);
+    if !ok {
+        return None;
+    }
+    Some((
+        ProfileMode::Sequence {
+            steps,
+            kp_nm_per_rad_s: kp,
+            ki_nm_per_rad: ki,
+        },
+        torque_limit.map(|_| peak_all),
+    ))
 }
 
 fn validate_table(
@@ -1185,6 +1483,161 @@ mod tests {
             check(&SPEED.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = [1]")).unwrap_err();
         assert_eq!(e.0[0].field, "speed.kp_nm_per_rad_s", "{e}");
         assert!(e.to_string().contains("expected f64"), "{e}");
+    }
+
+    const SEQUENCE: &str = "name = \"q\"\nmode = \"sequence\"\nramp_s = 1.5\n[sequence]\nkp_nm_per_rad_s = 0.03\nki_nm_per_rad = 0.25\nsteps = [\n  { target_hz = 1.0, hold_s = 2.0, ramp_s = 2.0 },\n  { target_hz = 4.0, hold_s = 1.0 },\n  { target_hz = 2.0, hold_s = 0.5, ramp_s = 0.5 },\n]\n";
+
+    /// A model with inertia: torque = J qdd + 0.01 sin q + slope qd.
+    struct FakeInertia {
+        j: f64,
+    }
+    impl InverseDynamics for FakeInertia {
+        fn inverse(
+            &self,
+            q: f64,
+            qd: f64,
+            qdd: f64,
+        ) -> Result<f64, crate::control::dynamics::DynamicsError> {
+            Ok(self.j * qdd + 0.01 * q.sin() + 0.001 * qd)
+        }
+    }
+
+    #[test]
+    fn sequence_parses_with_each_steps_ramp_defaulting_to_the_profiles() {
+        let c = check(SEQUENCE).unwrap();
+        let ProfileMode::Sequence {
+            steps,
+            kp_nm_per_rad_s,
+            ki_nm_per_rad,
+        } = &c.profile.mode
+        else {
+            panic!("not a sequence: {:?}", c.profile.mode)
+        };
+        assert_eq!((*kp_nm_per_rad_s, *ki_nm_per_rad), (0.03, 0.25));
+        let got: Vec<(f64, f64, f64)> = steps
+            .iter()
+            .map(|s| (s.target_hz, s.ramp_s, s.hold_s))
+            .collect();
+        assert_eq!(got, [(1.0, 2.0, 2.0), (4.0, 1.5, 1.0), (2.0, 0.5, 0.5)]);
+        // the highest hold (4 Hz) and no inertia in the fake: 0.01 + 0.001 * 2 pi 4
+        let want = 0.01 + 0.001 * std::f64::consts::TAU * 4.0;
+        assert!((c.hold_peak_nm.unwrap() - want).abs() < 1e-9);
+        assert!(
+            c.summary()
+                .contains("speed sequence of 3 steps, 1 .. 4 Hz over 7.5 s"),
+            "{}",
+            c.summary()
+        );
+    }
+
+    #[test]
+    fn sequence_errors_name_the_step_and_field() {
+        let e = check(&SEQUENCE.replace("target_hz = 4.0", "target_hz = nan")).unwrap_err();
+        assert_eq!(e.0[0].field, "sequence.steps[1].target_hz", "{e}");
+        assert_eq!(e.0[0].line, Some(9), "{e}");
+        let e = check(&SEQUENCE.replace("hold_s = 0.5", "hold_s = -1")).unwrap_err();
+        assert_eq!(e.0[0].field, "sequence.steps[2].hold_s", "{e}");
+        assert!(e.any(|p| matches!(p, Problem::OutOfRange { .. })), "{e}");
+        let e = check(&SEQUENCE.replace("ramp_s = 0.5 }", "ramp_s = 6000 }")).unwrap_err();
+        assert_eq!(e.0[0].field, "sequence.steps[2].ramp_s", "{e}");
+        // 12 Hz is above the daemon's 60 rad/s
+        let e = check(&SEQUENCE.replace("target_hz = 2.0", "target_hz = 12.0")).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::SpeedAboveLimit { .. })),
+            "{e}"
+        );
+        assert_eq!(e.0[0].field, "sequence.steps[2].target_hz", "{e}");
+        // two bad steps: both reported at once
+        let e = check(
+            &SEQUENCE
+                .replace("target_hz = 1.0", "target_hz = -1.0")
+                .replace("hold_s = 1.0", "hold_s = inf"),
+        )
+        .unwrap_err();
+        let fields: Vec<&str> = e.0.iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(
+            fields,
+            ["sequence.steps[0].target_hz", "sequence.steps[1].hold_s"],
+            "{e}"
+        );
+        let e = check(&SEQUENCE.replace("hold_s = 2.0, ", "hold = 2.0, ")).unwrap_err();
+        assert!(e.to_string().contains("hold"), "{e}");
+        let e =
+            check(&SEQUENCE.replace("kp_nm_per_rad_s = 0.03", "kp_nm_per_rad_s = -1")).unwrap_err();
+        assert_eq!(e.0[0].field, "sequence.kp_nm_per_rad_s", "{e}");
+    }
+
+    #[test]
+    fn sequence_sizes_sections_and_modes() {
+        let start = SEQUENCE.find("steps = [").unwrap();
+        let empty = format!("{}steps = []\n", &SEQUENCE[..start]);
+        let e = check(&empty).unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::SequenceSize { found: 0, .. })),
+            "{e}"
+        );
+        let many: Vec<String> = (0..33)
+            .map(|_| "{ target_hz = 1.0, hold_s = 0.1 }".to_string())
+            .collect();
+        let e = check(&format!(
+            "{}steps = [{}]\n",
+            &SEQUENCE[..start],
+            many.join(", ")
+        ))
+        .unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::SequenceSize { found: 33, max: 32 })),
+            "{e}"
+        );
+        let e = check(&format!(
+            "{SEQUENCE}[speed]\ntarget_hz = 1\nkp_nm_per_rad_s = 0\nki_nm_per_rad = 0\n"
+        ))
+        .unwrap_err();
+        assert!(
+            e.any(|p| matches!(
+                p,
+                Problem::ExtraSection {
+                    section: "speed",
+                    ..
+                }
+            )),
+            "{e}"
+        );
+        let e = check("name = \"q\"\nmode = \"sequence\"\nramp_s = 1\n").unwrap_err();
+        assert!(
+            e.any(|p| matches!(p, Problem::MissingSection { mode: "sequence" })),
+            "{e}"
+        );
+        let e = check(&SEQUENCE.replace("\"sequence\"", "\"sequense\"")).unwrap_err();
+        assert!(e.to_string().contains("\"sequence\""), "{e}");
+    }
+
+    #[test]
+    fn a_ramp_the_drive_cannot_follow_is_refused_naming_it() {
+        // J = 0.05 kg*m^2: 1 -> 4 Hz in 1.5 s is 12.6 rad/s^2, 0.63 N*m > 0.5
+        let e = parse_profile("p.toml", SEQUENCE, &LIMITS, &FakeInertia { j: 0.05 }).unwrap_err();
+        let bad: Vec<&ProfileError> =
+            e.0.iter()
+                .filter(|e| matches!(e.problem, Problem::RampNotFollowable { .. }))
+                .collect();
+        // the second step's ramp is the profile's default: the field named is `ramp_s`
+        assert_eq!(bad[0].field, "ramp_s", "{e}");
+        let Problem::RampNotFollowable {
+            from_hz,
+            to_hz,
+            peak_nm,
+            ..
+        } = bad[0].problem
+        else {
+            unreachable!()
+        };
+        assert_eq!((from_hz, to_hz), (1.0, 4.0));
+        let accel = std::f64::consts::TAU * 3.0 / 1.5;
+        let want = 0.05 * accel + 0.01 + 0.001 * std::f64::consts::TAU * 4.0;
+        assert!((peak_nm - want).abs() < 1e-3 * want, "{peak_nm} vs {want}");
+        assert!(e.to_string().contains("lengthen the ramp"), "{e}");
+        // a light crank follows it
+        assert!(parse_profile("p.toml", SEQUENCE, &LIMITS, &FakeInertia { j: 1e-3 }).is_ok());
     }
 
     #[test]

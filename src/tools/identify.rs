@@ -150,6 +150,13 @@ fn read_capture_shown(path: &Path, cfg: &DaemonConfig, show: bool) -> anyhow::Re
     let mut s = Series::default();
     let mut tau_motor = 0.0f64;
     let mut t0 = None;
+    // The drive's position within one crank turn (0.6.x circular mapping, or a
+    // linear float32 taken mod the gear ratio, as the estimator does) and the crank
+    // turns counted here from its wrap-arounds: consecutive samples are far less
+    // than half a turn apart (500 turn/s at 1 ms).
+    let gear = enc.gear_ratio.abs().max(f64::MIN_POSITIVE);
+    let mut prev_within: Option<f64> = None;
+    let mut turns = 0i64;
     while let Some(rec) = r
         .next_record()
         .with_context(|| format!("capture {}", path.display()))?
@@ -169,7 +176,18 @@ fn read_capture_shown(path: &Path, cfg: &DaemonConfig, show: bool) -> anyhow::Re
             Message::EncoderEstimates(e) => {
                 let t = rec.timestamp_ns;
                 let t0 = *t0.get_or_insert(t);
-                let (q, qd) = enc.crank_from_motor(e.pos_turns as f64, e.vel_turns_s as f64);
+                let within = (e.pos_turns as f64).rem_euclid(gear);
+                if let Some(p) = prev_within {
+                    let d = within - p;
+                    if d < -0.5 * gear {
+                        turns += 1;
+                    } else if d > 0.5 * gear {
+                        turns -= 1;
+                    }
+                }
+                prev_within = Some(within);
+                let pos_turns = turns as f64 * gear + within;
+                let (q, qd) = enc.crank_from_motor(pos_turns, e.vel_turns_s as f64);
                 s.t_s.push((t - t0) as f64 * 1e-9);
                 s.q_rad.push(q);
                 s.vel_est_rad_s.push(qd);
