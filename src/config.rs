@@ -161,6 +161,10 @@ pub struct BusConfig {
     /// The drive's heartbeat period (`axis0.config.can.heartbeat_msg_rate_ms`), ms,
     /// 1..=1000. For the bus budget.
     pub heartbeat_msg_rate_ms: u32,
+    /// Firmware 0.5.x only: the drive's Get_Encoder_Count period
+    /// (`axis0.config.can.encoder_count_rate_ms`), ms, 1..=1000; the crank angle comes from
+    /// these counts on 0.5.x. For the bus budget (ignored on 0.6.x, which has no such message).
+    pub encoder_count_msg_rate_ms: u32,
 }
 
 impl Default for BusConfig {
@@ -171,6 +175,7 @@ impl Default for BusConfig {
             // The settings the README asks for on the drive.
             encoder_msg_rate_ms: 1,
             heartbeat_msg_rate_ms: 10,
+            encoder_count_msg_rate_ms: 1,
         }
     }
 }
@@ -471,6 +476,10 @@ impl DaemonConfig {
         }
         for (field, ms) in [
             ("bus.encoder_msg_rate_ms", self.bus.encoder_msg_rate_ms),
+            (
+                "bus.encoder_count_msg_rate_ms",
+                self.bus.encoder_count_msg_rate_ms,
+            ),
             ("bus.heartbeat_msg_rate_ms", self.bus.heartbeat_msg_rate_ms),
         ] {
             if !(1..=1000).contains(&ms) {

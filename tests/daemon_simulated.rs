@@ -161,3 +161,35 @@ fn crank_angle_stays_exact_after_1e7_drive_turns() {
         z.estimator
     );
 }
+
+/// Issue 11 item 2 on firmware 0.5.x, the acceptance run (`vscreen demo --simulated
+/// --protocol 0.5 --drive-start-turns 1e7 --seconds 20`): fw-v0.5.6 sends the linear
+/// float32 Pos_Estimate (`can_simple.cpp:241`, whole turns only at 1e7 turns), so the
+/// daemon takes the crank angle from Get_Encoder_Count's exact counts (`:262-272`;
+/// `shadow_count` wrapped as int32 many times by then) and only the velocity from the
+/// estimates. Angle error within 0.01 rad on every hold tick, speed held, no fault, and
+/// nothing degraded against a drive that starts at zero.
+#[test]
+fn protocol_0_5_crank_angle_from_the_exact_counts_after_1e7_drive_turns() {
+    let on_0_5 = |turns: f64| Args {
+        protocol: "0.5".into(),
+        drive_start_turns: turns,
+        ..simulated(20.0)
+    };
+    let s = run_demo(&on_0_5(1e7)).expect("simulated demo on 0.5 at 1e7 turns");
+    eprintln!(
+        "0.5 at 1e7 turns: estimator {:?}, tracking {} %",
+        s.estimator, s.tracking_rms_percent
+    );
+    assert!(s.faults.is_empty(), "faults: {:?}", s.faults);
+    assert!(s.tracking_rms_percent <= 1.0, "{}", s.tracking_rms_percent);
+    assert!(s.estimator.samples > 10_000, "{:?}", s.estimator);
+    assert!(s.estimator.angle_error_max_rad <= 0.01, "{:?}", s.estimator);
+    let z = run_demo(&on_0_5(0.0)).expect("simulated demo on 0.5 at 0 turns");
+    assert!(
+        (s.estimator.angle_error_rms_rad - z.estimator.angle_error_rms_rad).abs() < 1e-4,
+        "{:?} vs {:?}",
+        s.estimator,
+        z.estimator
+    );
+}

@@ -9,15 +9,14 @@ use vscreen::control::core::Command;
 use vscreen::control::profile::{ProfileLimits, TorqueProfile};
 use vscreen::control::safety::SafetyState;
 use vscreen::daemon::controller::Links;
-use vscreen::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon, SimRig};
+use vscreen::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon, with_protocol, SimRig};
 use vscreen_plant::drive::AxisState as DriveState;
 use vscreen_plant::FaultPlan;
 
 fn rebooted_under_the_daemon(version: ProtocolVersion) {
     let mut cfg = daemon_config_for_sim(1000);
     cfg.drive.protocol = version;
-    let mut plant = plant_config_for_daemon();
-    plant.can.protocol = version;
+    let plant = with_protocol(plant_config_for_daemon(), version);
     let mut r = SimRig::new(&cfg, plant, FaultPlan::none(), Links::default()).unwrap();
     let limits = ProfileLimits {
         torque_nm: 0.5,

@@ -86,6 +86,10 @@ pub struct CanConfig {
     pub bus_voltage_msg_rate_ms: u32,
     /// Get_Error broadcast period, ms (default 0: off).
     pub error_msg_rate_ms: u32,
+    /// Get_Encoder_Count (0x0A) broadcast period, ms, firmware 0.5.x only
+    /// (`axis0.config.can.encoder_count_rate_ms`, default 0: off, fw-v0.5.6 `axis.hpp:63`,
+    /// sent from `can_simple.cpp:416`). 0.6.x has no such message: non-zero is refused there.
+    pub encoder_count_msg_rate_ms: u32,
 }
 
 impl Default for CanConfig {
@@ -99,6 +103,7 @@ impl Default for CanConfig {
             torques_msg_rate_ms: 0,
             bus_voltage_msg_rate_ms: 0,
             error_msg_rate_ms: 0,
+            encoder_count_msg_rate_ms: 0,
         }
     }
 }
@@ -391,11 +396,19 @@ impl PlantConfig {
             ("can.torques_msg_rate_ms", c.torques_msg_rate_ms),
             ("can.bus_voltage_msg_rate_ms", c.bus_voltage_msg_rate_ms),
             ("can.error_msg_rate_ms", c.error_msg_rate_ms),
+            ("can.encoder_count_msg_rate_ms", c.encoder_count_msg_rate_ms),
         ];
         for (f, r) in rates {
             if r > 60_000 {
                 return Err(PlantConfigError::invalid(f, r, "0 (off) ..= 60000 ms"));
             }
+        }
+        if c.protocol == ProtocolVersion::V0_6 && c.encoder_count_msg_rate_ms != 0 {
+            return Err(PlantConfigError::invalid(
+                "can.encoder_count_msg_rate_ms",
+                c.encoder_count_msg_rate_ms,
+                "0 with protocol 0.6 (Get_Encoder_Count exists in firmware 0.5.x only)",
+            ));
         }
         let d = &self.drive;
         finite_in(

@@ -30,7 +30,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use thiserror::Error;
 use vscreen_can::cansimple::{
-    self, AxisError, CmdId, EncoderEstimates, Heartbeat, HeartbeatV05, Message, NodeId,
+    self, AxisError, CmdId, EncoderCount, EncoderEstimates, Heartbeat, HeartbeatV05, Message, NodeId,
     ProtocolVersion, RebootAction, Version,
 };
 use vscreen_can::{BusEvent, CanBus, CanId, Clock, Deadlines, Frame, Rx};
@@ -202,6 +202,7 @@ pub struct Plant<B: CanBus> {
     torques_msg: Cyclic,
     bus_msg: Cyclic,
     error_msg: Cyclic,
+    encoder_count_msg: Cyclic,
     delayed: VecDeque<(u64, Frame)>,
     rx_delayed: VecDeque<(u64, Frame)>,
     stats: PlantStats,
@@ -292,6 +293,7 @@ impl<B: CanBus> Plant<B> {
             torques_msg: Cyclic::new(c.torques_msg_rate_ms),
             bus_msg: Cyclic::new(c.bus_voltage_msg_rate_ms),
             error_msg: Cyclic::new(c.error_msg_rate_ms),
+            encoder_count_msg: Cyclic::new(c.encoder_count_msg_rate_ms),
             delayed: VecDeque::with_capacity(TX_DELAY_QUEUE_LEN),
             rx_delayed: VecDeque::with_capacity(TX_DELAY_QUEUE_LEN),
             stats: PlantStats::default(),
@@ -638,6 +640,11 @@ impl<B: CanBus> Plant<B> {
         let seen = self.drive.handle(t, cmd);
         if seen {
             if let Message::Request(c) = msg {
+                // fw-v0.5.6 does nothing with a frame on the heartbeat id, RTR or not
+                // (`can_simple.cpp:66-68`); it only fed the watchdog (`:60`).
+                if c == CmdId::Heartbeat && self.version == ProtocolVersion::V0_5 {
+                    return;
+                }
                 if let Some(reply) = self.reply_for(c) {
                     self.stats.rtr_answered += 1;
                     self.transmit(t, &reply);
@@ -714,6 +721,11 @@ impl<B: CanBus> Plant<B> {
                 pos_turns: self.wire_pos_estimate_turns(),
                 vel_turns_s: self.encoder.vel_estimate_turn_s() as f32,
             }),
+            // fw-v0.5.6 `can_simple.cpp:262-272`: the raw counts, exact integers.
+            CmdId::GetEncoderCount => Message::EncoderCount(EncoderCount {
+                shadow_count: self.encoder.shadow_count(),
+                count_in_cpr: self.encoder.count_in_cpr(),
+            }),
             CmdId::GetIq => {
                 let iq = d.iq_a() as f32;
                 Message::Iq {
@@ -737,9 +749,12 @@ impl<B: CanBus> Plant<B> {
         if self.drive.is_rebooting() {
             return;
         }
+        // The counts right after the estimates, as fw-v0.5.6's `service_stack` list
+        // has them in one pass (`can_simple.cpp:409-420`): the master pairs them.
         let pairs = [
             (0usize, CmdId::Heartbeat),
             (1, CmdId::GetEncoderEstimates),
+            (6, CmdId::GetEncoderCount),
             (2, CmdId::GetIq),
             (3, CmdId::GetTorques),
             (4, CmdId::GetBusVoltageCurrent),
@@ -752,7 +767,8 @@ impl<B: CanBus> Plant<B> {
                 2 => &mut self.iq_msg,
                 3 => &mut self.torques_msg,
                 4 => &mut self.bus_msg,
-                _ => &mut self.error_msg,
+                5 => &mut self.error_msg,
+                _ => &mut self.encoder_count_msg,
             };
             if !sched.due(t) || !cmd.exists_in(self.version) {
                 continue;

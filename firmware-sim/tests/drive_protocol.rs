@@ -517,3 +517,110 @@ fn pos_estimate_is_float32_and_degrades_with_the_count_unless_circular() {
     cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_5;
     assert!(estimates(cfg).iter().all(|p| *p == 1e7));
 }
+
+/// Get_Encoder_Count (0x0A, 0.5.x): fw-v0.5.6 sends `shadow_count_` and `count_in_cpr_`
+/// as int32 (`can_simple.cpp:262-272`), cyclic at `encoder_count_rate_ms`
+/// (`can_simple.cpp:416`) and on request (`:97-99`, RTR or DLC 0). The linear count wraps
+/// as an int32 (`encoder.cpp:762`); the count within the turn stays exact
+/// (`encoder.cpp:763-764`).
+#[test]
+fn protocol_0_5_get_encoder_count_is_exact_and_wraps_as_int32() {
+    use vscreen_can::cansimple::EncoderCount;
+    let mut cfg = quiet();
+    cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_5;
+    cfg.can.encoder_msg_rate_ms = 1;
+    cfg.can.encoder_count_msg_rate_ms = 1;
+    cfg.sim.q0_rad = 1.2;
+    cfg.encoder.start_turns = 1e7;
+    let mut h = Harness::new(cfg.clone());
+    // Plant time 0: 1e7 turns x 16384 CPR = 163_840_000_000 counts; mod 2^32 that is
+    // 163_840_000_000 - 38 x 4_294_967_296 = 631_242_752 (< 2^31: positive as int32).
+    // q0 = 1.2 rad is floor(1.2 / 2 pi x 16384) = 3129 counts into the turn.
+    let first = h
+        .seen
+        .iter()
+        .find_map(|s| match s.msg {
+            Some(Message::EncoderCount(c)) => Some(c),
+            _ => None,
+        })
+        .expect("a count at plant time 0");
+    assert_eq!(
+        first,
+        EncoderCount {
+            shadow_count: 631_242_752 + 3129,
+            count_in_cpr: 3129,
+        }
+    );
+    h.run_ms(300);
+    // One per ms, each right after the estimates of its tick.
+    assert_eq!(h.count(CmdId::GetEncoderCount, 0, 300 * MS), 300);
+    for w in h.seen.windows(2) {
+        if let Some(Message::EncoderCount(_)) = w[1].msg {
+            assert!(matches!(w[0].msg, Some(Message::EncoderEstimates(_))));
+        }
+    }
+    // The screen swung: counts moved, the in-turn count tracks the true angle to a count.
+    let Some(Message::EncoderCount(last)) = h.last(CmdId::GetEncoderCount) else {
+        panic!()
+    };
+    assert_ne!(last.shadow_count, first.shadow_count);
+    let q = h.plant.mechanism().encoder_angle_rad();
+    let in_turn = (q / std::f64::consts::TAU * 16384.0).floor().rem_euclid(16384.0);
+    assert!(
+        (last.count_in_cpr as f64 - in_turn).abs() <= 1.0,
+        "{last:?} vs {in_turn}"
+    );
+    // Both counts move by the same delta (encoder.cpp:762-763): congruent modulo the CPR.
+    let moved = last.shadow_delta(&first) as i64;
+    assert_eq!(
+        (moved - (last.count_in_cpr - first.count_in_cpr) as i64).rem_euclid(16384),
+        0,
+        "{first:?} {last:?}"
+    );
+    // Requests: an RTR and a data frame of length 0 (ODriveArduino) are both answered.
+    let mut cfg_quiet = cfg.clone();
+    cfg_quiet.can.encoder_count_msg_rate_ms = 0;
+    let mut h = Harness::new(cfg_quiet);
+    h.run_ms(5);
+    assert_eq!(h.count(CmdId::GetEncoderCount, 0, 10 * MS), 0);
+    h.request(CmdId::GetEncoderCount);
+    h.run_ms(1);
+    h.send_frame(vscreen_can::Frame::new(vscreen_can::CanId::Standard(0x0A), &[]).unwrap());
+    h.run_ms(1);
+    assert_eq!(h.count(CmdId::GetEncoderCount, 0, 10 * MS), 2);
+    // 0.6.x has no 0x0A: the setting is refused, a request is not answered.
+    let mut c6 = cfg.clone();
+    c6.can.protocol = vscreen_plant::config::ProtocolVersion::V0_6;
+    let e = c6.validate().unwrap_err().to_string();
+    assert!(e.contains("can.encoder_count_msg_rate_ms"), "{e}");
+    c6.can.encoder_count_msg_rate_ms = 0;
+    let mut h = Harness::new(c6);
+    h.request(CmdId::GetEncoderCount);
+    h.run_ms(2);
+    assert!(h.seen.iter().all(|s| s.frame.id() != vscreen_can::CanId::Standard(0x0A)
+        || s.frame.is_remote()));
+    assert_eq!(h.plant.stats().rx_decode_errors, 1);
+}
+
+/// fw-v0.5.6 does nothing with a frame on the heartbeat id (`can_simple.cpp:66-68`:
+/// "We don't currently do anything to respond to ODrive heartbeat messages"), RTR or not;
+/// it only feeds the watchdog (`:60`). The 0.6 drive answers it (a Get_* like any other).
+#[test]
+fn protocol_0_5_ignores_a_heartbeat_request_but_it_feeds_the_watchdog() {
+    let mut cfg = quiet();
+    cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_5;
+    cfg.can.heartbeat_msg_rate_ms = 0;
+    cfg.drive.enable_watchdog = true;
+    cfg.drive.watchdog_timeout_s = 0.05;
+    let mut h = Harness::new(cfg.clone());
+    h.run_ms_with(200, |h| h.request(CmdId::Heartbeat));
+    assert_eq!(h.count(CmdId::Heartbeat, 0, 300 * MS), 0);
+    assert_eq!(h.plant.stats().rtr_answered, 0);
+    assert!(h.plant.drive().errors().is_empty(), "fed by the requests");
+    assert_eq!(h.plant.drive().counters().commands, 200);
+    cfg.can.protocol = vscreen_plant::config::ProtocolVersion::V0_6;
+    let mut h = Harness::new(cfg);
+    h.request(CmdId::Heartbeat);
+    h.run_ms(1);
+    assert_eq!(h.count(CmdId::Heartbeat, 0, 10 * MS), 1);
+}

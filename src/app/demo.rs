@@ -460,14 +460,14 @@ fn demo_plant_config(args: &Args) -> anyhow::Result<PlantConfig> {
         let mut p = vscreen_plant::PlantConfig::from_toml_str(&text)
             .with_context(|| format!("--plant-config {}", path.display()))?;
         p = crate::daemon::sim::with_daemon_drive_settings(p);
-        p.can.protocol = demo_protocol(args);
+        p = crate::daemon::sim::with_protocol(p, demo_protocol(args));
         if args.drive_start_turns != 0.0 {
             p.encoder.start_turns = args.drive_start_turns;
         }
         return Ok(p);
     }
-    let mut plant_cfg = plant_config_for_daemon();
-    plant_cfg.can.protocol = demo_protocol(args);
+    let mut plant_cfg =
+        crate::daemon::sim::with_protocol(plant_config_for_daemon(), demo_protocol(args));
     plant_cfg.encoder.start_turns = args.drive_start_turns;
     plant_cfg.model.masses_kg[3] *= 1.05;
     plant_cfg.model.friction.coulomb_nm = 0.003;

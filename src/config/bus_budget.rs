@@ -47,6 +47,14 @@ pub fn streams(cfg: &DaemonConfig) -> Vec<Stream> {
             rate_hz: per_ms(cfg.bus.heartbeat_msg_rate_ms),
         },
     ];
+    // 0.5.x: the crank angle comes from Get_Encoder_Count (0x0A), a stream of its own.
+    if cfg.drive.protocol == cansimple::ProtocolVersion::V0_5 {
+        v.push(Stream {
+            name: "Get_Encoder_Count",
+            frame: cansimple::encode(node, &Message::EncoderCount(Default::default())),
+            rate_hz: per_ms(cfg.bus.encoder_count_msg_rate_ms),
+        });
+    }
     for kind in TelemetryKind::ALL {
         let data = [0u8; 8];
         if let Ok(frame) = Frame::new(
@@ -124,6 +132,19 @@ mod tests {
             assert!((got - documented).abs() < 0.01, "{rate} Hz: {got}");
             assert_eq!(check(&c), Ok(got));
         }
+    }
+
+    /// Firmware 0.5.x adds Get_Encoder_Count (8 bytes, 135 bit worst case) at its period:
+    /// 1 kHz loop, estimates and counts every 1 ms: 33.35 % + 13.5 % = 46.85 %.
+    #[test]
+    fn protocol_0_5_adds_the_encoder_count_stream() {
+        let mut c = cfg(1000, 1, 1_000_000);
+        c.drive.protocol = cansimple::ProtocolVersion::V0_5;
+        let got = load_percent(&c);
+        assert!((got - 46.85).abs() < 1e-9, "{got}");
+        assert!(describe(&c).contains("Get_Encoder_Count 1000/s x 135 bit = 13.5 %"));
+        c.bus.encoder_count_msg_rate_ms = 10;
+        assert!((load_percent(&c) - (33.35 + 1.35)).abs() < 1e-9);
     }
 
     #[test]

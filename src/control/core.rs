@@ -17,7 +17,9 @@
 //! Every function here is on the hot path: bounded time, no allocation.
 
 use super::dynamics::{CrankDynamics, PlatformMotion};
-use super::estimator::{CrankEstimator, CrankState, EncoderSample, EstimateError};
+use super::estimator::{
+    CountError, CrankEstimator, CrankState, EncoderCountSample, EncoderSample, EstimateError,
+};
 use super::fault::{FaultCode, FaultHistory, LimitFlags};
 use super::law::{LawInput, TorqueLaw};
 use super::params::ControlParams;
@@ -255,9 +257,25 @@ impl<D: CrankDynamics> ControlCore<D> {
         self.prev_torque_nm
     }
 
-    /// Hot path: an encoder estimate arrived.
+    /// Hot path: an encoder estimate arrived (0.6.x: position and velocity).
     pub fn on_encoder(&mut self, s: EncoderSample) {
         self.estimator.on_sample(s);
+    }
+
+    /// Hot path (0.5.x): a Get_Encoder_Count arrived; the crank angle comes from it
+    /// (see [`crate::control::estimator`]).
+    pub fn on_encoder_count(&mut self, c: EncoderCountSample) -> Result<(), CountError> {
+        self.estimator.on_count(c)
+    }
+
+    /// Hot path (0.5.x): a Get_Encoder_Estimates arrived; only its velocity is used.
+    pub fn on_encoder_velocity(&mut self, vel_turns_s: f64, rx_ns: u64) {
+        self.estimator.on_velocity(vel_turns_s, rx_ns);
+    }
+
+    /// The crank estimator (which streams arrived, when).
+    pub fn estimator(&self) -> &CrankEstimator {
+        &self.estimator
     }
 
     /// Hot path: a heartbeat arrived.

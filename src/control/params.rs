@@ -73,6 +73,11 @@ pub struct EncoderConfig {
     pub direction: i8,
     /// Crank angle when the drive reports position 0, rad.
     pub zero_offset_rad: f64,
+    /// The drive's encoder counts per motor turn (`axis0.encoder.config.cpr`, 4 x the
+    /// pulses per revolution; ODrive's default 8192, fw-v0.5.6 `encoder.hpp:27`). Firmware
+    /// 0.5.x only: the crank angle comes from Get_Encoder_Count's counts there
+    /// (see [`crate::control::estimator`]); 4 ..= 2^24 (dimensionless counts).
+    pub cpr: u32,
 }
 
 impl Default for EncoderConfig {
@@ -81,6 +86,7 @@ impl Default for EncoderConfig {
             gear_ratio: 1.0,
             direction: 1,
             zero_offset_rad: 0.0,
+            cpr: 8192,
         }
     }
 }
@@ -237,6 +243,12 @@ impl ControlParams {
             e.gear_ratio,
             e.gear_ratio > 0.0,
             "a positive ratio (motor turns per crank turn)",
+        )?;
+        check(
+            "encoder.cpr",
+            e.cpr as f64,
+            (4..=1 << 24).contains(&e.cpr),
+            "4 ..= 16777216 counts per motor turn (the drive's encoder.config.cpr)",
         )?;
         check(
             "encoder.direction",

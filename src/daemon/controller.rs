@@ -25,7 +25,7 @@ use crate::config::{ConfigError, DaemonConfig};
 use crate::control::core::IdleConfirmation;
 use crate::control::core::{Command, ControlCore, DriveState, Heartbeat, StepOutput};
 use crate::control::dynamics::{CrankDynamics, ModelDynamics};
-use crate::control::estimator::EncoderSample;
+use crate::control::estimator::{EncoderCountSample, EncoderSample};
 use crate::control::fault::{FaultCode, LimitFlags};
 use crate::control::histogram::Histogram;
 use crate::control::params::ControlParams;
@@ -55,6 +55,9 @@ pub struct DriveLink {
     pub torque_constant_nm_per_a: f64,
     /// The drive's velocity limit as a multiple of the daemon's overspeed threshold.
     pub vel_limit_margin: f64,
+    /// The bus bitrate, bit/s (`bus.bitrate_bps`): an encoder frame's own time on the wire
+    /// is taken off its arrival time ([`DriveLink::sampled_ns`]).
+    pub bitrate_bps: u32,
 }
 
 impl DriveLink {
@@ -69,6 +72,15 @@ impl DriveLink {
         cansimple::Limits::from_si(vel_limit_rad_s, current_limit_a)
     }
 
+    /// When the drive sampled what `frame` carries, from its arrival time `rx_ns`: the
+    /// kernel (and the virtual bus) stamp a frame at its end, and the drive sampled it at
+    /// least the frame's own nominal time (111 bit for 8 bytes: 111 us at 1 Mbit/s, 2 mrad
+    /// of crank angle at 19 rad/s) before. Queueing behind other frames is not known here.
+    pub fn sampled_ns(&self, frame: &Frame, rx_ns: u64) -> u64 {
+        let bits = crate::can::vbus::frame_bits(frame, crate::can::vbus::BitStuffing::None);
+        rx_ns.saturating_sub(bits as u64 * 1_000_000_000 / self.bitrate_bps.max(1) as u64)
+    }
+
     /// The link the config's `[drive]` describes; a node id out of range is an error.
     pub fn from_config(cfg: &DaemonConfig) -> Result<DriveLink, ConfigError> {
         Ok(DriveLink {
@@ -76,6 +88,7 @@ impl DriveLink {
             protocol: cfg.drive.protocol,
             torque_constant_nm_per_a: cfg.drive.torque_constant_nm_per_a,
             vel_limit_margin: cfg.drive.vel_limit_margin,
+            bitrate_bps: cfg.bus.bitrate_bps,
         })
     }
 }
@@ -87,6 +100,7 @@ impl Default for DriveLink {
             protocol: ProtocolVersion::V0_6,
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
+            bitrate_bps: 1_000_000,
         }
     }
 }
@@ -397,13 +411,33 @@ impl<D: CrankDynamics> Controller<D> {
                     return;
                 }
                 match msg {
+                    // 0.5.x: the position from the exact counts, only the velocity from the
+                    // estimates (their float32 position degrades with the drive's count);
+                    // 0.6.x: both from the estimates (circular mapping, see the estimator).
+                    Message::EncoderEstimates(e) if self.link.protocol == ProtocolVersion::V0_5 => {
+                        self.frames.rx_encoder += 1;
+                        let at = self.link.sampled_ns(frame, rx_ns);
+                        self.core.on_encoder_velocity(e.vel_turns_s as f64, at);
+                    }
                     Message::EncoderEstimates(e) => {
                         self.frames.rx_encoder += 1;
                         self.core.on_encoder(EncoderSample {
                             pos_turns: e.pos_turns as f64,
                             vel_turns_s: e.vel_turns_s as f64,
-                            rx_ns,
+                            rx_ns: self.link.sampled_ns(frame, rx_ns),
                         });
+                    }
+                    Message::EncoderCount(c) => {
+                        let sample = EncoderCountSample {
+                            shadow_count: c.shadow_count,
+                            count_in_cpr: c.count_in_cpr,
+                            rx_ns: self.link.sampled_ns(frame, rx_ns),
+                        };
+                        match self.core.on_encoder_count(sample) {
+                            Ok(()) => self.frames.rx_encoder += 1,
+                            // count_in_cpr beyond encoder.cpr: not the drive's CPR.
+                            Err(_) => self.frames.rx_malformed += 1,
+                        }
                     }
                     Message::Heartbeat(h) => {
                         self.frames.rx_heartbeat += 1;

@@ -13,6 +13,7 @@ use crate::can::{CanBus, Clock, SimClock};
 use crate::config::DaemonConfig;
 use crate::control::dynamics::ModelDynamics;
 use crate::daemon::controller::{Controller, Links, TickReport};
+use vscreen_plant::config::ProtocolVersion;
 use vscreen_plant::{FaultPlan, Plant, PlantConfig};
 
 /// The drive settings the daemon needs on the virtual prototype, as on a real
@@ -42,6 +43,19 @@ pub fn with_daemon_drive_settings(mut p: PlantConfig) -> PlantConfig {
     // float32 keeps its resolution however long the drive has run (see
     // `control::estimator`). 0.5.x has no such mapping on CAN and ignores it.
     p.encoder.circular_range_turns = 1.0;
+    let protocol = p.can.protocol;
+    with_protocol(p, protocol)
+}
+
+/// `p` speaking firmware `protocol`, with what the daemon needs of that firmware line: on
+/// 0.5.x Get_Encoder_Count every 1 ms (`axis0.config.can.encoder_count_rate_ms = 1`: the
+/// crank angle comes from its exact counts); 0.6.x has no such message.
+pub fn with_protocol(mut p: PlantConfig, protocol: ProtocolVersion) -> PlantConfig {
+    p.can.protocol = protocol;
+    p.can.encoder_count_msg_rate_ms = match protocol {
+        ProtocolVersion::V0_5 => 1,
+        _ => 0,
+    };
     p
 }
 
@@ -53,8 +67,9 @@ pub fn daemon_config_for_sim(rate_hz: u32) -> DaemonConfig {
     c.loop_.rate_hz = rate_hz;
     c.loop_.telemetry_hz = 100.min(rate_hz);
     c.loop_.status_hz = 100.min(rate_hz);
-    // The plant's motor: 4e-5 kg*m^2 of rotor, direct drive.
+    // The plant's motor: 4e-5 kg*m^2 of rotor, direct drive, a 16384-count encoder.
     c.model.rotor_inertia_kg_m2 = 4.0e-5;
+    c.encoder.cpr = vscreen_plant::config::EncoderConfig::default().cpr;
     // The drive broadcasts its encoder every 1 ms whatever the loop rate: allow
     // 5 encoder periods of silence, counted in loop periods.
     c.faults.encoder_silent_periods = 5 * (rate_hz / 1000).max(1);

@@ -14,7 +14,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use vscreen_can::candump::CaptureWriter;
 use vscreen_can::cansimple::{
-    axis_error_v0_6 as ae, encode, AxisError, AxisState, CmdId, ControlMode, EncoderEstimates,
+    axis_error_v0_6 as ae, encode, AxisError, AxisState, CmdId, ControlMode, EncoderCount, EncoderEstimates,
     Heartbeat, InputMode, Limits, Message, NodeId, RebootAction, Version,
 };
 use vscreen_can::telemetry::{self as t, TelemetryKind};
@@ -101,6 +101,14 @@ fn cansimple_vectors() -> Vec<Vector> {
         }),
         exact(&[("Pos_Estimate", pos as f64), ("Vel_Estimate", vel as f64)]),
     );
+    // 0.5.x only, but the layout is dialect-free: a wrapped (negative) linear count.
+    push(
+        Message::EncoderCount(EncoderCount {
+            shadow_count: -123_456_789,
+            count_in_cpr: 16_383,
+        }),
+        exact(&[("Shadow_Count", -123_456_789.0), ("Count_In_CPR", 16_383.0)]),
+    );
     push(
         Message::SetControllerMode {
             control_mode: ControlMode::TorqueControl,
@@ -159,6 +167,7 @@ fn cansimple_vectors() -> Vec<Vector> {
     );
     for cmd in [
         CmdId::GetEncoderEstimates,
+        CmdId::GetEncoderCount,
         CmdId::Heartbeat,
         CmdId::GetTorques,
     ] {

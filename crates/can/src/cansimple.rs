@@ -141,6 +141,11 @@ pub enum CmdId {
     SetAxisState = 0x07,
     /// 0x09 Get_Encoder_Estimates (node → master, cyclic, default 10 ms).
     GetEncoderEstimates = 0x09,
+    /// 0x0A Get_Encoder_Count (0.5.x only; node → master, RTR-requested or cyclic at
+    /// `axis.config.can.encoder_count_rate_ms`, default 0 = off: fw-v0.5.6 `can_simple.cpp:97-99`,
+    /// `:416`, `axis.hpp:63`). 0.6.x has no 0x0A (ros_odrive `can_simple_messages.hpp`: the
+    /// command ids jump from 0x009 to 0x00B).
+    GetEncoderCount = 0x0A,
     /// 0x0B Set_Controller_Mode (master → node).
     SetControllerMode = 0x0B,
     /// 0x0E Set_Input_Torque (master → node).
@@ -161,13 +166,14 @@ pub enum CmdId {
 
 impl CmdId {
     /// Every command this codec knows, in id order.
-    pub const ALL: [CmdId; 14] = [
+    pub const ALL: [CmdId; 15] = [
         CmdId::GetVersion,
         CmdId::Heartbeat,
         CmdId::Estop,
         CmdId::GetError,
         CmdId::SetAxisState,
         CmdId::GetEncoderEstimates,
+        CmdId::GetEncoderCount,
         CmdId::SetControllerMode,
         CmdId::SetInputTorque,
         CmdId::SetLimits,
@@ -191,6 +197,7 @@ impl CmdId {
                 | CmdId::Heartbeat
                 | CmdId::GetError
                 | CmdId::GetEncoderEstimates
+                | CmdId::GetEncoderCount
                 | CmdId::GetIq
                 | CmdId::GetBusVoltageCurrent
                 | CmdId::GetTorques
@@ -200,7 +207,7 @@ impl CmdId {
     /// True if the command exists in firmware `version`.
     pub const fn exists_in(self, version: ProtocolVersion) -> bool {
         match version {
-            ProtocolVersion::V0_6 => true,
+            ProtocolVersion::V0_6 => !matches!(self, CmdId::GetEncoderCount),
             ProtocolVersion::V0_5 => !matches!(self, CmdId::GetVersion | CmdId::GetTorques),
         }
     }
@@ -225,6 +232,7 @@ impl CmdId {
             CmdId::GetError => "Get_Error",
             CmdId::SetAxisState => "Set_Axis_State",
             CmdId::GetEncoderEstimates => "Get_Encoder_Estimates",
+            CmdId::GetEncoderCount => "Get_Encoder_Count",
             CmdId::SetControllerMode => "Set_Controller_Mode",
             CmdId::SetInputTorque => "Set_Input_Torque",
             CmdId::SetLimits => "Set_Limits",
@@ -624,6 +632,31 @@ impl EncoderEstimates {
     }
 }
 
+/// Get_Encoder_Count payload (0.5.x): the encoder's raw counts, exact integers
+/// (fw-v0.5.6 `can_simple.cpp:262-272`: `shadow_count_` at bit 0, `count_in_cpr_` at bit 32,
+/// both `int32`).
+///
+/// `shadow_count` is the linear count: it grows without bound and wraps as an `int32`
+/// (`encoder.cpp:762`, `shadow_count_ += delta_enc`), so only differences taken with
+/// wrapping arithmetic ([`EncoderCount::shadow_delta`]) mean anything over a long run.
+/// `count_in_cpr` is the count modulo the encoder's CPR, in `[0, cpr)` (`encoder.cpp:763-764`):
+/// the exact angle within one motor turn, however long the drive has run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EncoderCount {
+    /// Linear count, wrapping `int32`.
+    pub shadow_count: i32,
+    /// Count within one turn, `[0, cpr)`.
+    pub count_in_cpr: i32,
+}
+
+impl EncoderCount {
+    /// Counts moved from `earlier` to `self`, exact as long as fewer than 2^31 counts
+    /// separate them (the `int32` wraps in between without harm).
+    pub fn shadow_delta(&self, earlier: &EncoderCount) -> i32 {
+        self.shadow_count.wrapping_sub(earlier.shadow_count)
+    }
+}
+
 /// Set_Limits payload.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Limits {
@@ -676,6 +709,8 @@ pub enum Message {
     SetAxisState(AxisState),
     /// 0x09 Get_Encoder_Estimates reply / cyclic.
     EncoderEstimates(EncoderEstimates),
+    /// 0x0A Get_Encoder_Count reply / cyclic (0.5.x).
+    EncoderCount(EncoderCount),
     /// 0x0B Set_Controller_Mode.
     SetControllerMode {
         /// Control mode.
@@ -731,6 +766,7 @@ impl Message {
             Message::Error { .. } | Message::MotorErrorV05 { .. } => CmdId::GetError,
             Message::SetAxisState(_) => CmdId::SetAxisState,
             Message::EncoderEstimates(_) => CmdId::GetEncoderEstimates,
+            Message::EncoderCount(_) => CmdId::GetEncoderCount,
             Message::SetControllerMode { .. } => CmdId::SetControllerMode,
             Message::SetInputTorque { .. } => CmdId::SetInputTorque,
             Message::SetLimits(_) => CmdId::SetLimits,
@@ -943,6 +979,11 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
             put_f32(&mut b, 4, e.vel_turns_s);
             8
         }
+        Message::EncoderCount(c) => {
+            put_u32(&mut b, 0, c.shadow_count as u32);
+            put_u32(&mut b, 4, c.count_in_cpr as u32);
+            8
+        }
         Message::SetControllerMode {
             control_mode,
             input_mode,
@@ -1120,6 +1161,10 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
         CmdId::GetEncoderEstimates => Message::EncoderEstimates(EncoderEstimates {
             pos_turns: f(0, "Pos_Estimate")?,
             vel_turns_s: f(4, "Vel_Estimate")?,
+        }),
+        CmdId::GetEncoderCount => Message::EncoderCount(EncoderCount {
+            shadow_count: get_u32(d, 0) as i32,
+            count_in_cpr: get_u32(d, 4) as i32,
         }),
         CmdId::SetControllerMode => {
             let c = get_u32(d, 0);
@@ -1309,6 +1354,53 @@ mod tests {
             })
         );
         assert!(try_encode(NODE1, &Message::Request(CmdId::Estop)).is_err());
+    }
+
+    /// Get_Encoder_Count (0x0A), 0.5.x: fw-v0.5.6 `can_simple.cpp:262-272` puts
+    /// `shadow_count_` (int32) at bit 0 and `count_in_cpr_` (int32) at bit 32, little-endian;
+    /// it answers `if (msg.rtr || msg.len == 0)` (`:97-99`). Hand-made vector: node 1
+    /// (id 1 << 5 | 0x0A = 0x02A), shadow_count -2 = 0xFFFF_FFFE (a count that wrapped),
+    /// count_in_cpr 8190 = 0x1FFE.
+    #[test]
+    fn get_encoder_count_wire_bytes_requests_and_dialect() {
+        let m = Message::EncoderCount(EncoderCount {
+            shadow_count: -2,
+            count_in_cpr: 8190,
+        });
+        let f = encode(NODE1, &m);
+        assert_eq!(f.id(), CanId::Standard(0x02A));
+        assert_eq!(f.data(), &[0xFE, 0xFF, 0xFF, 0xFF, 0xFE, 0x1F, 0x00, 0x00]);
+        assert_eq!(decode(&f, ProtocolVersion::V0_5), Ok((NODE1, m)));
+        // 0.6.x has no 0x0A (ros_odrive can_simple_messages.hpp: ids jump 0x009 -> 0x00B).
+        assert_eq!(
+            decode(&f, ProtocolVersion::V0_6),
+            Err(DecodeError::NotInVersion {
+                cmd: CmdId::GetEncoderCount,
+                version: ProtocolVersion::V0_6
+            })
+        );
+        // Requests: RTR (any DLC) and a data frame of length 0 (ODriveArduino's way).
+        for req in [
+            Frame::remote(CanId::Standard(0x02A), 8).unwrap(),
+            Frame::remote(CanId::Standard(0x02A), 0).unwrap(),
+            Frame::new(CanId::Standard(0x02A), &[]).unwrap(),
+        ] {
+            assert_eq!(
+                decode(&req, ProtocolVersion::V0_5),
+                Ok((NODE1, Message::Request(CmdId::GetEncoderCount)))
+            );
+        }
+        // Differences across the int32 wrap are exact with wrapping arithmetic.
+        let before = EncoderCount {
+            shadow_count: i32::MAX - 2,
+            count_in_cpr: 0,
+        };
+        let after = EncoderCount {
+            shadow_count: i32::MIN + 3,
+            count_in_cpr: 6,
+        };
+        assert_eq!(after.shadow_delta(&before), 6);
+        assert_eq!(before.shadow_delta(&after), -6);
     }
 
     #[test]

@@ -163,6 +163,11 @@ fn dbc_layout_decodes_cansimple_frames_like_the_codec() {
             torque_target_nm: 0.5,
             torque_estimate_nm: -0.125,
         },
+        // 0.5.x: a wrapped linear count (negative) and the count within the turn.
+        Message::EncoderCount(cansimple::EncoderCount {
+            shadow_count: i32::MIN + 7,
+            count_in_cpr: 8191,
+        }),
         Message::SetLimits(cansimple::Limits {
             vel_limit_turns_s: 40.0,
             current_limit_a: 7.5,
@@ -172,12 +177,21 @@ fn dbc_layout_decodes_cansimple_frames_like_the_codec() {
         let f = cansimple::encode(NodeId::ZERO, &m);
         let d = &db[&dbc_id(f.id())];
         let vals = dbc_decode(d, f.data());
-        let (_, back) = cansimple::decode(&f, ProtocolVersion::V0_6).unwrap();
+        let version = if m.cmd().exists_in(ProtocolVersion::V0_6) {
+            ProtocolVersion::V0_6
+        } else {
+            ProtocolVersion::V0_5
+        };
+        let (_, back) = cansimple::decode(&f, version).unwrap();
         let want: Vec<(&str, f64)> = match back {
             Message::SetInputTorque { torque_nm } => vec![("Input_Torque", torque_nm as f64)],
             Message::EncoderEstimates(e) => vec![
                 ("Pos_Estimate", e.pos_turns as f64),
                 ("Vel_Estimate", e.vel_turns_s as f64),
+            ],
+            Message::EncoderCount(c) => vec![
+                ("Shadow_Count", c.shadow_count as f64),
+                ("Count_In_CPR", c.count_in_cpr as f64),
             ],
             Message::Torques {
                 torque_target_nm,

@@ -164,6 +164,12 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 vel_turns_s: v
             }
         )),
+        (any::<i32>(), any::<i32>()).prop_map(|(s, c)| Message::EncoderCount(
+            cansimple::EncoderCount {
+                shadow_count: s,
+                count_in_cpr: c
+            }
+        )),
         (0u8..=3, 0u8..=8).prop_map(|(c, i)| Message::SetControllerMode {
             control_mode: ControlMode::try_from(c).unwrap(),
             input_mode: InputMode::try_from(i).unwrap(),
@@ -193,13 +199,18 @@ fn arb_message() -> impl Strategy<Value = Message> {
 /// The firmware version whose decoder reads `m` back as `m`.
 fn version_of(m: &Message) -> Vec<ProtocolVersion> {
     match m {
-        Message::HeartbeatV05(_) | Message::MotorErrorV05 { .. } => vec![ProtocolVersion::V0_5],
+        Message::HeartbeatV05(_) | Message::MotorErrorV05 { .. } | Message::EncoderCount(_) => {
+            vec![ProtocolVersion::V0_5]
+        }
         Message::Heartbeat(_)
         | Message::Error { .. }
         | Message::Version(_)
         | Message::Torques { .. } => vec![ProtocolVersion::V0_6],
         Message::Request(c) if !c.exists_in(ProtocolVersion::V0_5) => {
             vec![ProtocolVersion::V0_6]
+        }
+        Message::Request(c) if !c.exists_in(ProtocolVersion::V0_6) => {
+            vec![ProtocolVersion::V0_5]
         }
         _ => VERSIONS.to_vec(),
     }
