@@ -30,8 +30,8 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use thiserror::Error;
 use vscreen_can::cansimple::{
-    self, AxisError, CmdId, EncoderCount, EncoderEstimates, Heartbeat, HeartbeatV05, Message, NodeId,
-    ProtocolVersion, RebootAction, Version,
+    self, AxisError, CmdId, EncoderCount, EncoderEstimates, Heartbeat, HeartbeatV05, Message,
+    NodeId, ProtocolVersion, RebootAction, Version,
 };
 use vscreen_can::{BusEvent, CanBus, CanId, Clock, Deadlines, Frame, Rx};
 

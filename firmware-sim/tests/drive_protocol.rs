@@ -565,7 +565,9 @@ fn protocol_0_5_get_encoder_count_is_exact_and_wraps_as_int32() {
     };
     assert_ne!(last.shadow_count, first.shadow_count);
     let q = h.plant.mechanism().encoder_angle_rad();
-    let in_turn = (q / std::f64::consts::TAU * 16384.0).floor().rem_euclid(16384.0);
+    let in_turn = (q / std::f64::consts::TAU * 16384.0)
+        .floor()
+        .rem_euclid(16384.0);
     assert!(
         (last.count_in_cpr as f64 - in_turn).abs() <= 1.0,
         "{last:?} vs {in_turn}"
@@ -597,8 +599,10 @@ fn protocol_0_5_get_encoder_count_is_exact_and_wraps_as_int32() {
     let mut h = Harness::new(c6);
     h.request(CmdId::GetEncoderCount);
     h.run_ms(2);
-    assert!(h.seen.iter().all(|s| s.frame.id() != vscreen_can::CanId::Standard(0x0A)
-        || s.frame.is_remote()));
+    assert!(h
+        .seen
+        .iter()
+        .all(|s| s.frame.id() != vscreen_can::CanId::Standard(0x0A) || s.frame.is_remote()));
     assert_eq!(h.plant.stats().rx_decode_errors, 1);
 }
 

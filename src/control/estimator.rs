@@ -188,7 +188,7 @@ impl CrankEstimator {
         self.counts = Some(track);
         let mut whole_turns = (track.linear - in_cpr + cpr / 2).div_euclid(cpr);
         let ratio = self.cfg.gear_ratio;
-        if ratio.fract() == 0.0 && ratio >= 1.0 && ratio < 1e9 {
+        if ratio.fract() == 0.0 && (1.0..1e9).contains(&ratio) {
             // Only the turns modulo an integer ratio matter (`on_sample` reduces so):
             // reduce exactly here, so the f64 keeps the in-turn count's resolution.
             whole_turns = whole_turns.rem_euclid(ratio as i64);

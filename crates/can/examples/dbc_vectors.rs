@@ -14,8 +14,8 @@ use std::io::Write;
 use std::path::PathBuf;
 use vscreen_can::candump::CaptureWriter;
 use vscreen_can::cansimple::{
-    axis_error_v0_6 as ae, encode, AxisError, AxisState, CmdId, ControlMode, EncoderCount, EncoderEstimates,
-    Heartbeat, InputMode, Limits, Message, NodeId, RebootAction, Version,
+    axis_error_v0_6 as ae, encode, AxisError, AxisState, CmdId, ControlMode, EncoderCount,
+    EncoderEstimates, Heartbeat, InputMode, Limits, Message, NodeId, RebootAction, Version,
 };
 use vscreen_can::telemetry::{self as t, TelemetryKind};
 use vscreen_can::Frame;
