@@ -845,6 +845,17 @@ pub fn run_realtime_with<B: CanBus, C: Clock, F: FnMut(&Plant<B>)>(
             stats.overruns += 1;
         }
     }
+    // An overrun that skipped the last deadline before `max_s` ended the loop with
+    // the plant short of it (500 of 501 ticks on a loaded host): serve what is due.
+    if let Some(e) = end {
+        if !stop.load(Ordering::Relaxed) {
+            let before = plant.stats().ticks;
+            plant.advance_to(e);
+            if plant.stats().ticks != before {
+                after_service(plant);
+            }
+        }
+    }
     if stats.periods > 0 {
         stats.mean_late_us = late_sum_ns / stats.periods as f64 * 1e-3;
     }

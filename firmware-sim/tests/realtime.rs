@@ -64,3 +64,31 @@ fn runs_in_real_time_without_drift_and_answers_on_the_bus() {
         rt.periods, rt.overruns, rt.mean_late_us, rt.max_late_us
     );
 }
+
+/// A service that overruns past the last deadline before `max_s` (the loaded-host case
+/// that once gave 500 ticks of 501): the runner still serves every tick due by
+/// `max_s`. Simulated clock, so the overrun is exact: the service at 498 ms takes 2.5 ms.
+#[test]
+fn an_overrun_over_the_last_deadline_still_serves_every_tick() {
+    let clock = vscreen_can::SimClock::new();
+    clock.set_ns(1_000_000_000);
+    let vbus = VirtualBus::new(VbusConfig::default(), clock.clone());
+    let _master = vbus.endpoint("master");
+    let mut plant = Plant::new(PlantConfig::default(), vbus.endpoint("plant")).unwrap();
+    let stop = AtomicBool::new(false);
+    let mut slowed = false;
+    let rt = vscreen_plant::run_realtime_with(&mut plant, &clock, &stop, Some(0.5), |p| {
+        if !slowed && p.time_s() >= 0.498 {
+            slowed = true;
+            clock.advance_ns(2_500_000);
+        }
+    });
+    assert!(slowed, "the slow service happened");
+    assert!(rt.overruns >= 1, "it counted as an overrun: {rt:?}");
+    assert_eq!(plant.stats().ticks, 501, "every tick of 0..=500 ms served");
+    assert!(
+        (plant.time_s() - 0.5).abs() < 1e-9,
+        "plant at {} s",
+        plant.time_s()
+    );
+}

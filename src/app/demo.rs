@@ -697,10 +697,12 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let mut cfg = demo_daemon_config(args)?;
     // The demo runs on whatever machine it is given, often a shared one: a plant
     // thread preempted for 10-20 ms happens there even with SCHED_FIFO (a VM's
-    // host steals CPU), and far more without it. Tolerate 25 ms of encoder
-    // silence with SCHED_FIFO, 100 ms without, instead of the daemon's 5 periods
-    // (a real controller on an RT-capable host keeps the default).
-    let silent_ms = if rt_granted { 25 } else { 100 };
+    // host steals CPU; a bare SCHED_FIFO sleeper here has seen 21 ms), and far more
+    // without it. Tolerate 50 ms of encoder silence with SCHED_FIFO (half the drive's
+    // 100 ms watchdog; 25 ms latched encoder_silent once at load 25), 100 ms without,
+    // instead of the daemon's 5 periods (a real controller on an RT-capable host keeps
+    // the default).
+    let silent_ms = if rt_granted { 50 } else { 100 };
     cfg.faults.encoder_silent_periods = (silent_ms * args.rate_hz).div_ceil(1000).max(5);
 
     let clock = MonotonicClock;
