@@ -525,3 +525,126 @@ fn optimize_bad_arguments_are_named() {
         );
     }
 }
+
+/// Runs `vscreen args` to completion and returns (success, stdout, stderr, the child's
+/// peak RSS in KiB from wait4's rusage: this child only, not the test's other children).
+fn run_measured(args: &[&str]) -> (bool, String, String, i64) {
+    use std::io::Read as _;
+    // reaped below by wait4 (for this child's own rusage), not by Child::wait
+    #[allow(clippy::zombie_processes)]
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vscreen"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("vscreen binary runs");
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is a valid value to be filled in.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: waits for our own child, by its pid, with valid pointers.
+    let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut ru) };
+    assert_eq!(pid, child.id() as libc::pid_t, "wait4");
+    let ok = libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0;
+    (
+        ok,
+        t_out.join().unwrap(),
+        t_err.join().unwrap(),
+        ru.ru_maxrss,
+    )
+}
+
+/// Issue 10 item 11: `simulate --t-end 1000 --dt 1e-4` kept every sample (2.4 GB RSS)
+/// with neither `--out` nor `--plot`. Memory no longer grows with the run: 1e6 steps
+/// (380 MB of samples before) stay under 64 MiB as a summary, and 3e5 steps streaming the
+/// CSV and drawing decimated figures (~300 MB before); the CSV still has every row, and the summary is the
+/// same final state as a short run's last row.
+#[test]
+fn simulate_memory_does_not_grow_with_the_run() {
+    let dir = scratch("sim-memory");
+    let csv = dir.join("long.csv");
+    let figs = dir.join("figs");
+    let long = ["simulate", "--json", "--t-end", "10", "--dt", "1e-5"];
+    let (ok, out, err, summary_kib) = run_measured(&long);
+    assert!(ok, "{err}");
+    let j: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(j["steps"], 1_000_000);
+    assert_eq!(num(&j, "t_s"), 10.0);
+    // with files: 3e5 steps (the CSV is ~180 MB; kept whole, 300 MB of text and samples)
+    let shorter = ["simulate", "--json", "--t-end", "3", "--dt", "1e-5"];
+    let (ok, out_short, err, _) = run_measured(&shorter);
+    assert!(ok, "{err}");
+    let mut with_files = shorter.to_vec();
+    with_files.extend_from_slice(&["--out", s(&csv), "--plot", s(&figs)]);
+    let (ok, out2, err, files_kib) = run_measured(&with_files);
+    assert!(ok, "{err}");
+    // the same run, the same answer
+    let j: Value = serde_json::from_str(&out_short).unwrap();
+    let j2: Value = serde_json::from_str(&out2).unwrap();
+    assert_eq!(j["q_rad"], j2["q_rad"]);
+    eprintln!(
+        "peak RSS: summary of 1e6 steps {summary_kib} KiB, 3e5 steps with files {files_kib} KiB"
+    );
+    for (what, kib) in [("summary", summary_kib), ("--out and --plot", files_kib)] {
+        assert!(kib < 64 * 1024, "{what}: peak RSS {kib} KiB");
+    }
+    // every step in the CSV, the last row the summary's state
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let rows: Vec<&str> = text.lines().collect();
+    assert_eq!(rows.len(), 1 + 300_001);
+    let last: Vec<f64> = rows[rows.len() - 1]
+        .split(',')
+        .map(|c| c.parse().unwrap())
+        .collect();
+    assert_eq!(last[1], num(&j, "q_rad"));
+    // the figures were drawn (from the decimated samples)
+    assert!(figs.join("fig2_crank.svg").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 10 item 11: the typos each get a refusal naming the argument and the bound
+/// (`--dt 1e9` reported 0 steps and the state at t = 0 with exit 0; `--q0 1e17` froze
+/// q; `demo --seconds 1e300` ran 0 s and printed "RMS NaN", 1e7 aborted allocating).
+#[test]
+fn typos_in_the_tools_are_refused_naming_the_bound() {
+    for (args, want) in [
+        (
+            &["simulate", "--dt", "1e9"][..],
+            &["--dt", "--t-end", "longer"][..],
+        ),
+        (&["simulate", "--q0", "1e17"][..], &["--q0", "1e6"][..]),
+        (&["simulate", "--q0", "-1e17"][..], &["--q0", "1e6"][..]),
+        (
+            &["demo", "--simulated", "--seconds", "1e300"][..],
+            &["--seconds", "2678400"][..],
+        ),
+        (
+            &["demo", "--simulated", "--seconds", "1e7"][..],
+            &["--seconds", "2678400"][..],
+        ),
+    ] {
+        let (ok, _, err, kib) = run_measured(args);
+        assert!(!ok, "{args:?} should be refused");
+        for w in want {
+            assert!(err.contains(w), "{args:?}: no {w:?} in\n{err}");
+        }
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(kib < 64 * 1024, "{args:?}: peak RSS {kib} KiB");
+    }
+    // the edges that are fine still run: a step equal to the run, an angle of 1e6 rad
+    let j = ok_json(&["simulate", "--json", "--t-end", "0.01", "--dt", "0.01"]);
+    assert_eq!(j["steps"], 1);
+    let j = ok_json(&["simulate", "--json", "--t-end", "0.01", "--q0", "1e6"]);
+    assert!(num(&j, "q_rad") > 1e6, "{j}");
+}

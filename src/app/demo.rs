@@ -285,6 +285,12 @@ fn f64_cell(v: f64) -> AtomicU64 {
 /// simulated day at 100 Hz would be 8.6 M samples, ~760 MB).
 const MAX_SAMPLES: usize = 200_000;
 
+/// Longest `--seconds`, s: 31 days, longer than any soak (the README's is a day). Beyond
+/// it a typo is likelier than a need, and the run's nanosecond deadlines (u64 from
+/// f64) would overflow near 1.8e10 s (issue 10 item 11: 1e300 ran 0 s and printed
+/// "RMS NaN").
+pub const MAX_SECONDS: f64 = 31.0 * 86_400.0;
+
 /// What the demo measures on every tick (both clocks): torque range, peak
 /// acceleration, speed tracking over the hold, and the plot samples.
 struct Recorder {
@@ -404,8 +410,8 @@ impl Recorder {
 
 fn validate_args(args: &Args) -> anyhow::Result<()> {
     anyhow::ensure!(
-        args.seconds.is_finite() && args.seconds >= 3.0,
-        "--seconds {}: expected at least 3 s",
+        args.seconds.is_finite() && (3.0..=MAX_SECONDS).contains(&args.seconds),
+        "--seconds {}: expected 3 ..= {MAX_SECONDS} s (31 days)",
         args.seconds
     );
     anyhow::ensure!(

@@ -121,11 +121,6 @@ pub fn plot_dir(dir: &Path) -> anyhow::Result<PathBuf> {
     Ok(dir.to_path_buf())
 }
 
-/// Write a whole file at once through a temporary sibling and a rename.
-pub fn write_atomic(path: &Path, bytes: &[u8], what: &str) -> anyhow::Result<()> {
-    super::plot::write_atomic(path, bytes).with_context(|| format!("{what}: cannot write"))
-}
-
 /// Print a JSON value, pretty, to stdout.
 pub fn print_json(value: &serde_json::Value) -> anyhow::Result<()> {
     let mut text = serde_json::to_string_pretty(value).context("formatting the JSON summary")?;

@@ -8,8 +8,11 @@
 //!
 //! Outputs: a short table of the final state (default), a JSON summary (`--json`), a CSV
 //! of every step (`--out`), SVG figures like the paper's Figs. 2 and 4-8 (`--plot DIR`).
-//! Every argument is checked before anything runs; the run is complete before any file
-//! is written, and each file is written whole (temporary file, then rename).
+//! Every argument is checked before anything runs. Memory does not grow with the run
+//! (issue 10 item 11: 1e7 steps kept every sample, 2.4 GB): the summary keeps only the
+//! last sample, the CSV is streamed to a temporary file that is renamed over `--out`
+//! only when the run has succeeded (a failed run leaves nothing behind), and the plots
+//! keep at most [`MAX_PLOT_SAMPLES`] samples, evenly decimated.
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -25,6 +28,17 @@ use crate::model::{Method, Model, ModelError, Params, PlatformState};
 /// The most steps one run may take: 1e7 steps of ~300 bytes of record each is ~3 GB,
 /// beyond which a typo in `--dt` is far likelier than a real need.
 pub const MAX_STEPS: u64 = 10_000_000;
+
+/// Most samples a figure is drawn from: a run with more steps is decimated evenly
+/// (every k-th step, and always the last). 20,000 points are more than an SVG's width
+/// can show and take ~6 MB.
+pub const MAX_PLOT_SAMPLES: u64 = 20_000;
+
+/// Largest |initial crank angle| accepted, rad. At 1e17 rad an f64 resolves 16 rad, so
+/// the integration's small increments of q vanish and q freezes; at 1e6 rad it resolves
+/// 1.2e-10 rad, far below any step's travel. The mechanism is periodic in q: an angle of
+/// many turns means nothing more than its remainder.
+pub const MAX_ABS_Q0_RAD: f64 = 1e6;
 
 /// Integration scheme, as named on the command line.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -130,6 +144,21 @@ impl Plan {
                 a.dt_s,
             );
         }
+        // a step longer than the run would report the initial state as the result
+        if a.dt_s > a.t_end_s {
+            anyhow::bail!(
+                "--dt {} s is longer than --t-end {} s: the step must be at most the run's length",
+                a.dt_s,
+                a.t_end_s,
+            );
+        }
+        if a.q0_rad.abs() > MAX_ABS_Q0_RAD {
+            anyhow::bail!(
+                "--q0 {} rad is beyond +-{MAX_ABS_Q0_RAD:e} rad: an f64 that large cannot \
+                 resolve the crank's motion (give the angle within a turn)",
+                a.q0_rad
+            );
+        }
         Ok(Plan {
             torque_nm,
             q0_rad: a.q0_rad,
@@ -171,9 +200,9 @@ pub struct Run {
     pub samples: Vec<Sample>,
 }
 
-/// Integrate the plan on the given parameters (pure: no I/O). The model is built first,
-/// so a configuration that cannot be assembled over a full crank turn is refused before
-/// the first step.
+/// Integrate the plan on the given parameters (pure: no I/O), keeping every sample. The
+/// model is built first, so a configuration that cannot be assembled over a full crank
+/// turn is refused before the first step. For runs of any length use [`simulate_each`].
 pub fn simulate(params: &Params, plan: &Plan) -> Result<Run, ModelError> {
     simulate_observed(params, plan, |_| {})
 }
@@ -185,12 +214,32 @@ pub fn simulate_observed(
     plan: &Plan,
     mut on_step: impl FnMut(u64),
 ) -> Result<Run, ModelError> {
-    let model = Model::new(*params)?;
     let capacity = usize::try_from(plan.steps + 1).unwrap_or(0);
     let mut samples: Vec<Sample> = Vec::with_capacity(capacity);
+    simulate_each(params, plan, |k, s| {
+        samples.push(*s);
+        on_step(k);
+    })?;
+    Ok(Run {
+        plan: *plan,
+        samples,
+    })
+}
+
+/// Integrate the plan, handing `on_sample` each sample with its index (0 is the initial
+/// state, `plan.steps` the last) and keeping none: memory does not depend on the run's
+/// length. Returns the last sample.
+pub fn simulate_each(
+    params: &Params,
+    plan: &Plan,
+    mut on_sample: impl FnMut(u64, &Sample),
+) -> Result<Sample, ModelError> {
+    let model = Model::new(*params)?;
     let mut energy_err = None;
     let mut drive_work_j = 0.0;
-    let mut prev_tau_nm = 0.0;
+    let mut prev: Option<(f64, f64)> = None; // (q, tau) of the previous sample
+    let mut index = 0u64;
+    let mut last = Sample::default();
     integrate::simulate(
         &model,
         State {
@@ -205,10 +254,10 @@ pub fn simulate_observed(
         |s| {
             // The torque is held over each step, so its work is tau times the crank's
             // travel during the step.
-            if let Some(prev) = samples.last() {
-                drive_work_j += prev_tau_nm * (s.state.q_rad - prev.q_rad);
+            if let Some((q, tau)) = prev {
+                drive_work_j += tau * (s.state.q_rad - q);
             }
-            prev_tau_nm = s.tau_nm;
+            prev = Some((s.state.q_rad, s.tau_nm));
             let energy_j = match model.energy(s.state.q_rad, s.state.qd_rad_s) {
                 Ok(e) => e.total_j(),
                 Err(e) => {
@@ -216,7 +265,7 @@ pub fn simulate_observed(
                     f64::NAN
                 }
             };
-            samples.push(Sample {
+            last = Sample {
                 t_s: s.state.t_s,
                 q_rad: s.state.q_rad,
                 qd_rad_s: s.state.qd_rad_s,
@@ -224,17 +273,15 @@ pub fn simulate_observed(
                 energy_j,
                 drive_work_j,
                 platform: s.platform,
-            });
-            on_step(samples.len() as u64 - 1);
+            };
+            on_sample(index, &last);
+            index += 1;
         },
     )?;
     if let Some(e) = energy_err {
         return Err(e);
     }
-    Ok(Run {
-        plan: *plan,
-        samples,
-    })
+    Ok(last)
 }
 
 /// CSV header: one column per quantity, each named with its unit. `z_m_s` is dz/dt in
@@ -293,15 +340,93 @@ pub fn to_csv(run: &Run) -> String {
     out.push_str(CSV_HEADER);
     out.push('\n');
     for s in &run.samples {
-        for (i, v) in csv_row(s).iter().enumerate() {
-            if i > 0 {
-                out.push(',');
-            }
-            let _ = write!(out, "{v}");
-        }
-        out.push('\n');
+        push_csv_row(&mut out, s);
     }
     out
+}
+
+/// Appends one sample's CSV row (with its newline) to `out`.
+fn push_csv_row(out: &mut String, s: &Sample) {
+    for (i, v) in csv_row(s).iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        let _ = write!(out, "{v}");
+    }
+    out.push('\n');
+}
+
+/// A CSV streamed to a temporary file beside `--out`, renamed over it by
+/// [`CsvStream::finish`]; dropped unfinished (a failed run), the temporary is removed.
+struct CsvStream {
+    out: std::io::BufWriter<std::fs::File>,
+    tmp: PathBuf,
+    path: PathBuf,
+    row: String,
+    error: Option<std::io::Error>,
+    done: bool,
+}
+
+impl CsvStream {
+    fn create(path: &Path) -> anyhow::Result<CsvStream> {
+        use std::io::Write as _;
+        let name = path
+            .file_name()
+            .map_or_else(|| "out".to_string(), |n| n.to_string_lossy().into_owned());
+        let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+            .with_context(|| format!("--out: cannot create {}", tmp.display()))?;
+        let mut s = CsvStream {
+            out: std::io::BufWriter::with_capacity(1 << 16, file),
+            tmp,
+            path: path.to_path_buf(),
+            row: String::with_capacity(1024),
+            error: None,
+            done: false,
+        };
+        if let Err(e) = writeln!(s.out, "{CSV_HEADER}") {
+            s.error = Some(e);
+        }
+        Ok(s)
+    }
+
+    /// Writes one row; the first error is kept (and stops further writing).
+    fn push(&mut self, sample: &Sample) {
+        use std::io::Write as _;
+        if self.error.is_some() {
+            return;
+        }
+        self.row.clear();
+        push_csv_row(&mut self.row, sample);
+        if let Err(e) = self.out.write_all(self.row.as_bytes()) {
+            self.error = Some(e);
+        }
+    }
+
+    fn finish(mut self) -> anyhow::Result<()> {
+        use std::io::Write as _;
+        let what = || format!("--out: cannot write {}", self.tmp.display());
+        if let Some(e) = self.error.take() {
+            return Err(e).with_context(what);
+        }
+        self.out.flush().with_context(what)?;
+        self.out.get_ref().sync_all().with_context(what)?;
+        std::fs::rename(&self.tmp, &self.path)
+            .with_context(|| format!("--out: cannot write {}", self.path.display()))?;
+        self.done = true;
+        Ok(())
+    }
+}
+
+impl Drop for CsvStream {
+    fn drop(&mut self) {
+        if !self.done {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// The JSON summary: the final state, every quantity named with its unit, and the
@@ -612,36 +737,56 @@ pub fn write_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let plan = Plan::from_args(&args)?;
     let params = common::load_params(args.shared.config.as_deref())?;
+    let plotting = args.shared.plot.is_some();
     // A bar on a terminal for a long run (1e7 steps take tens of seconds); never with
     // --json. Updated every 4096 steps: indicatif reads the clock on every update.
     let bar = Progress::new(plan.steps, "steps", Progress::wanted(args.shared.json));
-    let run = simulate_observed(&params, &plan, |done| {
-        if done % 4096 == 0 {
-            bar.set(done);
+    let mut csv = args.out.as_deref().map(CsvStream::create).transpose()?;
+    // the figures' samples: every stride-th, and the last
+    let stride = (plan.steps + 1).div_ceil(MAX_PLOT_SAMPLES).max(1);
+    let mut plotted: Vec<Sample> = Vec::new();
+    let last = simulate_each(&params, &plan, |k, s| {
+        if let Some(c) = csv.as_mut() {
+            c.push(s);
+        }
+        if plotting && (k % stride == 0 || k == plan.steps) {
+            plotted.push(*s);
+        }
+        if k % 4096 == 0 {
+            bar.set(k);
         }
     })
     .with_context(|| common::context("simulating", args.shared.config.as_deref()))?;
     bar.message("writing");
     bar.set(plan.steps);
-    // Files only once the whole run has succeeded: a failed run leaves nothing behind.
+    // the figure directory only once the run has succeeded: a failed run leaves nothing
     let plot_dir = args
         .shared
         .plot
         .as_deref()
         .map(common::plot_dir)
         .transpose()?;
-    if let Some(out) = &args.out {
-        common::write_atomic(out, to_csv(&run).as_bytes(), "--out")
-            .with_context(|| out.display().to_string())?;
+    if let Some(c) = csv {
+        c.finish()?;
     }
     if let Some(dir) = &plot_dir {
-        write_plots(&run, dir)?;
+        write_plots(
+            &Run {
+                plan,
+                samples: plotted,
+            },
+            dir,
+        )?;
     }
     bar.finish();
+    let summary = Run {
+        plan,
+        samples: vec![last],
+    };
     if args.shared.json {
-        common::print_json(&to_json(&run, &params, args.shared.config.as_deref()))
+        common::print_json(&to_json(&summary, &params, args.shared.config.as_deref()))
     } else {
-        common::print_out(&to_table(&run))
+        common::print_out(&to_table(&summary))
     }
 }
 
