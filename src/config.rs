@@ -48,6 +48,7 @@
 //! masses_kg = [0.013, 0.083, 0.065, 0.082, 0.044]   # inline overrides (vscreen identify writes these)
 //! friction = { viscous_nm_per_rad_s = 2e-4, coulomb_nm = 4.5e-3 }
 //! rotor_inertia_kg_m2 = 4e-5
+//! torque_delay_s = 0.0      # command to effect on the measured speed (vscreen identify measures it)
 //! ```
 
 use crate::control::dynamics::ModelDynamics;
@@ -295,6 +296,9 @@ pub struct ModelSection {
     /// Inline material load.
     #[schemars(with = "Option<serde_json::Value>")]
     pub load: Option<vscreen_model::MaterialLoad>,
+    /// Time from a torque command to its effect on the measured crank speed, s
+    /// (0 to 3 loop periods; `vscreen identify` measures it). Default 0.
+    pub torque_delay_s: f64,
 }
 
 /// The whole daemon configuration.
@@ -422,6 +426,7 @@ impl DaemonConfig {
             encoder: self.encoder,
             faults: self.faults,
             stop: self.stop,
+            torque_delay_s: self.model.torque_delay_s,
         }
     }
 

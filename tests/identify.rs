@@ -128,7 +128,8 @@ struct Learned {
     base_demo: serde_json::Value,
 }
 
-/// Capture on the plant with the relaxed config, fit, and return the fitted config.
+/// Capture the identify sequence on the plant with the relaxed config, fit, and
+/// return the fitted config (and the unfitted model's 12 s hold at 3 Hz, to compare).
 fn learn(name: &str, plant: &PlantConfig) -> Learned {
     let d = dir(name);
     let plant_file = d.join("plant.toml");
@@ -136,7 +137,19 @@ fn learn(name: &str, plant: &PlantConfig) -> Learned {
     let relaxed = d.join("relaxed.toml");
     std::fs::write(&relaxed, RELAXED).unwrap();
     let cap = d.join("cap.log");
-    let base_demo = demo(&plant_file, &relaxed, "20", Some(&cap));
+    let capture_run = demo_with(
+        &plant_file,
+        &relaxed,
+        SEQUENCE_RUN_S,
+        Some(&cap),
+        Some(&identify_profile()),
+    );
+    assert!(
+        capture_run["faults"].as_array().unwrap().is_empty(),
+        "the identify run faulted: {}",
+        capture_run["faults"]
+    );
+    let base_demo = demo(&plant_file, &relaxed, "12", None);
     let fitted = d.join("fitted.toml");
     let (ok, out, err) = run(&[
         "identify",
@@ -206,11 +219,12 @@ fn check_hold(plant_file: &Path, learned: &Learned) {
         fitted_demo["tracking_rms_percent"].as_f64().unwrap(),
     );
     eprintln!(
-        "residual monitor RMS (0.1 s) on the capture: base {mb:.4} -> fitted {mf:.4} rad/s ({:.1}x); per-tick residual RMS over the hold: base {rb:.4} -> fitted {rf:.4} rad/s ({:.2}x); tracking {tb:.3} % -> {tf:.3} %; R^2 {} -> {}",
+        "residual monitor RMS (0.1 s) on the capture: base {mb:.4} -> fitted {mf:.4} rad/s ({:.1}x); per-tick residual RMS over the hold: base {rb:.4} -> fitted {rf:.4} rad/s ({:.2}x); tracking {tb:.3} % -> {tf:.3} %; R^2 {} -> {}; torque delay {} s",
         mb / mf,
         rb / rf,
         r["r2_base"],
-        r["r2"]
+        r["r2"],
+        r["torque_delay_s"]
     );
     assert!(
         fitted_demo["faults"].as_array().unwrap().is_empty(),
@@ -218,12 +232,21 @@ fn check_hold(plant_file: &Path, learned: &Learned) {
         fitted_demo["faults"]
     );
     assert!(mb / mf >= 3.0, "monitor RMS {mb} -> {mf}");
-    // Measured 2.5x: the per-tick residual floors at ~0.29 rad/s even on the exact twin
-    // (the estimator's lag), so 3x is out of reach on this figure; see the README.
-    // 1.9, not 2.0: since issue 11 item 1 the demo's drive is powered 0.5 s before the
-    // daemon starts (the screen swings freely meanwhile), which moved the seeded case
-    // from >= 2.0x to 1.99x (base 0.583 -> fitted 0.293 rad/s, 07:13 UTC).
-    assert!(rb / rf >= 1.9, "per-tick residual {rb} -> {rf}");
+    // The virtual drive applies a command at its next 1 kHz service: at least one loop
+    // period by construction; its current loop and encoder estimate add less than one
+    // more (measured 1.75 ms).
+    let delay_s = r["torque_delay_s"].as_f64().unwrap();
+    assert!(
+        (1e-3..2.5e-3).contains(&delay_s),
+        "torque delay {delay_s} s"
+    );
+    // The issue's 3x on the steady-state residual. It was 2.1-2.6x while the
+    // prediction ignored the torque delay (a floor of 0.29 rad/s even on the exact
+    // twin); with the delay identify measures, ~16x (08:59 UTC).
+    assert!(rb / rf >= 3.0, "per-tick residual {rb} -> {rf}");
+    // The issue's 0.5 %: 0.8 % before the feedforward was taken at the angle where
+    // the torque acts (the delay again); 0.14-0.2 % after.
+    assert!(tf <= 0.5, "tracking {tb} -> {tf} %");
     assert!(tf < tb, "tracking {tb} -> {tf}");
 }
 

@@ -144,6 +144,8 @@ pub struct ControlCore<D> {
     last_idle_request_ns: u64,
     watchdog_clears: u64,
     prev_torque_nm: f64,
+    /// Torques commanded 1, 2, 3, 4 ticks ago, N*m (the residual's delay model).
+    torque_hist_nm: [f64; 4],
     prev_qdd_pred_rad_s2: f64,
     last_crank: Option<CrankState>,
     inertia_kg_m2: f64,
@@ -171,7 +173,40 @@ fn mean_inertia<D: CrankDynamics>(model: &D) -> f64 {
     }
 }
 
+/// Hot path: the mean torque in force over the coming loop period when each
+/// command acts `delay_periods` = `n + f` loop periods after its send: the command
+/// of `n + 1` ticks ago for the first fraction `f` of the period, then that of `n`
+/// ticks ago. `tau_now_nm` is the command about to be sent, `hist_nm[j]` the one of
+/// `j + 1` ticks ago; the delay is clamped to the history kept.
+pub fn torque_in_force_nm(delay_periods: f64, tau_now_nm: f64, hist_nm: &[f64; 4]) -> f64 {
+    let d = delay_periods.clamp(0.0, super::params::MAX_TORQUE_DELAY_PERIODS);
+    if d == 0.0 {
+        return tau_now_nm;
+    }
+    let n = d.floor() as usize;
+    let f = d - n as f64;
+    // tau(j) = the command of j ticks ago (0: now)
+    let tau = |j: usize| {
+        if j == 0 {
+            tau_now_nm
+        } else {
+            hist_nm[(j - 1).min(3)]
+        }
+    };
+    f * tau(n + 1) + (1.0 - f) * tau(n)
+}
+
 impl<D: CrankDynamics> ControlCore<D> {
+    /// Hot path: the mean torque in force over the coming loop period
+    /// ([`torque_in_force_nm`] with this core's delay and history).
+    fn torque_in_force_nm(&self, tau_now_nm: f64) -> f64 {
+        torque_in_force_nm(
+            self.params.torque_delay_s / self.params.period_s,
+            tau_now_nm,
+            &self.torque_hist_nm,
+        )
+    }
+
     /// A core in Idle with no profile. `params` must have passed [`ControlParams::validate`].
     pub fn new(params: ControlParams, model: D) -> ControlCore<D> {
         let inertia_kg_m2 = mean_inertia(&model);
@@ -193,6 +228,7 @@ impl<D: CrankDynamics> ControlCore<D> {
             last_idle_request_ns: 0,
             watchdog_clears: 0,
             prev_torque_nm: 0.0,
+            torque_hist_nm: [0.0; 4],
             prev_qdd_pred_rad_s2: 0.0,
             last_crank: None,
             inertia_kg_m2,
@@ -557,7 +593,8 @@ impl<D: CrankDynamics> ControlCore<D> {
                     &LawInput {
                         now_ns,
                         dt_s,
-                        q_rad: c.q_rad,
+                        // the torque acts where the crank will be when it arrives
+                        q_rad: c.q_rad + c.qd_rad_s * self.params.torque_delay_s,
                         qd_rad_s: c.qd_rad_s,
                         prev_torque_nm: self.prev_torque_nm,
                     },
@@ -591,10 +628,8 @@ impl<D: CrankDynamics> ControlCore<D> {
             } else {
                 0.0
             };
-            match self
-                .model
-                .forward(c.q_rad, c.qd_rad_s, out.torque_nm + load)
-            {
+            let tau_in_force = self.torque_in_force_nm(out.torque_nm);
+            match self.model.forward(c.q_rad, c.qd_rad_s, tau_in_force + load) {
                 Ok((qdd, platform)) if qdd.is_finite() => {
                     out.qdd_pred_rad_s2 = qdd;
                     out.platform = platform;
@@ -655,6 +690,8 @@ impl<D: CrankDynamics> ControlCore<D> {
             out.torque_nm = 0.0;
         }
         self.prev_torque_nm = out.torque_nm;
+        self.torque_hist_nm.rotate_right(1);
+        self.torque_hist_nm[0] = out.torque_nm;
         // The prediction was made under the torque before a fault zeroed it; under zero
         // torque it is not known without another evaluation, and one tick of age
         // compensation with a stale acceleration is harmless.
@@ -847,6 +884,27 @@ mod tests {
         // Last sample at t0 (the last tick with the encoder on): the tick at t0 + 5 ms
         // is exactly 5 periods of silence, the one at t0 + 6 ms is more than 5.
         assert_eq!(n, 6);
+    }
+
+    /// The torque in force over a period, by hand: commands 4 (now), 3, 2, 1, 0.
+    #[test]
+    fn the_torque_in_force_follows_the_delay() {
+        let hist = [3.0, 2.0, 1.0, 0.0];
+        assert_eq!(torque_in_force_nm(0.0, 4.0, &hist), 4.0);
+        assert_eq!(torque_in_force_nm(1.0, 4.0, &hist), 3.0);
+        // 0.25 period late: the previous command for the first quarter
+        assert!((torque_in_force_nm(0.25, 4.0, &hist) - (0.25 * 3.0 + 0.75 * 4.0)).abs() < 1e-12);
+        assert!((torque_in_force_nm(1.75, 4.0, &hist) - (0.75 * 2.0 + 0.25 * 3.0)).abs() < 1e-12);
+        assert_eq!(torque_in_force_nm(3.0, 4.0, &hist), 1.0);
+        // beyond the history: clamped to 3 periods
+        assert_eq!(torque_in_force_nm(9.0, 4.0, &hist), 1.0);
+        // and the config refuses more than 3 periods, naming the field
+        let mut p = ControlParams::at_rate_hz(1000.0);
+        p.torque_delay_s = 0.0031;
+        let e = p.validate().unwrap_err().to_string();
+        assert!(e.contains("model.torque_delay_s"), "{e}");
+        p.torque_delay_s = 0.003;
+        p.validate().unwrap();
     }
 
     #[test]

@@ -139,6 +139,10 @@ impl Default for FaultThresholds {
     }
 }
 
+/// Longest torque delay the residual's prediction models, loop periods (the core
+/// keeps this many past commands).
+pub const MAX_TORQUE_DELAY_PERIODS: f64 = 3.0;
+
 /// How Stopping brings the crank to rest.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
@@ -190,6 +194,14 @@ pub struct ControlParams {
     pub faults: FaultThresholds,
     /// Stopping.
     pub stop: StopConfig,
+    /// Time from a torque command to its effect on the measured crank speed, s
+    /// (`[model] torque_delay_s`): the bus, the drive's service, its current loop and
+    /// its encoder estimate. The residual's prediction for each loop period uses the
+    /// torque in force over it, not the one just sent (on the virtual prototype an
+    /// unmodelled 1.6 ms is a per-tick residual of ~0.25 rad/s at 3 Hz), and the
+    /// feedforward is taken at the crank angle where the torque will act. 0 to
+    /// [`MAX_TORQUE_DELAY_PERIODS`] loop periods; `vscreen identify` measures it.
+    pub torque_delay_s: f64,
 }
 
 impl ControlParams {
@@ -201,6 +213,7 @@ impl ControlParams {
             encoder: EncoderConfig::default(),
             faults: FaultThresholds::default(),
             stop: StopConfig::default(),
+            torque_delay_s: 0.0,
         }
     }
 
@@ -249,6 +262,13 @@ impl ControlParams {
             e.zero_offset_rad,
             true,
             "a finite angle, rad",
+        )?;
+        check(
+            "model.torque_delay_s",
+            self.torque_delay_s,
+            self.torque_delay_s >= 0.0
+                && self.torque_delay_s <= MAX_TORQUE_DELAY_PERIODS * self.period_s,
+            "a time from 0 to 3 loop periods, s",
         )?;
         let f = &self.faults;
         check(

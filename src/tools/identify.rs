@@ -119,6 +119,10 @@ pub struct Series {
     pub vel_est_rad_s: Vec<f64>,
     /// Crank torque commanded and in force when the sample was taken, N*m.
     pub tau_nm: Vec<f64>,
+    /// The torque command the daemon computed from this sample, N*m: the first
+    /// command after it (the daemon answers each encoder estimate within its loop
+    /// period); the command in force when none came before the next sample.
+    pub tau_from_nm: Vec<f64>,
     /// Smoothed crank speed (Savitzky-Golay), rad/s; NaN near the ends.
     pub qd_rad_s: Vec<f64>,
     /// Smoothed crank acceleration (Savitzky-Golay), rad/s^2; NaN near the ends.
@@ -157,6 +161,8 @@ fn read_capture_shown(path: &Path, cfg: &DaemonConfig, show: bool) -> anyhow::Re
     let gear = enc.gear_ratio.abs().max(f64::MIN_POSITIVE);
     let mut prev_within: Option<f64> = None;
     let mut turns = 0i64;
+    let mut sample_rx_ns: Vec<u64> = Vec::new();
+    let mut tau_from: Vec<Option<f64>> = Vec::new();
     while let Some(rec) = r
         .next_record()
         .with_context(|| format!("capture {}", path.display()))?
@@ -172,7 +178,15 @@ fn read_capture_shown(path: &Path, cfg: &DaemonConfig, show: bool) -> anyhow::Re
             continue;
         }
         match msg {
-            Message::SetInputTorque { torque_nm } => tau_motor = torque_nm as f64,
+            Message::SetInputTorque { torque_nm } => {
+                tau_motor = torque_nm as f64;
+                let crank = tau_motor * enc.gear_ratio * enc.direction as f64;
+                // the first command after a sample is the one computed from it
+                let from = sample_rx_ns.len().checked_sub(1);
+                if let Some(i) = from {
+                    tau_from[i].get_or_insert(crank);
+                }
+            }
             Message::EncoderEstimates(e) => {
                 let t = rec.timestamp_ns;
                 let t0 = *t0.get_or_insert(t);
@@ -191,12 +205,23 @@ fn read_capture_shown(path: &Path, cfg: &DaemonConfig, show: bool) -> anyhow::Re
                 s.t_s.push((t - t0) as f64 * 1e-9);
                 s.q_rad.push(q);
                 s.vel_est_rad_s.push(qd);
-                s.tau_nm
-                    .push(tau_motor * enc.gear_ratio * enc.direction as f64);
+                let crank = tau_motor * enc.gear_ratio * enc.direction as f64;
+                sample_rx_ns.push(t);
+                tau_from.push(None);
+                s.tau_nm.push(crank);
             }
             _ => {}
         }
     }
+    // a sample no command was computed from: the daemon's command stayed as it was
+    let mut held = 0.0;
+    s.tau_from_nm = tau_from
+        .iter()
+        .map(|t| {
+            held = t.unwrap_or(held);
+            held
+        })
+        .collect();
     anyhow::ensure!(
         s.t_s.len() > 4 * SG_HALF,
         "capture {}: only {} encoder estimates of node {node}: nothing to fit",
@@ -359,6 +384,14 @@ pub struct Report {
     pub monitor_rms_max_rad_s: f64,
     /// Largest |learned load| with the fitted model, N*m.
     pub monitor_load_max_nm: f64,
+    /// Per-sample residual RMS of the monitor replayed with the base model (and the
+    /// base config's torque delay), rad/s.
+    pub monitor_residual_rms_base_rad_s: f64,
+    /// Same with the fitted model and the fitted delay, rad/s.
+    pub monitor_residual_rms_rad_s: f64,
+    /// The torque delay measured: the one (0 to 3 loop periods) whose replayed
+    /// residual is smallest, s; written as `[model] torque_delay_s`.
+    pub torque_delay_s: f64,
     /// Residual bound written, rad/s.
     pub residual_bound_rad_s: f64,
     /// Load bound written, N*m.
@@ -556,16 +589,15 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
     let fitted_model =
         Model::new(params).context("the fitted parameters do not give a working mechanism")?;
     let rotor_j = theta[5];
-    let (base_rms, _) = replay_monitor(
-        s,
-        &ModelDynamics::with_extra_inertia(base_model, theta0[5]),
-        base,
-    );
-    let (rms, load) = replay_monitor(
-        s,
-        &ModelDynamics::with_extra_inertia(fitted_model, rotor_j),
-        base,
-    );
+    let base_dyn = ModelDynamics::with_extra_inertia(base_model, theta0[5]);
+    let period_s = 1.0 / f64::from(base.loop_.rate_hz);
+    let base_delay = base.model.torque_delay_s / period_s;
+    let base_replay = replay_monitor(s, &base_dyn, base, base_delay);
+    let fitted_dyn = ModelDynamics::with_extra_inertia(fitted_model, rotor_j);
+    let delay_periods = fit_torque_delay(s, &fitted_dyn, base);
+    let replay = replay_monitor(s, &fitted_dyn, base, delay_periods);
+    let (rms, load) = (replay.rms_max_rad_s, replay.load_max_nm);
+    let base_rms = base_replay.rms_max_rad_s;
     let bound = (RESIDUAL_BOUND_FACTOR * rms).max(RESIDUAL_BOUND_FLOOR_RAD_S);
     let load_bound = (RESIDUAL_BOUND_FACTOR * load).max(base.faults.load_bound_nm);
     let report = Report {
@@ -591,6 +623,9 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
         monitor_rms_max_base_rad_s: base_rms,
         monitor_rms_max_rad_s: rms,
         monitor_load_max_nm: load,
+        monitor_residual_rms_base_rad_s: base_replay.residual_rms_rad_s,
+        monitor_residual_rms_rad_s: replay.residual_rms_rad_s,
+        torque_delay_s: delay_periods * period_s,
         residual_bound_rad_s: bound,
         load_bound_nm: load_bound,
     };
@@ -601,10 +636,48 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
     })
 }
 
+/// What the daemon's residual monitor saw, replayed over a capture.
+#[derive(Debug, Clone, Copy)]
+struct Replay {
+    /// Largest residual RMS (the monitor's 0.1 s filter), rad/s.
+    rms_max_rad_s: f64,
+    /// Largest |learned load|, N*m.
+    load_max_nm: f64,
+    /// RMS of the per-sample residual over all of it, rad/s.
+    residual_rms_rad_s: f64,
+}
+
+/// The torque delay, in loop periods, that makes the fitted model's replayed
+/// residual smallest: a scan of 0 to 3 periods by 0.25, then by 0.05 around the
+/// best. The delay between a command and its effect on the measured speed (the
+/// bus, the drive's service, its current loop, its PLL) is not in the energy
+/// equations, whose windows are long, but it dominates the per-tick residual.
+fn fit_torque_delay(s: &Series, dynamics: &ModelDynamics, cfg: &DaemonConfig) -> f64 {
+    let max = crate::control::params::MAX_TORQUE_DELAY_PERIODS;
+    let score = |d: f64| replay_monitor(s, dynamics, cfg, d).residual_rms_rad_s;
+    let best = |cands: &mut dyn Iterator<Item = f64>| -> f64 {
+        cands
+            .map(|d| (d, score(d)))
+            .filter(|(_, r)| r.is_finite())
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or(0.0, |(d, _)| d)
+    };
+    let coarse = best(&mut (0..=12).map(|k| k as f64 * 0.25));
+    let fine = best(&mut (-5..=5).map(|k| (coarse + k as f64 * 0.05).clamp(0.0, max)));
+    // the faults' own check wants at most MAX periods; round off the scan's float noise
+    (fine * 100.0).round() / 100.0
+}
+
 /// Replay the daemon's residual monitor over the running parts of the capture with a
-/// model; returns (largest residual RMS, largest |learned load|) after a 1 s settling
-/// of each running stretch.
-fn replay_monitor(s: &Series, dynamics: &ModelDynamics, cfg: &DaemonConfig) -> (f64, f64) {
+/// model, predicting as the daemon does with each command acting `delay_periods`
+/// loop periods after its send ([`crate::control::params::ControlParams::torque_delay_s`]);
+/// the figures are taken after a 1 s settling of each running stretch.
+fn replay_monitor(
+    s: &Series,
+    dynamics: &ModelDynamics,
+    cfg: &DaemonConfig,
+    delay_periods: f64,
+) -> Replay {
     let f = &cfg.faults;
     let settings = ResidualSettings {
         time_constant_s: f.residual_time_constant_s,
@@ -621,9 +694,14 @@ fn replay_monitor(s: &Series, dynamics: &ModelDynamics, cfg: &DaemonConfig) -> (
     };
     let mut mon = ResidualMonitor::new();
     let (mut rms_max, mut load_max) = (0.0f64, 0.0f64);
+    let (mut sq, mut count) = (0.0f64, 0usize);
     let mut running_since: Option<f64> = None;
-    for i in 1..s.t_s.len() {
-        let (q, qd, tau) = (s.q_rad[i], s.vel_est_rad_s[i], s.tau_nm[i]);
+    // as the core's torque_in_force_nm: d = n + f periods
+    let n = delay_periods.floor() as usize;
+    let frac = delay_periods - n as f64;
+    for i in (n + 2)..s.t_s.len() {
+        let (q, qd) = (s.q_rad[i], s.vel_est_rad_s[i]);
+        let tau = frac * s.tau_from_nm[i - n - 1] + (1.0 - frac) * s.tau_from_nm[i - n];
         if qd.abs() <= MIN_SPEED_RAD_S {
             mon.reset();
             running_since = None;
@@ -639,9 +717,19 @@ fn replay_monitor(s: &Series, dynamics: &ModelDynamics, cfg: &DaemonConfig) -> (
         if s.t_s[i] - since > 1.0 {
             rms_max = rms_max.max(mon.residual_rms_rad_s());
             load_max = load_max.max(mon.load_nm().abs());
+            sq += mon.residual_rad_s().powi(2);
+            count += 1;
         }
     }
-    (rms_max, load_max)
+    Replay {
+        rms_max_rad_s: rms_max,
+        load_max_nm: load_max,
+        residual_rms_rad_s: if count > 0 {
+            (sq / count as f64).sqrt()
+        } else {
+            f64::NAN
+        },
+    }
 }
 
 /// The base config with the fitted model inline and the thresholds from the fit.
@@ -658,6 +746,7 @@ pub fn fitted_config(base: &DaemonConfig, fit: &Fit) -> DaemonConfig {
     c.faults.residual_bound_per_rad_s = 0.0;
     c.faults.load_bound_nm = fit.report.load_bound_nm;
     c.faults.residual_persistence_s = c.faults.residual_persistence_s.min(FITTED_PERSISTENCE_S);
+    c.model.torque_delay_s = fit.report.torque_delay_s;
     c
 }
 
