@@ -105,6 +105,9 @@ pub enum ConfigError {
     /// The reference prototype's model could not be built (a bug, not an operator's error).
     #[error("the reference prototype's model: {0}")]
     ReferenceModel(String),
+    /// The speed loop could not be described from the model (its inertia).
+    #[error("the speed loop's plant: {0}")]
+    SpeedLoop(#[source] crate::control::stability::SpeedLoopError),
     /// The drive's node id is out of CANSimple's range.
     #[error("drive.node_id: {0}")]
     NodeId(#[from] crate::can::cansimple::NodeIdError),
@@ -162,6 +165,10 @@ pub struct BusConfig {
     /// The drive's heartbeat period (`axis0.config.can.heartbeat_msg_rate_ms`), ms,
     /// 1..=1000. For the bus budget.
     pub heartbeat_msg_rate_ms: u32,
+    /// Firmware 0.5.x only: the drive's Get_Encoder_Count period
+    /// (`axis0.config.can.encoder_count_rate_ms`), ms, 1..=1000; the crank angle comes from
+    /// these counts on 0.5.x. For the bus budget (ignored on 0.6.x, which has no such message).
+    pub encoder_count_msg_rate_ms: u32,
 }
 
 impl Default for BusConfig {
@@ -172,6 +179,7 @@ impl Default for BusConfig {
             // The settings the README asks for on the drive.
             encoder_msg_rate_ms: 1,
             heartbeat_msg_rate_ms: 10,
+            encoder_count_msg_rate_ms: 1,
         }
     }
 }
@@ -413,6 +421,18 @@ impl DaemonConfig {
         ))
     }
 
+    /// The speed loop the profiles' and the stop's PI gains are judged against
+    /// ([`crate::control::stability`]): the mechanism's inertia range over a turn plus
+    /// the rotor, at `loop.rate_hz`. Builds the model (start-up and checks only).
+    pub fn speed_loop(&self) -> Result<crate::control::stability::SpeedLoop, ConfigError> {
+        crate::control::stability::SpeedLoop::from_model(
+            &self.mechanism_model()?,
+            self.model.rotor_inertia_kg_m2,
+            f64::from(self.loop_.rate_hz),
+        )
+        .map_err(ConfigError::SpeedLoop)
+    }
+
     /// The drive's CANSimple node id (an error, never a silent node 0, when out of range).
     pub fn node_id(&self) -> Result<crate::can::cansimple::NodeId, ConfigError> {
         Ok(crate::can::cansimple::NodeId::new(self.drive.node_id)?)
@@ -476,6 +496,10 @@ impl DaemonConfig {
         }
         for (field, ms) in [
             ("bus.encoder_msg_rate_ms", self.bus.encoder_msg_rate_ms),
+            (
+                "bus.encoder_count_msg_rate_ms",
+                self.bus.encoder_count_msg_rate_ms,
+            ),
             ("bus.heartbeat_msg_rate_ms", self.bus.heartbeat_msg_rate_ms),
         ] {
             if !(1..=1000).contains(&ms) {
