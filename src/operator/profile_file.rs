@@ -804,7 +804,7 @@ fn validate(
                 return None;
             };
             let (mode, peak) =
-                validate_sequence(rep, sq, ramp_s?, torque_limit, speed_limit, model)?;
+                validate_sequence(rep, sq, ramp_s?, torque_limit, speed_limit, model, judge)?;
             hold_peak_nm = peak;
             mode
         }
@@ -963,23 +963,12 @@ fn validate_sequence(
     torque_limit: Option<f64>,
     speed_limit: Option<f64>,
     model: &dyn InverseDynamics,
+    judge: &Judge,
 ) -> Option<(ProfileMode, Option<f64>)> {
     use crate::control::profile::{SequenceStep, MAX_SEQUENCE_STEPS};
     let q = sq.get_ref();
-    let kp = rep.in_range(
-        &q.kp_nm_per_rad_s,
-        "sequence.kp_nm_per_rad_s",
-        0.0,
-        f64::MAX,
-        "a gain >= 0",
-    );
-    let ki = rep.in_range(
-        &q.ki_nm_per_rad,
-        "sequence.ki_nm_per_rad",
-        0.0,
-        f64::MAX,
-        "a gain >= 0",
-    );
+    // the same speed loop as a speed hold: the same stability check of its gains
+    let gains = rep.speed_gains("sequence", &q.kp_nm_per_rad_s, &q.ki_nm_per_rad, judge);
     let raw_steps = q.steps.get_ref();
     if raw_steps.is_empty() || raw_steps.len() > MAX_SEQUENCE_STEPS {
         rep.push(
@@ -1115,7 +1104,7 @@ fn validate_sequence(
             hold_s,
         });
     }
-    let (kp, ki) = (kp?, ki?);
+    let (kp, ki) = gains?;
     if !ok {
         return None;
     }
@@ -1524,7 +1513,7 @@ mod tests {
         assert!(e.to_string().contains("expected f64"), "{e}");
     }
 
-    const SEQUENCE: &str = "name = \"q\"\nmode = \"sequence\"\nramp_s = 1.5\n[sequence]\nkp_nm_per_rad_s = 0.03\nki_nm_per_rad = 0.25\nsteps = [\n  { target_hz = 1.0, hold_s = 2.0, ramp_s = 2.0 },\n  { target_hz = 4.0, hold_s = 1.0 },\n  { target_hz = 2.0, hold_s = 0.5, ramp_s = 0.5 },\n]\n";
+    const SEQUENCE: &str = "name = \"q\"\nmode = \"sequence\"\nramp_s = 1.5\n[sequence]\nkp_nm_per_rad_s = 0.02\nki_nm_per_rad = 0.2\nsteps = [\n  { target_hz = 1.0, hold_s = 2.0, ramp_s = 2.0 },\n  { target_hz = 4.0, hold_s = 1.0 },\n  { target_hz = 2.0, hold_s = 0.5, ramp_s = 0.5 },\n]\n";
 
     /// A model with inertia: torque = J qdd + 0.01 sin q + slope qd.
     struct FakeInertia {
@@ -1552,7 +1541,7 @@ mod tests {
         else {
             panic!("not a sequence: {:?}", c.profile.mode)
         };
-        assert_eq!((*kp_nm_per_rad_s, *ki_nm_per_rad), (0.03, 0.25));
+        assert_eq!((*kp_nm_per_rad_s, *ki_nm_per_rad), (0.02, 0.2));
         let got: Vec<(f64, f64, f64)> = steps
             .iter()
             .map(|s| (s.target_hz, s.ramp_s, s.hold_s))
@@ -1602,7 +1591,12 @@ mod tests {
         let e = check(&SEQUENCE.replace("hold_s = 2.0, ", "hold = 2.0, ")).unwrap_err();
         assert!(e.to_string().contains("hold"), "{e}");
         let e =
-            check(&SEQUENCE.replace("kp_nm_per_rad_s = 0.03", "kp_nm_per_rad_s = -1")).unwrap_err();
+            check(&SEQUENCE.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = -1")).unwrap_err();
+        assert_eq!(e.0[0].field, "sequence.kp_nm_per_rad_s", "{e}");
+        // the speed loop's stability check (control::stability) judges a sequence too
+        let e = check(&SEQUENCE.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = 3.0"))
+            .unwrap_err();
+        assert!(e.any(|p| matches!(p, Problem::Gains(_))), "{e}");
         assert_eq!(e.0[0].field, "sequence.kp_nm_per_rad_s", "{e}");
     }
 
@@ -1654,7 +1648,14 @@ mod tests {
     #[test]
     fn a_ramp_the_drive_cannot_follow_is_refused_naming_it() {
         // J = 0.05 kg*m^2: 1 -> 4 Hz in 1.5 s is 12.6 rad/s^2, 0.63 N*m > 0.5
-        let e = parse_profile("p.toml", SEQUENCE, &LIMITS, &FakeInertia { j: 0.05 }).unwrap_err();
+        let e = parse_profile(
+            "p.toml",
+            SEQUENCE,
+            &LIMITS,
+            &FakeInertia { j: 0.05 },
+            judge(),
+        )
+        .unwrap_err();
         let bad: Vec<&ProfileError> =
             e.0.iter()
                 .filter(|e| matches!(e.problem, Problem::RampNotFollowable { .. }))
@@ -1676,7 +1677,14 @@ mod tests {
         assert!((peak_nm - want).abs() < 1e-3 * want, "{peak_nm} vs {want}");
         assert!(e.to_string().contains("lengthen the ramp"), "{e}");
         // a light crank follows it
-        assert!(parse_profile("p.toml", SEQUENCE, &LIMITS, &FakeInertia { j: 1e-3 }).is_ok());
+        assert!(parse_profile(
+            "p.toml",
+            SEQUENCE,
+            &LIMITS,
+            &FakeInertia { j: 1e-3 },
+            judge()
+        )
+        .is_ok());
     }
 
     #[test]
