@@ -150,6 +150,13 @@ while read -r kind path mode user group _; do
     case $path in /run/*) continue ;; esac  # /run is the boot's, not the package's
     expect "$path" d "${mode#0}" "$user" "$group"
 done < <(grep -E '^d ' /usr/lib/tmpfiles.d/vscreen.conf)
+# One tmpfiles.d and one sysusers.d file: cargo-deb falls back to the package's
+# tmpfile for every unit that has none in its own unit-scripts directory, and
+# shipped vscreen-hmi.conf and vscreen-plant.conf as copies of vscreen.conf
+# (every line a duplicate for systemd-tmpfiles at boot).
+check "tmpfiles.d and sysusers.d: only vscreen.conf each ($(dpkg -L vscreen | grep -E '/(tmpfiles|sysusers)\.d/.' | tr '\n' ' '))" \
+    test "$(dpkg -L vscreen | grep -E '/(tmpfiles|sysusers)\.d/.' | sort | tr '\n' ' ')" = \
+    "/usr/lib/sysusers.d/vscreen.conf /usr/lib/tmpfiles.d/vscreen.conf "
 
 echo "--- the unit: enabled, not started"
 check "vscreen.service is enabled (systemctl --root=/ is-enabled)" \

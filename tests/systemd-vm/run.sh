@@ -2,17 +2,25 @@
 # The unit as shipped, under systemd as PID 1, on a real kernel's vcan (issue 18).
 #
 # Builds (or takes from the cache) a Debian bookworm minbase root with systemd
-# (base.sh), adds the CAN modules of the Debian kernel the vcan VM test boots,
-# the release binaries and the repository's shipped files, and boots it twice
-# under qemu (TCG). In the guest, vmtest.service (guest/stage.sh) installs
-# vscreen with the README's own install and bench-rig commands (extracted from
-# README.md here), runs vscreen.service against vscreen-plant.service on vcan0,
+# (base.sh), adds the CAN modules of the Debian kernel the vcan VM test boots
+# and the Debian package (target/debian/vscreen_*.deb, as tests/deb builds it),
+# and boots it twice under qemu (TCG). In the guest, vmtest.service
+# (guest/stage.sh) installs the package with the README's own commands
+# (`apt-get install ./...deb` offline with the guest's apt; its maintainer
+# scripts make the users, groups and directories and enable the unit, under a
+# real systemd) and its bench-rig block (extracted from README.md here), runs
+# vscreen.service against vscreen-plant.service on vcan0,
 # and checks start-up, scheduling, the operator groups, stop, the watchdog
 # restart, persistence across a restart and a reboot, the crash-loop limit, the
-# sandbox and the exposure score. The host checks the CAN capture and writes
-# every verdict to $TARGET/systemd-vm/summary.json.
+# sandbox and the exposure score, and finally `apt-get remove` under systemd.
+# The host checks the CAN capture and writes every verdict (and the package
+# version installed) to $TARGET/systemd-vm/summary.json.
 #
 # Usage: tests/systemd-vm/run.sh [--no-build] [--verbose]
+#   (default) debian/build.sh: release build, man pages, `cargo deb`
+#   --no-build  take the .deb in $TARGET/debian (tests/deb's, in .ci/run); when
+#               there is none, or its vscreen is not the release build's
+#               (`--version` differs), debian/build.sh makes it after all
 # Needs root (debootstrap, file ownership in the image). Environment:
 #   VSCREEN_CI_CACHE   cache directory for the base root (default /var/cache/vscreen-ci)
 #   SYSTEMD_VM_TIMEOUT_S  wall-clock bound per boot (default 600)
@@ -32,7 +40,7 @@ while [ $# -gt 0 ]; do
     case "$1" in
         --no-build) BUILD=0; shift ;;
         --verbose|-v) VERBOSE=1; shift ;;
-        -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
         *) echo "run.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
 done
@@ -56,12 +64,29 @@ K=${SYSTEMD_VM_KERNEL:-$(ls /lib/modules | sort -V | tail -1)}
 VMLINUZ=/boot/vmlinuz-$K INITRD=/boot/initrd.img-$K
 [ -r "$VMLINUZ" ] && [ -r "$INITRD" ] || die "no $VMLINUZ / $INITRD (linux-image-amd64 installed?)"
 
-# ---------------------------------------------------------------- 2. build
-if [ $BUILD = 1 ]; then
-    say "cargo build --release -p vscreen -p vscreen-plant"
-    (cd "$REPO" && cargo build --release --locked -p vscreen -p vscreen-plant) || die "release build failed"
+# ---------------------------------------------------------------- 2. the package
+newest_deb() { ls -t "$TARGET"/debian/vscreen_*_"$(dpkg --print-architecture)".deb 2>/dev/null | head -n 1; }
+deb_version_line() { # the --version of the vscreen inside a .deb
+    local x; x=$(mktemp -d); dpkg-deb -x "$1" "$x" && "$x/usr/bin/vscreen" --version; rm -rf "$x"
+}
+DEB=$(newest_deb)
+why=""
+if [ $BUILD = 1 ]; then why="a fresh build (no --no-build)"
+elif [ -z "$DEB" ]; then why="no $TARGET/debian/vscreen_*.deb yet"
+elif [ ! -x "$TARGET/release/vscreen" ]; then why="no release build to compare $DEB with"
+elif [ "$(deb_version_line "$DEB")" != "$("$TARGET/release/vscreen" --version)" ]; then
+    why="$DEB holds another build than $TARGET/release/vscreen (--version differs)"
 fi
-for b in vscreen vscreen-plant; do [ -x "$TARGET/release/$b" ] || die "missing $TARGET/release/$b"; done
+if [ -n "$why" ]; then
+    command -v cargo-deb >/dev/null || die "cargo-deb is not installed (cargo install --locked cargo-deb), needed for $why"
+    say "debian/build.sh: $why"
+    (cd "$REPO" && debian/build.sh) || die "debian/build.sh failed"
+    DEB=$(newest_deb)
+fi
+[ -f "$DEB" ] || die "no package in $TARGET/debian after debian/build.sh"
+DEB_NAME=$(basename "$DEB")
+DEB_VERSION=$(dpkg-deb -f "$DEB" Version)
+say "package: $DEB_NAME (version $DEB_VERSION)"
 
 # ---------------------------------------------------------------- 3. image
 BASE=$("$HERE/base.sh") || die "base root (debootstrap) failed"
@@ -79,48 +104,60 @@ cp -a "$M/kernel/drivers/net/can" "$ROOT$M/kernel/drivers/net/"
 cp -a "$M"/modules.order "$M"/modules.builtin* "$ROOT$M/"
 depmod -b "$ROOT" "$K"
 
-# The repository's files a user has after `cargo build --release`, where the
-# README's commands expect them (run from this directory in the guest).
+# The package where the README's install line expects it: the guest runs the
+# README's commands from this directory, as a user does from the source tree
+# debian/build.sh ran in.
 SRC=$ROOT/opt/vscreen-src
-mkdir -p "$SRC/target/release" "$SRC/firmware-sim"
-cp "$TARGET/release/vscreen" "$TARGET/release/vscreen-plant" "$SRC/target/release/"
-cp -a "$REPO/systemd" "$REPO/profiles" "$SRC/"
-cp "$REPO/firmware-sim/plant.example.toml" "$SRC/firmware-sim/"
+mkdir -p "$SRC/target/debian"
+cp "$DEB" "$SRC/target/debian/"
 
-# The README's install commands, as a script, with the substitutions a bench
-# user makes (each must apply: a README that changed shape fails here, loudly).
-readme_block() { # the first ```sh block after the heading $1
-    awk -v h="$1" '$0 == h { f = 1; next } f && /^```sh/ { g = 1; next } g && /^```/ { exit } g { print }' "$REPO/README.md"
+# The README's install commands, as scripts, with the substitutions a bench user
+# makes (each must apply: a README that changed shape fails here, loudly).
+# install-package.sh is the README's package install; install-setup.sh its
+# "After installing" block and the bench rig. The guest checks what the
+# maintainer scripts did in between.
+readme_block() { # readme_block HEADING [N]: the Nth (default 1st) ```sh block after the heading
+    awk -v h="$1" -v n="${2:-1}" '$0 == h { f = 1; next } f && /^```sh/ { k++; if (k == n) g = 1; next }
+        g && /^```/ { exit } g { print }' "$REPO/README.md"
 }
-install_sh=$WORK/install.sh
-main_block=$(readme_block "### Install from a source tree (no package)")
+pkg_block=$(readme_block "### Install (Debian package)" 1)
+after_block=$(readme_block "### Install (Debian package)" 2)
 bench_block=$(readme_block "### Bench rig (the virtual prototype on vcan0 instead of a drive on can0)")
-[ -n "$main_block" ] || die "README.md has no '### Install from a source tree (no package)' sh block"
+[ -n "$pkg_block" ] || die "README.md has no '### Install (Debian package)' sh block"
+[ -n "$after_block" ] || die "README.md has no second sh block (after installing) under '### Install (Debian package)'"
 [ -n "$bench_block" ] || die "README.md has no '### Bench rig ...' sh block"
 subst() { # subst PATTERN REPLACEMENT TEXT: sed on one line that must exist
     grep -qE "$1" <<<"$3" || die "README install block changed: no line matching '$1'"
     sed -E "s|$1|$2|" <<<"$3"
 }
-# Built on the host already (the binaries are in target/release).
-main_block=$(subst '^cargo build --release$' ': cargo build --release  # done on the host' "$main_block")
+# Built on the host (debian/build.sh needs cargo).
+pkg_block=$(subst '^debian/build.sh( .*)?$' ': debian/build.sh  # done on the host' "$pkg_block")
+# The README names the file the build makes: it must be the one built here.
+readme_deb=$(sed -nE 's|^sudo apt-get install \./target/debian/([^ ]+\.deb)$|\1|p' <<<"$pkg_block")
+[ -n "$readme_deb" ] || die "README install block changed: no line 'sudo apt-get install ./target/debian/NAME.deb'"
+[ "$readme_deb" = "$DEB_NAME" ] || die "README.md installs $readme_deb, the build made $DEB_NAME (update the README)"
 # "then edit": the VM's settings (tests/systemd-vm/vm/vscreen.toml, 100 Hz for TCG).
-main_block=$(subst '^(install -Dm0644 systemd/vscreen.toml.example /etc/vscreen/vscreen.toml).*$' \
-    '\1 \&\& install -m0644 /opt/vmtest/vm/vscreen.toml /etc/vscreen/vscreen.toml' "$main_block")
-# The bench block brings the bus up and starts the daemon; can0 never appears here.
-main_block=$(subst '^install -m0644 systemd/network/80-can0.*$' '# can0 network files skipped: a bench rig on vcan0' "$main_block")
-main_block=$(subst '^systemctl daemon-reload && systemctl enable --now vscreen$' \
-    'systemctl daemon-reload \&\& systemctl enable vscreen  # started by the bench block' "$main_block")
-bench_block=$(subst '^(install -Dm0644 firmware-sim/plant.example.toml /etc/vscreen/plant.toml).*$' \
-    '\1 \&\& install -m0644 /opt/vmtest/vm/plant.toml /etc/vscreen/plant.toml' "$bench_block")
-{
-    echo "# generated by tests/systemd-vm/run.sh from README.md"
-    echo "$main_block"
-    echo "install -m0644 /opt/vmtest/vm/vm-hold-2hz.toml /etc/vscreen/profiles/"
-    echo "$bench_block"
-} > "$install_sh"
-
+after_block=$(subst '^sudoedit /etc/vscreen/vscreen.toml( .*)?$' \
+    'install -m0644 /opt/vmtest/vm/vscreen.toml /etc/vscreen/vscreen.toml  # sudoedit: the VM settings' "$after_block")
+# A bench rig on vcan0: no can0 files; the bench block starts the daemon.
+after_block=$(subst '^sudo install -m0644 /usr/share/doc/vscreen/examples/network/80-can0.*$' \
+    '# can0 network files skipped: a bench rig on vcan0' "$after_block")
+after_block=$(subst '^sudo systemctl start vscreen$' ': systemctl start vscreen  # started by the bench block' "$after_block")
+bench_block=$(subst '^(sudo install -m0644 /usr/share/doc/vscreen/examples/plant.example.toml /etc/vscreen/plant.toml).*$' \
+    '\1 \&\& install -m0644 /opt/vmtest/vm/plant.toml /etc/vscreen/plant.toml  # then edit: the VM plant' "$bench_block")
+# The guest has no sudo: the scripts run as root, sudo runs its command.
+prelude='# generated by tests/systemd-vm/run.sh from README.md
+sudo() { "$@"; }'
 mkdir -p "$ROOT/opt/vmtest/vm"
-cp "$install_sh" "$ROOT/opt/vmtest/install.sh"
+{ echo "$prelude"; echo "$pkg_block"; } > "$ROOT/opt/vmtest/install-package.sh"
+{
+    echo "$prelude"
+    echo "$after_block"
+    echo "install -m0644 /opt/vmtest/vm/vm-hold-2hz.toml /etc/vscreen/profiles/  # the test's profile"
+    echo "$bench_block"
+} > "$ROOT/opt/vmtest/install-setup.sh"
+cp "$ROOT/opt/vmtest/install-package.sh" "$ROOT/opt/vmtest/install-setup.sh" "$WORK/"
+printf '%s\n' "$DEB_NAME" "$DEB_VERSION" > "$ROOT/opt/vmtest/package.txt"
 cp "$HERE/guest/stage.sh" "$ROOT/opt/vmtest/stage.sh"
 cp "$HERE"/vm/* "$ROOT/opt/vmtest/vm/"
 chmod +x "$ROOT/opt/vmtest/stage.sh"

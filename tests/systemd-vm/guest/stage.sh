@@ -1,9 +1,11 @@
 #!/bin/bash
 # The systemd guest's test driver (tests/systemd-vm, issue 18), run by
-# vmtest.service at every boot of the image. Boot 1 installs vscreen the way the
-# README says and runs the checks that need one boot; it ends with a reboot.
-# Boot 2 checks what must survive the reboot and the crash-loop limit, then
-# powers off. Every check is a line "name<TAB>ok|fail<TAB>detail" in
+# vmtest.service at every boot of the image. Boot 1 installs the Debian package
+# the way the README says (apt-get install ./...deb, offline), checks what its
+# maintainer scripts did under this systemd, sets up the bench rig with the
+# README's commands and runs the checks that need one boot; it ends with a
+# reboot. Boot 2 checks what must survive the reboot, the crash-loop limit, the
+# sandbox and `apt-get remove` under systemd, then powers off. Every check is a line "name<TAB>ok|fail<TAB>detail" in
 # checks.txt; the host turns them, and its own checks of the CAN capture, into
 # summary.json. At the end of each boot /var/tmp/vmtest-out is written as a tar
 # to the results disk (/dev/vdb).
@@ -17,9 +19,10 @@ PROFILE=/etc/vscreen/profiles/vm-hold-2hz.toml
 
 up() { cut -d' ' -f1 /proc/uptime; }
 log() { echo "[$(up)] $*"; echo "vmtest[$STAGE]: $*" > /dev/console; }
-check() { # check NAME ok|fail DETAIL
-    printf '%s\t%s\t%s\n' "$1" "$2" "$3" >> "$OUT/checks.txt"
-    log "CHECK $1: $2: $3"
+check() { # check NAME ok|fail DETAIL (one line: apt's progress output has CRs)
+    local d; d=$(printf '%s' "$3" | tr '\r\n\t' '   ')
+    printf '%s\t%s\t%s\n' "$1" "$2" "$d" >> "$OUT/checks.txt"
+    log "CHECK $1: $2: $d"
 }
 check_if() { # check_if NAME DETAIL -- COMMAND...: ok when the command succeeds
     local name=$1 detail=$2; shift 3
@@ -77,10 +80,45 @@ if [ "$STAGE" = 1 ]; then
         -- [ "$(prop dev-ttyS0.device ActiveState)" = active ]
 
     useradd -m alice && useradd -m bob
-    log "install: the README's commands (/opt/vmtest/install.sh)"
-    (cd /opt/vscreen-src && bash -ex /opt/vmtest/install.sh) > "$OUT/install.log" 2>&1
+    { read -r deb_name; read -r deb_version; } < /opt/vmtest/package.txt
+    log "install: the README's package install (/opt/vmtest/install-package.sh: $deb_name)"
+    (cd /opt/vscreen-src && bash -ex /opt/vmtest/install-package.sh) > "$OUT/install-package.log" 2>&1
     rc=$?
-    check_if "install: the README's install and bench-rig commands succeed" "exit $rc (install.log)" -- [ $rc = 0 ]
+    check_if "package: the README's apt-get install ./$deb_name succeeds (offline, the guest's apt)" \
+        "exit $rc; $(grep -E '^(vscreen: |W: |E: )' "$OUT/install-package.log" | cut -c1-160 | tr '\n' '|')" -- [ $rc = 0 ]
+    if [ $rc != 0 ]; then
+        tail -n 15 "$OUT/install-package.log" | sed 's/^/vmtest[1]: install: /' > /dev/console
+        finish poweroff   # nothing else can be judged
+    fi
+    # What the maintainer scripts did under this systemd (PID 1), before any
+    # README step after the install touches the system.
+    got_version=$(dpkg-query -W -f='${Version} ${Status}' vscreen 2>&1)
+    {
+        echo "package_file $deb_name"
+        echo "package_version $(dpkg-query -W -f='${Version}' vscreen 2>&1)"
+        vscreen --version | sed 's/^/version_line /'
+    } > "$OUT/package.txt"
+    check_if "package: installed version is the one built ($deb_version)" \
+        "dpkg: $got_version; $(vscreen --version | head -n 2 | tr '\n' ' '); /usr/bin/vscreen from $(dpkg -S /usr/bin/vscreen 2>&1)" \
+        -- [ "$got_version" = "$deb_version install ok installed" ]
+    procs=$(pgrep -a -f '^/usr/bin/vscreen' | tr '\n' ' ')
+    check_if "package: postinst enabled vscreen.service under systemd and started nothing" \
+        "vscreen: $(systemctl is-enabled vscreen 2>&1)/$(prop vscreen ActiveState) (unit $(prop vscreen FragmentPath)); vscreen-plant: $(systemctl is-enabled vscreen-plant 2>&1)/$(prop vscreen-plant ActiveState); vscreen-hmi: $(systemctl is-enabled vscreen-hmi 2>&1)/$(prop vscreen-hmi ActiveState); processes: ${procs:-none}" \
+        -- [ "$(systemctl is-enabled vscreen)/$(prop vscreen ActiveState)/$(systemctl is-enabled vscreen-plant)/$(prop vscreen-plant ActiveState)/$(systemctl is-enabled vscreen-hmi)/$(prop vscreen-hmi ActiveState)/${procs:-none}" \
+            = "enabled/inactive/disabled/inactive/disabled/inactive/none" ]
+    check_if "package: sysusers made user vscreen, groups vscreen-status and vscreen-operator" \
+        "$(id vscreen 2>&1); $(getent group vscreen-status vscreen-operator | tr '\n' ' '); shell $(getent passwd vscreen | cut -d: -f7)" \
+        -- sh -c 'id -nG vscreen | tr " " "\n" | grep -qx vscreen-status && getent group vscreen-operator >/dev/null && getent passwd vscreen | grep -qE "/(nologin|false)$"'
+    # (and one tmpfiles.d file: cargo-deb once shipped copies of it per unit)
+    tmpf=$(dpkg -L vscreen | grep 'tmpfiles.d/.' | tr '\n' ' ')
+    check_if "package: tmpfiles made /etc/vscreen/profiles (0755 root root), from one tmpfiles.d file" \
+        "$(stat -c '%A %U %G %n' /etc/vscreen/profiles 2>&1); the package's tmpfiles.d: $tmpf" \
+        -- [ "$(stat -c '%a %U %G' /etc/vscreen/profiles 2>/dev/null)/$tmpf" = "755 root root//usr/lib/tmpfiles.d/vscreen.conf " ]
+
+    log "install: the README's after-install and bench-rig commands (/opt/vmtest/install-setup.sh)"
+    (cd /opt/vscreen-src && bash -ex /opt/vmtest/install-setup.sh) > "$OUT/install.log" 2>&1
+    rc=$?
+    check_if "install: the README's after-install and bench-rig commands succeed" "exit $rc (install.log)" -- [ $rc = 0 ]
     if [ $rc != 0 ]; then
         tail -n 15 "$OUT/install.log" | sed 's/^/vmtest[1]: install: /' > /dev/console
         finish poweroff   # nothing else can be judged
@@ -261,4 +299,37 @@ grep -E "audit(\[[0-9]+\])?: .*(type=1326|seccomp|apparmor=\"DENIED\")|kernel: a
 n=$(wc -l < "$OUT/denials.txt")
 check_if "no seccomp or sandbox denial in the journal (both boots)" "$n suspicious lines (denials.txt): $(head -n 3 "$OUT/denials.txt" | cut -c1-200 | tr '\n' '|')" -- [ "$n" = 0 ]
 grep -E "vscreen(-plant)?\[[0-9]+\]" "$OUT/journal-all.txt" | grep -E " (WARN|ERROR) " > "$OUT/warnings.txt"
+
+# apt-get remove of a running screen, under systemd: the package's prerm stops
+# the units (deb-systemd-invoke), the controller before the plant, so the daemon
+# ramps down to zero torque and IDLE on a drive that is still there (the host
+# checks the capture between REMOVE and REMOVED); configuration and state stay.
+# apt and dpkg read their databases first (14 s under TCG, cold): warm them, so
+# that the screen runs only for the remove itself, not through a stretch of
+# guest load in which a starved 100 Hz loop can trip the drive's watchdog.
+apt-get remove -s vscreen > /dev/null 2>&1; dpkg -l > /dev/null 2>&1
+reset_if_faulted alice "apt-get remove"
+as alice vscreen start --socket "$SOCK" > "$OUT/alice-start3.txt" 2>&1
+sleep 3
+if status_json | grep -q '"state": *"fault"'; then   # TCG starvation, as before the SIGSTOP
+    reset_if_faulted alice "apt-get remove (after a start)"
+    as alice vscreen start --socket "$SOCK" >> "$OUT/alice-start3.txt" 2>&1
+    sleep 3
+fi
+status_json > "$OUT/status-before-remove.json" 2>&1
+mark REMOVE
+DEBIAN_FRONTEND=noninteractive apt-get remove -y -q vscreen > "$OUT/apt-remove.log" 2>&1
+rc=$?
+mark REMOVED
+# When the prerm's stop began: systemd's "Stopping" line, on the wall clock the
+# capture's timestamps use (the host judges the stop from there on).
+t_stopjob=$(journalctl -u vscreen -b -o short-unix --no-pager | grep "Stopping vscreen.service" | tail -n 1 | cut -d' ' -f1)
+echo "remove_stop_job_unix ${t_stopjob:-none}" > "$OUT/remove.txt"
+procs=$(pgrep -a -f '^/usr/bin/vscreen' | tr '\n' ' ')
+journalctl -u vscreen -u vscreen-plant -b --no-pager | grep -E "Stopp(ing|ed)|Deactivated" | tail -n 6 > "$OUT/remove-stops.txt"
+check_if "apt-get remove under systemd stops both units, keeps configuration and state" \
+    "exit $rc; running before: $(grep -o '"state": *"[a-z]*"' "$OUT/status-before-remove.json"); dpkg $(dpkg-query -W -f='${Status}' vscreen 2>&1); vscreen $(prop vscreen ActiveState) Result=$(prop vscreen Result), vscreen-plant $(prop vscreen-plant ActiveState); processes: ${procs:-none}; kept: $(ls /etc/vscreen/vscreen.toml /var/lib/vscreen 2>&1 | tr '\n' ' ')" \
+    -- sh -c "[ $rc = 0 ] && [ '$(dpkg-query -W -f='${Status}' vscreen 2>&1)' = 'deinstall ok config-files' ] \
+        && [ '$(prop vscreen ActiveState)/$(prop vscreen Result)/$(prop vscreen-plant ActiveState)/${procs:-none}' = 'inactive/success/inactive/none' ] \
+        && [ ! -e /usr/bin/vscreen ] && [ -f /etc/vscreen/vscreen.toml ] && ls /var/lib/vscreen | grep -q ."
 finish poweroff
