@@ -239,3 +239,52 @@ fn sigterm_means_stopping_then_exit() {
         states.len()
     );
 }
+
+/// A slow start-up leaves a backlog: the bus is open, the loop does not tick yet
+/// (mlockall of the whole process took 2.7 s in a starved systemd guest), the
+/// controller's receive queue fills and then drops the newer frames, as a kernel
+/// socket does. The loop must start from the bus's present: before
+/// `Controller::catch_up`, the first tick drained 256 of the oldest frames, saw
+/// no encoder estimate younger than the 5-period silence window and latched
+/// encoder_silent at once (seen at every loaded boot of tests/systemd-vm).
+#[test]
+fn a_backlog_queued_during_start_up_is_not_an_encoder_silence() {
+    let mut r = SimRig::default_at(1000).unwrap();
+    // 2 s of the drive talking (encoder every 1 ms, heartbeat every 10 ms) to a
+    // daemon that does not read yet, on the drive's own clock.
+    for _ in 0..2000 {
+        r.clock.advance_ns(1_000_000);
+        let now = r.clock.now_ns();
+        r.plant.advance_to(now);
+    }
+    let dropped = r.bus.stats().rx_dropped;
+    assert!(
+        dropped > 0,
+        "the scenario needs a full receive queue (it dropped nothing)"
+    );
+    let t0 = r.clock.now_ns();
+    let stop = StopControl {
+        stop_at_ns: Some(t0 + 300_000_000),
+        ..StopControl::default()
+    };
+    let SimRig {
+        clock,
+        plant,
+        ctl,
+        bus,
+        ..
+    } = &mut r;
+    let mut faults = Vec::new();
+    let exit = run_loop(&*clock, bus, ctl, &stop, |rep, now| {
+        plant.advance_to(now);
+        faults.extend(rep.step.new_fault);
+    });
+    assert!(
+        faults.is_empty(),
+        "faults after a start-up backlog ({dropped} frames dropped by the full queue): {faults:?}"
+    );
+    assert_eq!(ctl.core().fault(), None);
+    assert_eq!(exit.state, SafetyState::Idle);
+    // It did see the drive: estimates from the present, not the backlog.
+    assert!(ctl.frames().rx > 1024, "{:?}", ctl.frames());
+}

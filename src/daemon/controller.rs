@@ -41,6 +41,9 @@ use std::sync::Arc;
 /// Most items drained from the bus per tick: a flood (garbage, a babbling node)
 /// is worked off over several ticks instead of stalling one.
 pub const MAX_RX_PER_TICK: usize = 256;
+/// Most items [`Controller::catch_up`] works off before the first tick (a
+/// receive queue holds a few hundred frames; more is a babbling bus).
+pub const CATCH_UP_MAX_ITEMS: usize = 8192;
 /// Profile boxes kept for later reclaim when the reclaim queue is full.
 const RECLAIM_STASH: usize = 4;
 
@@ -347,6 +350,59 @@ impl<D: CrankDynamics> Controller<D> {
         }
     }
 
+    /// Before the first tick: work off what queued on the bus while the daemon
+    /// started, so the loop begins from the bus's present. Frames older than the
+    /// encoder-silence window are dropped unread (counted as received), younger ones and bus events are handled as a tick's
+    /// drain would. Returns the frames dropped.
+    ///
+    /// Why: the bus opens before the real-time set-up (mlockall of the whole
+    /// process took 2.7 s in a starved TCG guest). A full receive queue then
+    /// holds only the oldest frames (the kernel drops newer ones), and the first
+    /// tick's drain of [`MAX_RX_PER_TICK`] of them saw nothing younger than the
+    /// silence window: encoder_silent latched at boot under systemd
+    /// (tests/systemd-vm). Bounded, so a babbling bus cannot hold the start.
+    pub fn catch_up<B: CanBus>(&mut self, bus: &mut B, now_ns: u64) -> u32 {
+        let p = self.core.params();
+        let stale_ns = (p.faults.encoder_silent_periods as f64 * p.period_s * 1e9) as u64;
+        let mut dropped = 0u32;
+        for _ in 0..CATCH_UP_MAX_ITEMS {
+            match bus.try_recv() {
+                Ok(Some(Rx::Frame(r))) => {
+                    self.frames.rx += 1;
+                    if r.timestamp_ns.saturating_add(stale_ns) < now_ns {
+                        dropped += 1;
+                    } else {
+                        self.on_frame(&r.frame, r.timestamp_ns);
+                    }
+                }
+                Ok(Some(ev @ Rx::Event(_))) => {
+                    self.frames.bus_events += 1;
+                    self.on_event(ev, now_ns);
+                }
+                Ok(None) => break,
+                // left for the first tick's drain, which turns it into a fault
+                Err(_) => break,
+            }
+        }
+        dropped
+    }
+
+    fn on_event(&mut self, item: Rx, now_ns: u64) {
+        if let Rx::Event(ev) = item {
+            match ev {
+                BusEvent::BusOff => self.core.on_bus_fault(FaultCode::BusOff),
+                BusEvent::ErrorPassive | BusEvent::NoAck => {
+                    self.core.on_bus_fault(FaultCode::BusError)
+                }
+                _ => {}
+            }
+            self.emit(LogEvent::Bus {
+                t_ns: now_ns,
+                event: ev,
+            });
+        }
+    }
+
     fn drain<B: CanBus>(&mut self, bus: &mut B, now_ns: u64) -> u32 {
         let mut n = 0u32;
         while (n as usize) < MAX_RX_PER_TICK {
@@ -369,19 +425,9 @@ impl<D: CrankDynamics> Controller<D> {
                     self.frames.rx += 1;
                     self.on_frame(&r.frame, r.timestamp_ns);
                 }
-                Rx::Event(ev) => {
+                ev @ Rx::Event(_) => {
                     self.frames.bus_events += 1;
-                    match ev {
-                        BusEvent::BusOff => self.core.on_bus_fault(FaultCode::BusOff),
-                        BusEvent::ErrorPassive | BusEvent::NoAck => {
-                            self.core.on_bus_fault(FaultCode::BusError)
-                        }
-                        _ => {}
-                    }
-                    self.emit(LogEvent::Bus {
-                        t_ns: now_ns,
-                        event: ev,
-                    });
+                    self.on_event(ev, now_ns);
                 }
             }
         }

@@ -122,7 +122,12 @@ where
     let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
     let mut forced = false;
     let mut stop_confirmed = None;
-    let mut deadlines = Deadlines::starting_at(clock.now_ns() + period, period);
+    // From the bus's present: what queued during start-up, stale frames dropped
+    // (a full queue of them made the encoder look silent at the first tick).
+    // (one clock read, as before: the runner's tests count them)
+    let start_ns = clock.now_ns();
+    ctl.catch_up(bus, start_ns);
+    let mut deadlines = Deadlines::starting_at(start_ns + period, period);
     // A panic anywhere in a tick must still leave the bus with zero torque: catch
     // it, shut down, then let it continue.
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| loop {
