@@ -1654,7 +1654,14 @@ mod tests {
     #[test]
     fn a_ramp_the_drive_cannot_follow_is_refused_naming_it() {
         // J = 0.05 kg*m^2: 1 -> 4 Hz in 1.5 s is 12.6 rad/s^2, 0.63 N*m > 0.5
-        let e = parse_profile("p.toml", SEQUENCE, &LIMITS, &FakeInertia { j: 0.05 }).unwrap_err();
+        let e = parse_profile(
+            "p.toml",
+            SEQUENCE,
+            &LIMITS,
+            &FakeInertia { j: 0.05 },
+            judge(),
+        )
+        .unwrap_err();
         let bad: Vec<&ProfileError> =
             e.0.iter()
                 .filter(|e| matches!(e.problem, Problem::RampNotFollowable { .. }))
@@ -1676,7 +1683,14 @@ mod tests {
         assert!((peak_nm - want).abs() < 1e-3 * want, "{peak_nm} vs {want}");
         assert!(e.to_string().contains("lengthen the ramp"), "{e}");
         // a light crank follows it
-        assert!(parse_profile("p.toml", SEQUENCE, &LIMITS, &FakeInertia { j: 1e-3 }).is_ok());
+        assert!(parse_profile(
+            "p.toml",
+            SEQUENCE,
+            &LIMITS,
+            &FakeInertia { j: 1e-3 },
+            judge()
+        )
+        .is_ok());
     }
 
     #[test]
