@@ -126,7 +126,12 @@ where
     let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
     let mut forced = false;
     let mut stop_confirmed = None;
-    let first = first_deadline_ns.unwrap_or_else(|| clock.now_ns() + period);
+    // From the bus's present: what queued during start-up, stale frames dropped
+    // (a full queue of them made the encoder look silent at the first tick).
+    // (one clock read without a first deadline, as before: the runner's tests count them)
+    let start_ns = clock.now_ns();
+    ctl.catch_up(bus, start_ns);
+    let first = first_deadline_ns.unwrap_or(start_ns + period);
     let mut deadlines = Deadlines::starting_at(first, period);
     // A panic anywhere in a tick must still leave the bus with zero torque: catch
     // it, shut down, then let it continue.

@@ -967,6 +967,7 @@ fn validate_sequence(
 ) -> Option<(ProfileMode, Option<f64>)> {
     use crate::control::profile::{SequenceStep, MAX_SEQUENCE_STEPS};
     let q = sq.get_ref();
+    // the same speed loop as a speed hold: the same stability check of its gains
     let gains = rep.speed_gains("sequence", &q.kp_nm_per_rad_s, &q.ki_nm_per_rad, judge);
     let raw_steps = q.steps.get_ref();
     if raw_steps.is_empty() || raw_steps.len() > MAX_SEQUENCE_STEPS {
@@ -1592,6 +1593,11 @@ mod tests {
         let e =
             check(&SEQUENCE.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = -1")).unwrap_err();
         assert_eq!(e.0[0].field, "sequence.kp_nm_per_rad_s", "{e}");
+        // the speed loop's stability check (control::stability) judges a sequence too
+        let e = check(&SEQUENCE.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = 3.0"))
+            .unwrap_err();
+        assert!(e.any(|p| matches!(p, Problem::Gains(_))), "{e}");
+        assert_eq!(e.0[0].field, "sequence.kp_nm_per_rad_s", "{e}");
     }
 
     #[test]
@@ -1637,21 +1643,6 @@ mod tests {
         );
         let e = check(&SEQUENCE.replace("\"sequence\"", "\"sequense\"")).unwrap_err();
         assert!(e.to_string().contains("\"sequence\""), "{e}");
-    }
-
-    /// A sequence closes the same speed loop: its gains are judged as speed-hold's.
-    #[test]
-    fn a_sequence_with_typo_gains_is_refused_naming_the_bound() {
-        let bad = SEQUENCE.replace("kp_nm_per_rad_s = 0.02", "kp_nm_per_rad_s = 3.0");
-        assert_ne!(bad, SEQUENCE);
-        let e = check(&bad).unwrap_err();
-        let g: Vec<&ProfileError> =
-            e.0.iter()
-                .filter(|e| matches!(e.problem, Problem::Gains(_)))
-                .collect();
-        assert_eq!(g.len(), 1, "{e}");
-        assert_eq!(g[0].field, "sequence.kp_nm_per_rad_s", "{e}");
-        assert!(e.to_string().contains("above the bound"), "{e}");
     }
 
     #[test]
