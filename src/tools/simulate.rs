@@ -841,6 +841,16 @@ mod tests {
         assert_eq!(Plan::from_args(&a).unwrap().torque_nm, 0.05);
     }
 
+    /// A step longer than the run is a typo (issue 10 item 11: `--dt 1e9` rounded to 0
+    /// steps and reported the initial state with exit 0).
+    #[test]
+    fn a_step_longer_than_the_run_is_refused() {
+        let e = Plan::from_args(&args(0.15, 1e9)).unwrap_err().to_string();
+        assert!(e.contains("--dt") && e.contains("--t-end"), "{e}");
+        assert!(Plan::from_args(&args(1e-4, 1e-3)).is_err());
+        assert_eq!(Plan::from_args(&args(1e-3, 1e-3)).unwrap().steps, 1);
+    }
+
     #[test]
     fn too_many_steps_refused_naming_both_arguments() {
         let e = Plan::from_args(&args(100.0, 1e-6)).unwrap_err().to_string();
@@ -853,7 +863,7 @@ mod tests {
     #[test]
     fn plan_step_count_matches_the_integrator() {
         let params = Params::reference();
-        for (t_end_s, dt_s) in [(0.15, 1e-4), (2.5e-4, 1e-4), (1e-3, 3e-4), (1e-4, 1e-3)] {
+        for (t_end_s, dt_s) in [(0.15, 1e-4), (2.5e-4, 1e-4), (1e-3, 3e-4), (1e-3, 1e-3)] {
             let plan = Plan::from_args(&args(t_end_s, dt_s)).unwrap();
             let run = simulate(&params, &plan).unwrap();
             assert_eq!(run.samples.len() as u64, plan.steps + 1, "{t_end_s}/{dt_s}");
