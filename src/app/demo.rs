@@ -666,16 +666,18 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
     }
 }
 
-/// Run the demo; returns the summary (the CLI prints it).
-pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
-    validate_args(args)?;
-    let args = &effective_args(args)?;
-    if args.simulated {
-        return run_demo_simulated(args);
-    }
-    let wall_start = std::time::Instant::now();
+/// The loop thread's real-time set-up, and the CPUs the loop and the plant will get.
+struct LoopRt {
+    rt_lines: Vec<String>,
+    rt_granted: bool,
+    /// `(loop CPU, plant CPU)` when SCHED_FIFO is asked for and two CPUs are allowed.
+    cpus: Option<(usize, usize)>,
+}
+
+/// SCHED_FIFO 50 for the loop (this thread), unless `--no-rt`; which CPUs to split,
+/// read before any thread is pinned (every thread spawned later inherits the mask).
+fn loop_rt_setup(args: &Args) -> LoopRt {
     let mut rt_lines = Vec::new();
-    // Computed before any thread is pinned: every thread spawned later inherits the mask.
     let cpus = (!args.no_rt && !args.no_pin)
         .then(|| rt::split_cpus(&rt::allowed_cpus()))
         .flatten();
@@ -694,16 +696,231 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         }
     }
     let rt_granted = rt_lines.iter().any(|l| l.contains("SCHED_FIFO priority"));
-    let mut cfg = demo_daemon_config(args)?;
-    // The demo runs on whatever machine it is given, often a shared one: a plant
-    // thread preempted for 10-20 ms happens there even with SCHED_FIFO (a VM's
-    // host steals CPU; a bare SCHED_FIFO sleeper here has seen 21 ms), and far more
-    // without it. Tolerate 50 ms of encoder silence with SCHED_FIFO (half the drive's
-    // 100 ms watchdog; 25 ms latched encoder_silent once at load 25), 100 ms without,
-    // instead of the daemon's 5 periods (a real controller on an RT-capable host keeps
-    // the default).
+    LoopRt {
+        rt_lines,
+        rt_granted,
+        cpus,
+    }
+}
+
+/// What the plant thread publishes for the recorder: its true crank state, when it was
+/// serviced, and its deadlines' epoch (0 until its first service).
+#[derive(Clone)]
+struct PlantShared {
+    q_rad: Arc<AtomicU64>,
+    qd_rad_s: Arc<AtomicU64>,
+    t_ns: Arc<AtomicU64>,
+    epoch_ns: Arc<AtomicU64>,
+}
+
+impl Default for PlantShared {
+    fn default() -> Self {
+        PlantShared {
+            q_rad: Arc::new(f64_cell(0.0)),
+            qd_rad_s: Arc::new(f64_cell(0.0)),
+            t_ns: Arc::new(AtomicU64::new(0)),
+            epoch_ns: Arc::new(AtomicU64::new(0)),
+        }
+    }
+}
+
+/// What the plant thread returns: its statistics, the drive's watchdog expiries and
+/// its real-time set-up.
+type PlantThreadResult = (vscreen_plant::plant::PlantStats, u64, Option<rt::RtReport>);
+
+/// The plant in real time on its own thread (SCHED_FIFO 49 and `cpu` when asked).
+fn spawn_plant(
+    mut plant: Plant<crate::can::vbus::VbusEndpoint>,
+    clock: MonotonicClock,
+    stop: Arc<AtomicBool>,
+    shared: &PlantShared,
+    want_rt: bool,
+    cpu: Option<usize>,
+) -> std::io::Result<std::thread::JoinHandle<PlantThreadResult>> {
+    let sh = shared.clone();
+    std::thread::Builder::new()
+        .name("vscreen-plant".into())
+        .spawn(move || {
+            let rt_report = want_rt.then(|| {
+                rt::apply(&crate::config::RtConfig {
+                    sched_fifo_priority: 49,
+                    // off the loop's CPU: a plant service never preempts a tick
+                    cpu_affinity: cpu.into_iter().collect(),
+                    mlockall: false,
+                })
+            });
+            vscreen_plant::run_realtime_with(&mut plant, &clock, &stop, None, |p| {
+                if sh.epoch_ns.load(Ordering::Relaxed) == 0 {
+                    sh.epoch_ns.store(p.epoch_ns().max(1), Ordering::Release);
+                }
+                sh.q_rad
+                    .store(p.mechanism().q_rad().to_bits(), Ordering::Relaxed);
+                sh.qd_rad_s
+                    .store(p.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
+                sh.t_ns.store(clock.now_ns(), Ordering::Release);
+            });
+            (
+                plant.stats(),
+                plant.drive().counters().watchdog_expiries,
+                rt_report,
+            )
+        })
+}
+
+/// `--capture`: a thread draining a tap of the bus into a candump -L file (wall-clock
+/// timestamps, as candump writes them); it returns the frames written.
+fn spawn_capture(
+    args: &Args,
+    vbus: &VirtualBus,
+    clock: MonotonicClock,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<Option<std::thread::JoinHandle<std::io::Result<u64>>>> {
+    let Some(path) = &args.capture else {
+        return Ok(None);
+    };
+    let mut w =
+        CaptureWriter::create(path).with_context(|| format!("--capture {}", path.display()))?;
+    let mut tap = vbus.tap("capture");
+    let wall0 = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_nanos() as u64;
+    let mono0 = clock.now_ns();
+    let h = std::thread::Builder::new()
+        .name("vscreen-capture".into())
+        .spawn(move || -> std::io::Result<u64> {
+            crate::daemon::rt::reset_to_default_scheduler();
+            let mut drain = |w: &mut CaptureWriter<std::fs::File>| -> std::io::Result<()> {
+                while let Ok(Some(item)) = tap.try_recv() {
+                    if let Rx::Frame(r) = item {
+                        w.write(
+                            wall0 + r.timestamp_ns.saturating_sub(mono0),
+                            "vcan0",
+                            &r.frame,
+                        )?;
+                    }
+                }
+                Ok(())
+            };
+            while !stop.load(Ordering::Relaxed) {
+                drain(&mut w)?;
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            drain(&mut w)?;
+            w.flush()?;
+            Ok(w.frames())
+        })?;
+    Ok(Some(h))
+}
+
+/// The progress line on stderr, five times a second (none with `--quiet`).
+fn spawn_progress(
+    args: &Args,
+    status: Arc<StatusCell>,
+    clock: MonotonicClock,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<Option<std::thread::JoinHandle<()>>> {
+    if args.quiet {
+        return Ok(None);
+    }
+    let t0 = clock.now_ns();
+    let h = std::thread::Builder::new()
+        .name("vscreen-progress".into())
+        .spawn(move || {
+            crate::daemon::rt::reset_to_default_scheduler();
+            use std::io::Write;
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(200));
+                let s = status.read();
+                let mut e = std::io::stderr().lock();
+                let _ = write!(
+                    e,
+                    "\r t {:6.1} s | crank {:5.2} Hz | screen {:5.2} g | jitter p99 {:6.1} us | {:<8}",
+                    (clock.now_ns() - t0) as f64 * 1e-9,
+                    s.crank_hz,
+                    s.peak_acc_g,
+                    s.jitter.p99_ns as f64 * 1e-3,
+                    s.state.name()
+                );
+                let _ = e.flush();
+            }
+            let _ = writeln!(std::io::stderr());
+        })?;
+    Ok(Some(h))
+}
+
+/// The loop alone on its CPU, its deadlines half a loop period off the plant's, so that
+/// the two never wake, lock the bus or send at once (issue 14: what the loop adds over a
+/// bare SCHED_FIFO thread). Pinned only now, on the loop's own thread: the helper threads
+/// spawned before keep the whole mask. Returns the loop's first deadline (None: as usual).
+fn pin_and_phase_loop(
+    cpus: Option<(usize, usize)>,
+    plant_epoch_ns: u64,
+    plant_tick_ns: u64,
+    period_ns: u64,
+    now_ns: u64,
+    rt_lines: &mut Vec<String>,
+) -> Option<u64> {
+    let (loop_cpu, plant_cpu) = cpus?;
+    let r = rt::apply(&crate::config::RtConfig {
+        sched_fifo_priority: 0,
+        cpu_affinity: vec![loop_cpu],
+        mlockall: false,
+    });
+    match r.affinity {
+        Some(Ok(())) => rt_lines.push(format!("loop: CPU {loop_cpu}, plant: CPU {plant_cpu}")),
+        Some(Err(e)) => rt_lines.push(format!("loop: CPU affinity refused ({e})")),
+        None => {}
+    }
+    if plant_epoch_ns == 0 {
+        return None;
+    }
+    rt_lines.push(format!(
+        "loop: deadlines {:.0} us after the plant's",
+        (period_ns / 2) as f64 * 1e-3
+    ));
+    Some(rt::half_period_phase_ns(
+        plant_epoch_ns,
+        plant_tick_ns,
+        period_ns,
+        now_ns + period_ns,
+    ))
+}
+
+/// Run the demo; returns the summary (the CLI prints it).
+pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
+    validate_args(args)?;
+    let args = &effective_args(args)?;
+    if args.simulated {
+        run_demo_simulated(args)
+    } else {
+        run_demo_realtime(args)
+    }
+}
+
+/// The encoder silence the demo's daemon tolerates on a shared host.
+///
+/// The demo runs on whatever machine it is given, often a shared one: a plant thread
+/// preempted for 10-20 ms happens there even with SCHED_FIFO (a VM's host steals CPU;
+/// a bare SCHED_FIFO sleeper here has seen 21 ms), and far more without it. Tolerate
+/// 50 ms of encoder silence with SCHED_FIFO (half the drive's 100 ms watchdog; 25 ms
+/// latched encoder_silent once at load 25), 100 ms without, instead of the daemon's
+/// 5 periods (a real controller on an RT-capable host keeps the default).
+fn demo_encoder_silent_periods(rt_granted: bool, rate_hz: u32) -> u32 {
     let silent_ms = if rt_granted { 50 } else { 100 };
-    cfg.faults.encoder_silent_periods = (silent_ms * args.rate_hz).div_ceil(1000).max(5);
+    (silent_ms * rate_hz).div_ceil(1000).max(5)
+}
+
+/// The demo in real time: the plant on its own thread, the loop on this one.
+fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
+    let wall_start = std::time::Instant::now();
+    let LoopRt {
+        mut rt_lines,
+        rt_granted,
+        cpus,
+    } = loop_rt_setup(args);
+    let mut cfg = demo_daemon_config(args)?;
+    cfg.faults.encoder_silent_periods = demo_encoder_silent_periods(rt_granted, args.rate_hz);
 
     let clock = MonotonicClock;
     let mut vcfg = VbusConfig::with_bitrate(cfg.bus.bitrate_bps);
@@ -725,119 +942,22 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let (mut ctl, ramp_s) = demo_controller(args, &cfg, links)?;
 
     let stop_all = Arc::new(AtomicBool::new(false));
-    let plant_q = Arc::new(f64_cell(0.0));
-    let plant_qd = Arc::new(f64_cell(0.0));
-    let plant_t = Arc::new(AtomicU64::new(0));
-    let plant_epoch = Arc::new(AtomicU64::new(0));
+    let shared = PlantShared::default();
     let plant_tick_ns = plant.tick_ns();
 
     // The plant: serviced on absolute 1 ms deadlines; publishes its true crank state.
-    let plant_thread = {
-        let stop = stop_all.clone();
-        let (pq, pqd, pt) = (plant_q.clone(), plant_qd.clone(), plant_t.clone());
-        let pe = plant_epoch.clone();
-        let want_rt = !args.no_rt;
-        let plant_cpu = cpus.map(|(_, p)| p);
-        std::thread::Builder::new()
-            .name("vscreen-plant".into())
-            .spawn(move || {
-                let rt_report = want_rt.then(|| {
-                    rt::apply(&crate::config::RtConfig {
-                        sched_fifo_priority: 49,
-                        // off the loop's CPU: a plant service never preempts a tick
-                        cpu_affinity: plant_cpu.into_iter().collect(),
-                        mlockall: false,
-                    })
-                });
-                // the plant's own real-time service; it publishes its true crank state,
-                // when it was serviced, and (once) its deadlines' epoch
-                vscreen_plant::run_realtime_with(&mut plant, &clock, &stop, None, |p| {
-                    if pe.load(Ordering::Relaxed) == 0 {
-                        pe.store(p.epoch_ns().max(1), Ordering::Release);
-                    }
-                    pq.store(p.mechanism().q_rad().to_bits(), Ordering::Relaxed);
-                    pqd.store(p.mechanism().qd_rad_s().to_bits(), Ordering::Relaxed);
-                    pt.store(clock.now_ns(), Ordering::Release);
-                });
-                (
-                    plant.stats(),
-                    plant.drive().counters().watchdog_expiries,
-                    rt_report,
-                )
-            })?
-    };
+    let plant_thread = spawn_plant(
+        plant,
+        clock,
+        stop_all.clone(),
+        &shared,
+        !args.no_rt,
+        cpus.map(|(_, p)| p),
+    )?;
 
-    // Capture: drain a tap into a candump -L file (wall-clock timestamps, as candump).
-    let capture_thread = match &args.capture {
-        Some(path) => {
-            let mut w = CaptureWriter::create(path)
-                .with_context(|| format!("--capture {}", path.display()))?;
-            let mut tap = vbus.tap("capture");
-            let stop = stop_all.clone();
-            let wall0 = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .unwrap_or_default()
-                .as_nanos() as u64;
-            let mono0 = clock.now_ns();
-            Some(
-                std::thread::Builder::new()
-                    .name("vscreen-capture".into())
-                    .spawn(move || -> std::io::Result<u64> {
-                        crate::daemon::rt::reset_to_default_scheduler();
-                        let mut drain =
-                            |w: &mut CaptureWriter<std::fs::File>| -> std::io::Result<()> {
-                                while let Ok(Some(item)) = tap.try_recv() {
-                                    if let Rx::Frame(r) = item {
-                                        w.write(
-                                            wall0 + r.timestamp_ns.saturating_sub(mono0),
-                                            "vcan0",
-                                            &r.frame,
-                                        )?;
-                                    }
-                                }
-                                Ok(())
-                            };
-                        while !stop.load(Ordering::Relaxed) {
-                            drain(&mut w)?;
-                            std::thread::sleep(Duration::from_millis(2));
-                        }
-                        drain(&mut w)?;
-                        w.flush()?;
-                        Ok(w.frames())
-                    })?,
-            )
-        }
-        None => None,
-    };
+    let capture_thread = spawn_capture(args, &vbus, clock, stop_all.clone())?;
 
-    // Progress line.
-    let progress_thread = if args.quiet {
-        None
-    } else {
-        let stop = stop_all.clone();
-        let st = status.clone();
-        let t0 = clock.now_ns();
-        Some(std::thread::Builder::new().name("vscreen-progress".into()).spawn(move || {
-                crate::daemon::rt::reset_to_default_scheduler();
-            use std::io::Write;
-            while !stop.load(Ordering::Relaxed) {
-                std::thread::sleep(Duration::from_millis(200));
-                let s = st.read();
-                let mut e = std::io::stderr().lock();
-                let _ = write!(
-                    e,
-                    "\r t {:6.1} s | crank {:5.2} Hz | screen {:5.2} g | jitter p99 {:6.1} us | {:<8}",
-                    (clock.now_ns() - t0) as f64 * 1e-9,
-                    s.crank_hz,
-                    s.peak_acc_g,
-                    s.jitter.p99_ns as f64 * 1e-3,
-                    s.state.name()
-                );
-                let _ = e.flush();
-            }
-            let _ = writeln!(std::io::stderr());
-        })?)
-    };
+    let progress_thread = spawn_progress(args, status.clone(), clock, stop_all.clone())?;
 
     // The loop, on this thread, once the drive has been up for a while.
     std::thread::sleep(Duration::from_secs_f64(DRIVE_UP_BEFORE_DAEMON_S));
@@ -848,34 +968,14 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
     let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
     let stop = demo_stop_control(args, t0, stop_at_s);
     let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
-    // The loop alone on its CPU, half a loop period off the plant's deadlines, so that
-    // the two never wake, lock the bus or send at once (issue 14: what the loop adds
-    // over a bare SCHED_FIFO thread). Pinned only now: the helper threads spawned above
-    // keep the whole mask.
-    let mut first_deadline_ns = None;
-    if let Some((loop_cpu, plant_cpu)) = cpus {
-        let r = rt::apply(&crate::config::RtConfig {
-            sched_fifo_priority: 0,
-            cpu_affinity: vec![loop_cpu],
-            mlockall: false,
-        });
-        match r.affinity {
-            Some(Ok(())) => rt_lines.push(format!("loop: CPU {loop_cpu}, plant: CPU {plant_cpu}")),
-            Some(Err(e)) => rt_lines.push(format!("loop: CPU affinity refused ({e})")),
-            None => {}
-        }
-        let epoch = plant_epoch.load(Ordering::Acquire);
-        if epoch > 0 {
-            let period = ctl.period_ns();
-            let first =
-                rt::half_period_phase_ns(epoch, plant_tick_ns, period, clock.now_ns() + period);
-            first_deadline_ns = Some(first);
-            rt_lines.push(format!(
-                "loop: deadlines {:.0} us after the plant's",
-                (period / 2) as f64 * 1e-3
-            ));
-        }
-    }
+    let first_deadline_ns = pin_and_phase_loop(
+        cpus,
+        shared.epoch_ns.load(Ordering::Acquire),
+        plant_tick_ns,
+        ctl.period_ns(),
+        clock.now_ns(),
+        &mut rt_lines,
+    );
     // Start at the first tick: Arming waits for the drive's heartbeat to confirm.
     ctl.inject_command(Command::Start);
     let exit = run_loop_with(
@@ -888,9 +988,9 @@ pub fn run_demo(args: &Args) -> anyhow::Result<DemoSummary> {
         |rep, t_ns| {
             // The plant thread published its state at its own last service tick: carry
             // its angle to the tick's time at its speed (the two threads are not in step).
-            let at = plant_t.load(Ordering::Acquire);
-            let q = f64::from_bits(plant_q.load(Ordering::Relaxed));
-            let qd = f64::from_bits(plant_qd.load(Ordering::Relaxed));
+            let at = shared.t_ns.load(Ordering::Acquire);
+            let q = f64::from_bits(shared.q_rad.load(Ordering::Relaxed));
+            let qd = f64::from_bits(shared.qd_rad_s.load(Ordering::Relaxed));
             let dt_s = (t_ns as f64 - at as f64) * 1e-9;
             rec.on_tick(rep, t_ns, q + qd * dt_s, qd)
         },
