@@ -61,6 +61,27 @@ pub struct Args {
     pub iface: Option<String>,
 }
 
+/// Stack of the loop and the in-process plant threads. Under `mlockall` a stack is
+/// locked in RAM whole, and the default 2 MiB each was most of the daemon's idle RSS
+/// (issue 10 item 9). Measured (09:35 UTC, debug build, without mlockall, the smaps
+/// Rss of each stack after running speed-hold, a live switch to a table and a stop):
+/// at most 248 KiB used; 1 MiB leaves a margin of 4.
+pub const THREAD_STACK_BYTES: usize = 1024 * 1024;
+
+/// Most glibc malloc arenas (`M_ARENA_MAX`). glibc gives each new thread its own
+/// arena, up to 8 per CPU; under `mlockall` every arena's pages stay locked. The
+/// daemon's threads allocate little, outside the loop: two arenas are plenty.
+pub const MALLOC_ARENAS: i32 = 2;
+
+/// Bounds glibc's malloc arenas (before any thread starts).
+fn limit_malloc_arenas() {
+    #[cfg(target_env = "gnu")]
+    // SAFETY: mallopt with a documented parameter, before other threads exist.
+    if unsafe { libc::mallopt(libc::M_ARENA_MAX, MALLOC_ARENAS) } != 1 {
+        log::warn!("mallopt(M_ARENA_MAX, {MALLOC_ARENAS}) refused");
+    }
+}
+
 /// Capacity of the request and reply channels (a handful of operators).
 pub const REQUEST_QUEUE_LEN: usize = 16;
 
@@ -91,6 +112,7 @@ fn run_on<B: CanBus + 'static>(
     let mut bus = bus;
     let loop_thread = std::thread::Builder::new()
         .name("vscreen-loop".into())
+        .stack_size(THREAD_STACK_BYTES)
         .spawn(move || {
             rt::apply(&rt_cfg).log();
             let exit = run_loop(&MonotonicClock, &mut bus, &mut ctl, &stop, |_, _| {});
@@ -139,6 +161,7 @@ fn run_on<B: CanBus + 'static>(
 
 /// Run the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    limit_malloc_arenas();
     let _ = crate::operator::journal::init(log::LevelFilter::Info);
     let mut cfg = DaemonConfig::load(&args.config)?;
     if let Some(iface) = args.iface {
@@ -169,6 +192,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let (rt_tx, rt_rx) = crossbeam_channel::bounded(1);
         let plant_thread = std::thread::Builder::new()
             .name("vscreen-plant".into())
+            .stack_size(THREAD_STACK_BYTES)
             .spawn(move || {
                 let granted = plant_prio > 0
                     && matches!(

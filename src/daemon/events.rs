@@ -181,6 +181,8 @@ impl Logger {
         let (rtx, rrx) = crossbeam_channel::bounded::<Box<TorqueProfile>>(RECLAIM_QUEUE_LEN);
         let handle = std::thread::Builder::new()
             .name("vscreen-log".into())
+            // formats log lines only; small, as it is locked in RAM under mlockall
+            .stack_size(512 * 1024)
             .spawn(move || run(erx, rrx))?;
         Ok((
             Logger {
