@@ -63,19 +63,17 @@ pub mod bus_budget;
 
 pub use crate::control::params::Limits;
 
+/// Largest configuration file read, bytes (the example is ~3 KiB; a megabyte is a
+/// wrong file).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// Why a configuration was refused.
 #[derive(Debug, Error)]
 #[non_exhaustive]
 pub enum ConfigError {
-    /// The file could not be read.
-    #[error("config {}: {source}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
+    /// The file is not a regular file, is a link, is too large, or could not be read.
+    #[error("config {0}")]
+    File(#[from] crate::safe_fs::SafeFsError),
     /// The TOML did not parse, or has an unknown or mistyped field (the message
     /// names the key, the line and the column).
     #[error("config {file}: {message}")]
@@ -85,14 +83,14 @@ pub enum ConfigError {
         /// The parser's message.
         message: String,
     },
-    /// `[model] params_file` could not be read.
+    /// `[model] params_file` could not be read as a regular, bounded file.
     #[error("model.params_file {}: {source}", path.display())]
-    ModelParamsRead {
+    ModelParamsFile {
         /// The file.
         path: PathBuf,
-        /// The OS error.
+        /// Why (the OS error, a link, not a regular file, too large).
         #[source]
-        source: std::io::Error,
+        source: crate::safe_fs::SafeFsError,
     },
     /// `[model] params_file` did not parse, or describes a mechanism that cannot be built.
     #[error("model.params_file {}: {message}", path.display())]
@@ -349,10 +347,9 @@ impl DaemonConfig {
 
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        // read as a file (issue 10 item 5): not through a link, not a FIFO or a
+        // device, and bounded
+        let text = crate::safe_fs::read_text(path, MAX_CONFIG_BYTES, None)?;
         DaemonConfig::from_toml_str(&path.display().to_string(), &text)
     }
 
@@ -399,11 +396,12 @@ impl DaemonConfig {
                 }
             });
         };
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::ModelParamsRead {
+        let text = crate::safe_fs::read_text(path, MAX_CONFIG_BYTES, None).map_err(|source| {
+            ConfigError::ModelParamsFile {
                 path: path.clone(),
                 source,
-            })?;
+            }
+        })?;
         let bad = |message: String| ConfigError::ModelParams {
             path: path.clone(),
             message,
@@ -518,7 +516,7 @@ impl DaemonConfig {
         if !(kt.is_finite() && kt > 0.0) {
             return Err(invalid(
                 "drive.torque_constant_nm_per_a",
-                kt.to_string(),
+                crate::numfmt::Num(kt).to_string(),
                 "a positive torque constant, N*m/A",
             ));
         }
@@ -528,7 +526,7 @@ impl DaemonConfig {
         if !(m.is_finite() && (1.0..=100.0).contains(&m)) {
             return Err(invalid(
                 "drive.vel_limit_margin",
-                m.to_string(),
+                crate::numfmt::Num(m).to_string(),
                 "a factor in 1 ..= 100",
             ));
         }
@@ -538,7 +536,7 @@ impl DaemonConfig {
         if !(amps.is_finite() && amps <= 1000.0) {
             return Err(invalid(
                 "limits.torque_nm",
-                self.limits.torque_nm.to_string(),
+                crate::numfmt::Num(self.limits.torque_nm).to_string(),
                 "a torque whose current (limits.torque_nm / drive.torque_constant_nm_per_a) is at most 1000 A",
             ));
         }
@@ -562,7 +560,7 @@ impl DaemonConfig {
         if !(j.is_finite() && (0.0..=1.0).contains(&j)) {
             return Err(invalid(
                 "model.rotor_inertia_kg_m2",
-                j.to_string(),
+                crate::numfmt::Num(j).to_string(),
                 "an inertia in 0 ..= 1 kg*m^2",
             ));
         }
@@ -699,5 +697,40 @@ mod tests {
         let p = vscreen_model::Params::from_toml_str("[friction]\nviscous_nm_s_per_rad = 2e-4\n")
             .unwrap();
         assert_eq!(p.friction.viscous_nm_per_rad_s, 2e-4);
+    }
+
+    /// Issue 10 item 5 for the configuration: read as a file, with the same checks
+    /// as profiles and the state file (a link to /dev/zero grew RSS until out of
+    /// memory; a FIFO blocked the start for ever).
+    #[test]
+    fn the_config_is_read_as_a_regular_bounded_file() {
+        let dir = std::env::temp_dir().join(format!("vscreen-cfg-file-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("link.toml");
+        std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
+        let fifo = dir.join("fifo.toml");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let big = dir.join("big.toml");
+        std::fs::write(&big, vec![b'#'; MAX_CONFIG_BYTES as usize + 1]).unwrap();
+        for (path, want) in [
+            (&link, "symbolic link"),
+            (&fifo, "FIFO"),
+            (&big, "limit"),
+            (&dir, "directory"),
+        ] {
+            let e = DaemonConfig::load(path).unwrap_err().to_string();
+            assert!(
+                e.contains(want) && e.contains(&*path.to_string_lossy()),
+                "{}: {e}",
+                path.display()
+            );
+        }
+        let ok = dir.join("ok.toml");
+        std::fs::write(&ok, "[loop]\nrate_hz = 500\n").unwrap();
+        assert_eq!(DaemonConfig::load(&ok).unwrap().loop_.rate_hz, 500);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

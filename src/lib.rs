@@ -28,6 +28,8 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod hmi;
+pub mod numfmt;
 pub mod operator;
 pub mod protocol;
+pub mod safe_fs;
 pub mod tools;

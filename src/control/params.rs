@@ -8,7 +8,7 @@ use thiserror::Error;
 
 /// A parameter outside its allowed range; names the config field.
 #[derive(Clone, Debug, PartialEq, Error)]
-#[error("{field} = {value}: {expected}")]
+#[error("{field} = {}: {expected}", crate::numfmt::Num(*.value))]
 pub struct ParamError {
     /// Dotted path of the field in the config file, e.g. `limits.torque_nm`.
     pub field: &'static str,

@@ -34,5 +34,6 @@ pub mod model_adapter;
 pub mod notify;
 pub mod persist;
 pub mod profile_file;
-pub mod safe_fs;
+/// (Moved to the crate root, where the configuration's loading uses it too.)
+pub use crate::safe_fs;
 pub mod server;

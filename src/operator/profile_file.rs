@@ -100,7 +100,7 @@ pub enum Problem {
     #[error("{0}")]
     Syntax(String),
     /// A number was NaN or infinite.
-    #[error("expected a finite number, found {found}")]
+    #[error("expected a finite number, found {}", crate::numfmt::Num(*.found))]
     NonFinite {
         /// The value found.
         found: f64,
@@ -112,7 +112,7 @@ pub enum Problem {
         found: String,
     },
     /// A number outside its allowed range.
-    #[error("expected {expected}, found {found}")]
+    #[error("expected {expected}, found {}", crate::numfmt::Num(*.found))]
     OutOfRange {
         /// What was allowed, in words.
         expected: String,
@@ -120,7 +120,7 @@ pub enum Problem {
         found: f64,
     },
     /// A limit wider than the daemon's configured one.
-    #[error("{found} is above the daemon's limit {daemon}: a profile may only tighten the daemon's limits")]
+    #[error("{} is above the daemon's limit {}: a profile may only tighten the daemon's limits", crate::numfmt::Num(*.found), crate::numfmt::Num(*.daemon))]
     AboveDaemonLimit {
         /// The profile's value.
         found: f64,
@@ -178,7 +178,7 @@ pub enum Problem {
         max: usize,
     },
     /// Table angles not strictly increasing.
-    #[error("angle {found} deg at index {index} is not above the previous {previous} deg: expected strictly increasing angles")]
+    #[error("angle {} deg at index {index} is not above the previous {} deg: expected strictly increasing angles", crate::numfmt::Num(*.found), crate::numfmt::Num(*.previous))]
     TableNotIncreasing {
         /// Index of the offending point.
         index: usize,
@@ -188,7 +188,7 @@ pub enum Problem {
         previous: f64,
     },
     /// The table leaves part of the turn undescribed.
-    #[error("gap of {gap_deg} deg between {from_deg} and {to_deg} deg: expected the table to cover the whole turn with gaps of at most {max_gap_deg} deg (wrap-around included)")]
+    #[error("gap of {} deg between {} and {} deg: expected the table to cover the whole turn with gaps of at most {} deg (wrap-around included)", crate::numfmt::Num(*.gap_deg), crate::numfmt::Num(*.from_deg), crate::numfmt::Num(*.to_deg), crate::numfmt::Num(*.max_gap_deg))]
     TableDoesNotCoverTurn {
         /// The largest gap, deg.
         gap_deg: f64,
@@ -200,7 +200,7 @@ pub enum Problem {
         max_gap_deg: f64,
     },
     /// A point at 360 deg that disagrees with the one at 0 deg.
-    #[error("the point at 360 deg ({at_360} N*m) must equal the one at 0 deg ({at_0} N*m): the table is periodic")]
+    #[error("the point at 360 deg ({} N*m) must equal the one at 0 deg ({} N*m): the table is periodic", crate::numfmt::Num(*.at_360), crate::numfmt::Num(*.at_0))]
     TableSeamMismatch {
         /// Torque at 0 deg.
         at_0: f64,
@@ -208,7 +208,7 @@ pub enum Problem {
         at_360: f64,
     },
     /// A torque above the profile's torque limit.
-    #[error("torque {found_nm} N*m exceeds the profile's torque limit {limit_nm} N*m")]
+    #[error("torque {} N*m exceeds the profile's torque limit {} N*m", crate::numfmt::Num(*.found_nm), crate::numfmt::Num(*.limit_nm))]
     TorqueAboveLimit {
         /// The torque, N*m.
         found_nm: f64,
@@ -216,7 +216,7 @@ pub enum Problem {
         limit_nm: f64,
     },
     /// The speed is above the profile's speed limit.
-    #[error("{target_hz} Hz is {speed_rad_s:.3} rad/s, above the speed limit {limit_rad_s} rad/s")]
+    #[error("{} Hz is {speed_rad_s:.3} rad/s, above the speed limit {} rad/s", crate::numfmt::Num(*.target_hz), crate::numfmt::Num(*.limit_rad_s))]
     SpeedAboveLimit {
         /// Target, Hz.
         target_hz: f64,
@@ -226,7 +226,7 @@ pub enum Problem {
         limit_rad_s: f64,
     },
     /// The model says the drive cannot hold this speed within the torque limit.
-    #[error("holding {target_hz} Hz needs up to {peak_nm:.4} N*m (at crank angle {at_deg:.0} deg) by the model, above the torque limit {limit_nm} N*m")]
+    #[error("holding {} Hz needs up to {peak_nm:.4} N*m (at crank angle {at_deg:.0} deg) by the model, above the torque limit {} N*m", crate::numfmt::Num(*.target_hz), crate::numfmt::Num(*.limit_nm))]
     SpeedNotHoldable {
         /// Target, Hz.
         target_hz: f64,
@@ -246,7 +246,7 @@ pub enum Problem {
         max: usize,
     },
     /// The model says the drive cannot follow a sequence ramp within the torque limit.
-    #[error("ramping from {from_hz} Hz to {to_hz} Hz in {ramp_s} s needs up to {peak_nm:.4} N*m (at {at_hz:.2} Hz, crank angle {at_deg:.0} deg) by the model, above the torque limit {limit_nm} N*m: lengthen the ramp")]
+    #[error("ramping from {} Hz to {} Hz in {} s needs up to {peak_nm:.4} N*m (at {at_hz:.2} Hz, crank angle {at_deg:.0} deg) by the model, above the torque limit {} N*m: lengthen the ramp", crate::numfmt::Num(*.from_hz), crate::numfmt::Num(*.to_hz), crate::numfmt::Num(*.ramp_s), crate::numfmt::Num(*.limit_nm))]
     RampNotFollowable {
         /// Speed the ramp starts from, Hz.
         from_hz: f64,
@@ -269,8 +269,20 @@ pub enum Problem {
         /// Where, deg.
         at_deg: f64,
         /// The model's reason.
-        reason: String,
+        reason: ModelFailure,
     },
+}
+
+/// Why the model could not give a torque.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelFailure {
+    /// The model refused the state.
+    #[error("{0}")]
+    Model(crate::control::dynamics::DynamicsError),
+    /// It answered with a number that is not finite.
+    #[error("non-finite torque {}", crate::numfmt::Num(*.0))]
+    NonFinite(f64),
 }
 
 /// One problem, located.
@@ -903,16 +915,16 @@ fn validate(
 pub fn hold_torque_peak(
     model: &dyn InverseDynamics,
     qd_rad_s: f64,
-) -> Result<(f64, f64), (f64, String)> {
+) -> Result<(f64, f64), (f64, ModelFailure)> {
     let mut peak = (0.0_f64, 0.0_f64);
     for i in 0..HOLD_CHECK_SAMPLES {
         let q_rad = std::f64::consts::TAU * i as f64 / HOLD_CHECK_SAMPLES as f64;
         let at_deg = q_rad.to_degrees();
         let tau = model
             .inverse(q_rad, qd_rad_s, 0.0)
-            .map_err(|e| (at_deg, e.to_string()))?;
+            .map_err(|e| (at_deg, ModelFailure::Model(e)))?;
         if !tau.is_finite() {
-            return Err((at_deg, format!("non-finite torque {tau}")));
+            return Err((at_deg, ModelFailure::NonFinite(tau)));
         }
         if tau.abs() > peak.0 {
             peak = (tau.abs(), at_deg);
@@ -930,7 +942,7 @@ pub fn ramp_torque_peak(
     from_rad_s: f64,
     to_rad_s: f64,
     ramp_s: f64,
-) -> Result<(f64, f64, f64), (f64, String)> {
+) -> Result<(f64, f64, f64), (f64, ModelFailure)> {
     let qdd = (to_rad_s - from_rad_s) / ramp_s;
     let mut peak = (0.0_f64, from_rad_s, 0.0_f64);
     for k in 0..RAMP_CHECK_SPEEDS {
@@ -940,9 +952,9 @@ pub fn ramp_torque_peak(
             let at_deg = q_rad.to_degrees();
             let tau = model
                 .inverse(q_rad, qd, qdd)
-                .map_err(|e| (at_deg, e.to_string()))?;
+                .map_err(|e| (at_deg, ModelFailure::Model(e)))?;
             if !tau.is_finite() {
-                return Err((at_deg, format!("non-finite torque {tau}")));
+                return Err((at_deg, ModelFailure::NonFinite(tau)));
             }
             if tau.abs() > peak.0 {
                 peak = (tau.abs(), qd, at_deg);
@@ -1685,6 +1697,20 @@ mod tests {
             judge()
         )
         .is_ok());
+    }
+
+    /// Issue 10 item 13: 5e-324 came back as a 300-digit decimal.
+    #[test]
+    fn tiny_and_huge_values_are_named_short() {
+        let e = check(&SPEED.replace("ramp_s = 2", "ramp_s = -5e-324")).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("found -5e-324") && msg.len() < 200, "{msg}");
+        let e = check(&SPEED.replace("target_hz = 4.0", "target_hz = 1e300")).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("1e300 Hz") && !msg.contains("000000000"),
+            "{msg}"
+        );
     }
 
     #[test]

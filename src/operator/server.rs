@@ -627,8 +627,23 @@ fn restore(shared: &Shared) {
     }
 }
 
+/// Why the loop gave no reply to a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum LoopUnavailable {
+    /// The request queue stayed full for the whole timeout.
+    #[error("the control loop is not taking requests (queue full for {0:?})")]
+    QueueFull(Duration),
+    /// No reply within the timeout (the request may still take effect).
+    #[error("the control loop did not answer within {0:?}; the request may still take effect, check status")]
+    NoAnswer(Duration),
+    /// The loop's channels are closed.
+    #[error("the control loop has stopped")]
+    Stopped,
+}
+
 /// Sends `command` to the loop and waits for its reply, bounded in time.
-fn ask_loop(shared: &Shared, command: LoopCommand) -> Result<LoopReply, String> {
+fn ask_loop(shared: &Shared, command: LoopCommand) -> Result<LoopReply, LoopUnavailable> {
     let mut port = lock(&shared.port);
     ask_loop_locked(&mut port, shared.cfg.loop_timeout, command)
 }
@@ -637,7 +652,7 @@ fn ask_loop_locked(
     port: &mut LoopPort,
     timeout: Duration,
     command: LoopCommand,
-) -> Result<LoopReply, String> {
+) -> Result<LoopReply, LoopUnavailable> {
     // replies to earlier requests that timed out are stale now
     while port.replies.try_recv().is_ok() {}
     let id = port.next_id;
@@ -648,24 +663,16 @@ fn ask_loop_locked(
         .send_timeout(LoopRequest { id, command }, timeout)
     {
         Ok(()) => {}
-        Err(SendTimeoutError::Timeout(_)) => {
-            return Err(format!(
-                "the control loop is not taking requests (queue full for {timeout:?})"
-            ))
-        }
-        Err(SendTimeoutError::Disconnected(_)) => return Err("the control loop has stopped".into()),
+        Err(SendTimeoutError::Timeout(_)) => return Err(LoopUnavailable::QueueFull(timeout)),
+        Err(SendTimeoutError::Disconnected(_)) => return Err(LoopUnavailable::Stopped),
     }
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         match port.replies.recv_timeout(left) {
             Ok(r) if r.id == id => return Ok(r),
             Ok(_) => continue,
-            Err(RecvTimeoutError::Timeout) => {
-                return Err(format!(
-                    "the control loop did not answer within {timeout:?}; the request may still take effect, check status"
-                ))
-            }
-            Err(RecvTimeoutError::Disconnected) => return Err("the control loop has stopped".into()),
+            Err(RecvTimeoutError::Timeout) => return Err(LoopUnavailable::NoAnswer(timeout)),
+            Err(RecvTimeoutError::Disconnected) => return Err(LoopUnavailable::Stopped),
         }
     }
 }
@@ -1109,6 +1116,7 @@ fn simple(shared: &Shared, cred: &Who<'_>, what: &str, command: LoopCommand) -> 
     let reply = match ask_loop(shared, command) {
         Ok(r) => r,
         Err(e) => {
+            let e = e.to_string();
             log_change(shared, &change_record(cred, what, false, &e, None));
             return refusal(Refusal::LoopUnavailable, &e);
         }
@@ -1172,6 +1180,7 @@ fn apply(shared: &Shared, cred: &Who<'_>, file: &str, text: &str) -> Response {
     ) {
         Ok(r) => r,
         Err(e) => {
+            let e = e.to_string();
             log_change(
                 shared,
                 &change_record(cred, "profile-apply", false, &e, Some(hash)),
