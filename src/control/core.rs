@@ -510,73 +510,98 @@ impl<D: CrankDynamics> ControlCore<D> {
     }
 
     /// Hot path: one tick's decisions at `now_ns`, with an optional operator command.
+    ///
+    /// In order: the crank's state from the encoder; the operator's command; the
+    /// pre-arm watchdog policy; the drive's state supervised (arming confirmed or
+    /// timed out, a stray closed loop idled); the torque law; the model's prediction
+    /// and the residual; the faults, which zero the torque this very tick.
     pub fn step(&mut self, now_ns: u64, cmd: Option<Command>) -> StepOutput {
-        let period_s = self.params.period_s;
-        let dt_s = match self.last_step_ns {
-            // Up to 100 ms: the true interval (a stall shows as such); beyond that the
-            // loop was not running and the integrators must not jump.
-            Some(t) => (now_ns.saturating_sub(t) as f64 * 1e-9).clamp(0.0, 0.1),
-            None => period_s,
-        };
-        self.last_step_ns = Some(now_ns);
-        if self.watch_start_ns.is_none() {
-            self.watch_start_ns = Some(now_ns);
-        }
-        let mut out = StepOutput {
-            state: self.state,
-            torque_nm: 0.0,
-            actions: DriveActions::default(),
-            new_fault: None,
-            reply: None,
-            limits: LimitFlags::none(),
-            crank: CrankState::default(),
-            qdd_pred_rad_s2: 0.0,
-            platform: PlatformMotion::default(),
-            residual_rad_s: 0.0,
-            load_nm: 0.0,
-            watchdog_cleared: None,
-            speed_ref_rad_s: f64::NAN,
-            feedforward_nm: 0.0,
-        };
+        let dt_s = self.interval_s(now_ns);
+        let mut out = StepOutput::at_rest(self.state);
 
-        // 1. Crank state.
         let est = self.estimator.estimate(now_ns, self.prev_qdd_pred_rad_s2);
         let crank = est.ok();
         if let Some(c) = crank {
             out.crank = c;
             self.last_crank = Some(c);
         }
-
-        // 2. Operator command.
         if let Some(c) = cmd {
             self.handle_command(c, now_ns, crank, &mut out);
         }
+        self.clear_watchdog_before_arming(now_ns, &mut out);
+        self.supervise_drive_state(now_ns, crank, &mut out);
+        let law_failed = self.drive_torque(now_ns, dt_s, crank, &mut out);
+        let (prediction_failed, residual_fault) = self.predict_and_judge(dt_s, crank, &mut out);
+        self.judge_faults(
+            now_ns,
+            &est,
+            law_failed || prediction_failed,
+            residual_fault,
+            &mut out,
+        );
 
-        // 2b. Pre-arm policy: the drive's watchdog error alone is cleared, not latched
-        // (see `watchdog_clearable`); once per grace period, as the heartbeats sent
-        // before the drive saw Clear_Errors still carry it.
-        if let Some(hb) = self.heartbeat {
-            let grace_ns = (self.params.faults.clear_errors_grace_s * 1e9) as u64;
-            let fresh = self.reset_ns.is_none_or(|r| hb.rx_ns > r + grace_ns);
-            if hb.axis_error != 0 && fresh && self.watchdog_clearable(hb) {
-                out.actions.clear_errors = true;
-                out.watchdog_cleared = Some(hb.axis_error);
-                self.reset_ns = Some(now_ns);
-                self.watchdog_clears += 1;
-                if self.state == SafetyState::Arming {
-                    // The drive refused (or dropped) closed loop while the error was
-                    // latched: ask again, after the Clear_Errors of this tick.
-                    out.actions.configure = true;
-                    out.actions.closed_loop = true;
-                }
+        if !self.state.drives_torque() {
+            out.torque_nm = 0.0;
+        }
+        self.prev_torque_nm = out.torque_nm;
+        self.torque_hist_nm.rotate_right(1);
+        self.torque_hist_nm[0] = out.torque_nm;
+        // The prediction was made under the torque before a fault zeroed it; under zero
+        // torque it is not known without another evaluation, and one tick of age
+        // compensation with a stale acceleration is harmless.
+        self.prev_qdd_pred_rad_s2 = out.qdd_pred_rad_s2;
+        out.state = self.state;
+        out
+    }
+
+    /// The time since the last step, s: the true interval up to 100 ms (a stall shows
+    /// as such); beyond that the loop was not running and the integrators must not jump.
+    fn interval_s(&mut self, now_ns: u64) -> f64 {
+        let dt_s = match self.last_step_ns {
+            Some(t) => (now_ns.saturating_sub(t) as f64 * 1e-9).clamp(0.0, 0.1),
+            None => self.params.period_s,
+        };
+        self.last_step_ns = Some(now_ns);
+        if self.watch_start_ns.is_none() {
+            self.watch_start_ns = Some(now_ns);
+        }
+        dt_s
+    }
+
+    /// Pre-arm policy: the drive's watchdog error alone is cleared, not latched (see
+    /// `watchdog_clearable`); once per grace period, as the heartbeats sent before the
+    /// drive saw Clear_Errors still carry it.
+    fn clear_watchdog_before_arming(&mut self, now_ns: u64, out: &mut StepOutput) {
+        let Some(hb) = self.heartbeat else {
+            return;
+        };
+        let grace_ns = (self.params.faults.clear_errors_grace_s * 1e9) as u64;
+        let fresh = self.reset_ns.is_none_or(|r| hb.rx_ns > r + grace_ns);
+        if hb.axis_error != 0 && fresh && self.watchdog_clearable(hb) {
+            out.actions.clear_errors = true;
+            out.watchdog_cleared = Some(hb.axis_error);
+            self.reset_ns = Some(now_ns);
+            self.watchdog_clears += 1;
+            if self.state == SafetyState::Arming {
+                // The drive refused (or dropped) closed loop while the error was
+                // latched: ask again, after the Clear_Errors of this tick.
+                out.actions.configure = true;
+                out.actions.closed_loop = true;
             }
         }
+    }
 
-        // 3. Torque.
-        let mut model_failed = false;
+    /// The drive's state against ours: Arming ends when a heartbeat sent after the
+    /// request confirms closed loop (or latches a timeout); at rest, a drive still in
+    /// closed loop is asked again to idle (at most every 100 ms).
+    fn supervise_drive_state(
+        &mut self,
+        now_ns: u64,
+        crank: Option<CrankState>,
+        out: &mut StepOutput,
+    ) {
         match self.state {
             SafetyState::Idle | SafetyState::Fault => {
-                // A drive still in closed loop after we asked for idle: ask again (at most every 100 ms).
                 if let Some(hb) = self.heartbeat {
                     if hb.state == DriveState::ClosedLoop
                         && hb.rx_ns > self.last_idle_request_ns
@@ -600,122 +625,160 @@ impl<D: CrankDynamics> ControlCore<D> {
                 } else if now_ns.saturating_sub(self.state_since_ns) as f64 * 1e-9
                     > self.params.faults.arming_timeout_s
                 {
-                    self.latch(FaultCode::ArmingTimeout, now_ns, &mut out);
+                    self.latch(FaultCode::ArmingTimeout, now_ns, out);
                 }
             }
             SafetyState::Running | SafetyState::Stopping => {}
         }
-        if self.state.drives_torque() {
-            if let Some(c) = crank {
-                let law = self.law.evaluate(
-                    &LawInput {
-                        now_ns,
-                        dt_s,
-                        // the torque acts where the crank will be when it arrives
-                        q_rad: c.q_rad + c.qd_rad_s * self.params.torque_delay_s,
-                        qd_rad_s: c.qd_rad_s,
-                        prev_torque_nm: self.prev_torque_nm,
-                    },
-                    &self.params.limits,
-                    &self.params.stop,
-                    &self.model,
-                );
-                model_failed = law.model_failed;
-                out.torque_nm = law.torque_nm;
-                out.limits = law.limits;
-                out.speed_ref_rad_s = law.speed_ref_rad_s;
-                out.feedforward_nm = law.feedforward_nm;
-                if self.state == SafetyState::Stopping {
-                    let at_rest =
-                        law.ramp_done && c.qd_rad_s.abs() < self.params.stop.rest_speed_rad_s;
-                    let timed_out = now_ns.saturating_sub(self.state_since_ns) as f64 * 1e-9
-                        > self.params.stop.timeout_s;
-                    if at_rest || timed_out {
-                        out.torque_nm = 0.0;
-                        self.enter_idle(now_ns, &mut out);
-                    }
-                }
+    }
+
+    /// The torque law while Running or Stopping (and the end of a stop: ramp done and
+    /// at rest, or timed out). Returns true when the law's model evaluation failed.
+    fn drive_torque(
+        &mut self,
+        now_ns: u64,
+        dt_s: f64,
+        crank: Option<CrankState>,
+        out: &mut StepOutput,
+    ) -> bool {
+        let Some(c) = crank.filter(|_| self.state.drives_torque()) else {
+            return false;
+        };
+        let law = self.law.evaluate(
+            &LawInput {
+                now_ns,
+                dt_s,
+                // the torque acts where the crank will be when it arrives
+                q_rad: c.q_rad + c.qd_rad_s * self.params.torque_delay_s,
+                qd_rad_s: c.qd_rad_s,
+                prev_torque_nm: self.prev_torque_nm,
+            },
+            &self.params.limits,
+            &self.params.stop,
+            &self.model,
+        );
+        out.torque_nm = law.torque_nm;
+        out.limits = law.limits;
+        out.speed_ref_rad_s = law.speed_ref_rad_s;
+        out.feedforward_nm = law.feedforward_nm;
+        if self.state == SafetyState::Stopping {
+            let at_rest = law.ramp_done && c.qd_rad_s.abs() < self.params.stop.rest_speed_rad_s;
+            let timed_out = now_ns.saturating_sub(self.state_since_ns) as f64 * 1e-9
+                > self.params.stop.timeout_s;
+            if at_rest || timed_out {
+                out.torque_nm = 0.0;
+                self.enter_idle(now_ns, out);
             }
         }
+        law.model_failed
+    }
 
-        // 4. Prediction (under the torque plus the learned load) and residual.
-        let mut residual_fault = None;
-        if let Some(c) = crank {
-            let load = if self.state.drives_torque() {
-                self.residual.load_nm()
-            } else {
-                0.0
-            };
-            let tau_in_force = self.torque_in_force_nm(out.torque_nm);
-            match self.model.forward(c.q_rad, c.qd_rad_s, tau_in_force + load) {
-                Ok((qdd, platform)) if qdd.is_finite() => {
-                    out.qdd_pred_rad_s2 = qdd;
-                    out.platform = platform;
-                    if self.state.drives_torque() {
-                        let f = &self.params.faults;
-                        let settings = ResidualSettings {
-                            time_constant_s: f.residual_time_constant_s,
-                            load_time_constant_s: f.load_time_constant_s,
-                            inertia_kg_m2: self.inertia_kg_m2,
-                            bound_rad_s: f.residual_bound_rad_s
-                                + f.residual_bound_per_rad_s * c.qd_rad_s.abs(),
-                            load_bound_nm: f.load_bound_nm,
-                            persistence_s: f.residual_persistence_s,
-                        };
-                        // Judge the residual on fresh data on schedule only: after a
-                        // stall of the loop (more than 3 periods since the last tick)
-                        // or of the encoder stream (a sample older than half the
-                        // silence allowed) resynchronize; the silent-encoder fault
-                        // covers the latter.
-                        let stale = c.age_ns as f64 * 1e-9
-                            > 0.5 * f.encoder_silent_periods as f64 * period_s;
-                        let verdict = if dt_s > 3.0 * period_s || stale {
-                            self.residual.resync(c.qd_rad_s);
-                            ResidualVerdict::Ok
-                        } else {
-                            self.residual.update(c.qd_rad_s, qdd, dt_s, &settings)
-                        };
-                        residual_fault = match verdict {
-                            ResidualVerdict::Ok => None,
-                            ResidualVerdict::Residual => Some(FaultCode::ModelResidual),
-                            ResidualVerdict::Overload => Some(FaultCode::Overload),
-                        };
-                        out.residual_rad_s = self.residual.residual_rad_s();
-                        out.load_nm = self.residual.load_nm();
-                    }
-                }
-                _ => model_failed = true,
-            }
-        }
-
-        // 5. Faults: zero torque this very tick, then latch.
-        if self.state != SafetyState::Fault {
-            let fault = self
-                .detect_fault(now_ns, &est)
-                .or(if model_failed || !out.torque_nm.is_finite() {
-                    Some(FaultCode::NonFinite)
-                } else {
-                    None
-                })
-                .or(residual_fault);
-            if let Some(f) = fault {
-                self.latch(f, now_ns, &mut out);
-            }
+    /// The model's prediction under the torque in force (the command's delay) plus the
+    /// learned load, and, while the
+    /// torque is ours, the residual judged on it. Returns (the model failed, the
+    /// residual's fault if any).
+    fn predict_and_judge(
+        &mut self,
+        dt_s: f64,
+        crank: Option<CrankState>,
+        out: &mut StepOutput,
+    ) -> (bool, Option<FaultCode>) {
+        let Some(c) = crank else {
+            return (false, None);
+        };
+        let load = if self.state.drives_torque() {
+            self.residual.load_nm()
         } else {
-            self.pending_bus_fault = None;
-        }
+            0.0
+        };
+        let tau_in_force = self.torque_in_force_nm(out.torque_nm);
+        let (qdd, platform) = match self.model.forward(c.q_rad, c.qd_rad_s, tau_in_force + load) {
+            Ok((qdd, platform)) if qdd.is_finite() => (qdd, platform),
+            _ => return (true, None),
+        };
+        out.qdd_pred_rad_s2 = qdd;
+        out.platform = platform;
         if !self.state.drives_torque() {
-            out.torque_nm = 0.0;
+            return (false, None);
         }
-        self.prev_torque_nm = out.torque_nm;
-        self.torque_hist_nm.rotate_right(1);
-        self.torque_hist_nm[0] = out.torque_nm;
-        // The prediction was made under the torque before a fault zeroed it; under zero
-        // torque it is not known without another evaluation, and one tick of age
-        // compensation with a stale acceleration is harmless.
-        self.prev_qdd_pred_rad_s2 = out.qdd_pred_rad_s2;
-        out.state = self.state;
-        out
+        let period_s = self.params.period_s;
+        let f = &self.params.faults;
+        let settings = ResidualSettings {
+            time_constant_s: f.residual_time_constant_s,
+            load_time_constant_s: f.load_time_constant_s,
+            inertia_kg_m2: self.inertia_kg_m2,
+            bound_rad_s: f.residual_bound_rad_s + f.residual_bound_per_rad_s * c.qd_rad_s.abs(),
+            load_bound_nm: f.load_bound_nm,
+            persistence_s: f.residual_persistence_s,
+        };
+        // Judge the residual on fresh data on schedule only: after a stall of the loop
+        // (more than 3 periods since the last tick) or of the encoder stream (a sample
+        // older than half the silence allowed) resynchronize; the silent-encoder fault
+        // covers the latter.
+        let stale = c.age_ns as f64 * 1e-9 > 0.5 * f.encoder_silent_periods as f64 * period_s;
+        let verdict = if dt_s > 3.0 * period_s || stale {
+            self.residual.resync(c.qd_rad_s);
+            ResidualVerdict::Ok
+        } else {
+            self.residual.update(c.qd_rad_s, qdd, dt_s, &settings)
+        };
+        out.residual_rad_s = self.residual.residual_rad_s();
+        out.load_nm = self.residual.load_nm();
+        let fault = match verdict {
+            ResidualVerdict::Ok => None,
+            ResidualVerdict::Residual => Some(FaultCode::ModelResidual),
+            ResidualVerdict::Overload => Some(FaultCode::Overload),
+        };
+        (false, fault)
+    }
+
+    /// Faults, in order of precedence: what the drive and the encoder show, a model or
+    /// torque that is not finite, then the residual's. A latch zeroes the torque now.
+    fn judge_faults(
+        &mut self,
+        now_ns: u64,
+        est: &Result<CrankState, EstimateError>,
+        model_failed: bool,
+        residual_fault: Option<FaultCode>,
+        out: &mut StepOutput,
+    ) {
+        if self.state == SafetyState::Fault {
+            self.pending_bus_fault = None;
+            return;
+        }
+        let fault = self
+            .detect_fault(now_ns, est)
+            .or(if model_failed || !out.torque_nm.is_finite() {
+                Some(FaultCode::NonFinite)
+            } else {
+                None
+            })
+            .or(residual_fault);
+        if let Some(f) = fault {
+            self.latch(f, now_ns, out);
+        }
+    }
+}
+
+impl StepOutput {
+    /// A step's output before anything is decided: zero torque, no actions.
+    fn at_rest(state: SafetyState) -> StepOutput {
+        StepOutput {
+            state,
+            torque_nm: 0.0,
+            actions: DriveActions::default(),
+            new_fault: None,
+            reply: None,
+            limits: LimitFlags::none(),
+            crank: CrankState::default(),
+            qdd_pred_rad_s2: 0.0,
+            platform: PlatformMotion::default(),
+            residual_rad_s: 0.0,
+            load_nm: 0.0,
+            watchdog_cleared: None,
+            speed_ref_rad_s: f64::NAN,
+            feedforward_nm: 0.0,
+        }
     }
 }
 
