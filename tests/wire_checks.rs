@@ -55,6 +55,10 @@ fn arming_set_limits_carries_the_velocity_limit_in_turns_s() {
     let mut cfg = daemon_config_for_sim(1000);
     cfg.limits.speed_rad_s = 50.0;
     cfg.drive.vel_limit_margin = 1.25;
+    // A margin of 1.25 leaves 2 turn/s of headroom at 50 rad/s: ODrive's vel_gain of 1/6
+    // would cut the 0.5 N*m limit there (controller.cpp:137-141), which the config check
+    // refuses; the daemon sends this gain with Set_Vel_Gains.
+    cfg.drive.vel_gain_nm_s_per_turn = 0.5;
     cfg.drive.node_id = 3;
     let mut plant = plant_config_for_daemon();
     plant.can.node_id = 3;

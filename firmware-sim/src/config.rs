@@ -162,6 +162,12 @@ pub struct DriveConfig {
     /// (0.5.x: true, and false is refused; 0.6.x: false, unverified as the 0.6
     /// firmware is closed, so settable).
     pub watchdog_checked_in_every_state: Option<bool>,
+    /// Motor and encoder calibrated at power-up (what `pre_calibrated = True` gives a real
+    /// drive; default true). False: a closed-loop request is refused until a calibration
+    /// request has run, as on a drive whose pre-calibration flags are off (on fw-v0.5.6 an
+    /// incremental encoder without index has them forced off at every boot,
+    /// `encoder.cpp:130-137`). See [`crate::drive`] for what each firmware line reports.
+    pub calibrated: bool,
     /// Time a Reboot takes before the node is back (IDLE, errors cleared), s. Default 0.5:
     /// an ODrive S1 is back on the bus in roughly half a second.
     pub reboot_time_s: f64,
@@ -188,6 +194,7 @@ impl Default for DriveConfig {
             enable_watchdog: false,
             watchdog_timeout_s: 0.1,
             watchdog_checked_in_every_state: None,
+            calibrated: true,
             reboot_time_s: 0.5,
             bus_voltage_v: 24.0,
             phase_resistance_ohm: 0.04,

@@ -71,6 +71,10 @@ impl DriveErrors {
     pub const DC_BUS_UNDER_VOLTAGE: DriveErrors = DriveErrors(1 << 3);
     /// Speed beyond `vel_limit_tolerance · vel_limit` (0.5: CONTROLLER_FAILED).
     pub const VELOCITY_LIMIT_VIOLATION: DriveErrors = DriveErrors(1 << 4);
+    /// A state was requested that the axis cannot enter (closed loop uncalibrated):
+    /// 0.5: INVALID_STATE (`axis.cpp:587-588`), cleared by the next request (`:487`);
+    /// 0.6 has no such axis error (the procedure result says NOT_CALIBRATED instead).
+    pub const INVALID_STATE: DriveErrors = DriveErrors(1 << 5);
 
     /// True if no error is set.
     pub fn is_empty(self) -> bool {
@@ -127,6 +131,9 @@ impl DriveErrors {
         if self.contains(Self::VELOCITY_LIMIT_VIOLATION) {
             b |= v05::CONTROLLER_FAILED.bits();
         }
+        if self.contains(Self::INVALID_STATE) {
+            b |= v05::INVALID_STATE.bits();
+        }
         b
     }
 }
@@ -166,6 +173,9 @@ pub enum Command {
         /// A.
         current_limit_a: f64,
     },
+    /// Set_Vel_Gains' `vel_gain`, N·m per turn/s (the integrator gain is not used in
+    /// torque control). Kept in RAM until a reboot, as Set_Limits' values.
+    SetVelGain(f64),
     /// Estop.
     Estop,
     /// Clear_Errors.
@@ -206,11 +216,14 @@ pub struct Drive {
     torque_output_nm: f64,
     vel_limit_turn_s: f64,
     current_limit_a: f64,
+    vel_gain_nm_s_per_turn: f64,
     last_feed_ns: u64,
     busy_until_ns: u64,
     rebooting_until_ns: Option<u64>,
     /// Undervoltage condition from the hardware (kept until the bus recovers).
     undervoltage: bool,
+    /// Motor and encoder calibrated (config, or a calibration ran since power-up).
+    calibrated: bool,
     counters: DriveCounters,
 }
 
@@ -229,10 +242,12 @@ impl Drive {
             torque_output_nm: 0.0,
             vel_limit_turn_s: cfg.vel_limit_turn_s,
             current_limit_a: cfg.current_limit_a,
+            vel_gain_nm_s_per_turn: cfg.vel_gain_nm_s_per_turn,
             last_feed_ns: 0,
             busy_until_ns: 0,
             rebooting_until_ns: None,
             undervoltage: false,
+            calibrated: cfg.calibrated,
             counters: DriveCounters::default(),
         }
     }
@@ -256,6 +271,10 @@ impl Drive {
     /// Present velocity limit, turn/s.
     pub fn vel_limit_turn_s(&self) -> f64 {
         self.vel_limit_turn_s
+    }
+    /// Present `vel_gain`, N·m per turn/s (config, or the last Set_Vel_Gains).
+    pub fn vel_gain_nm_s_per_turn(&self) -> f64 {
+        self.vel_gain_nm_s_per_turn
     }
     /// Present current limit, A.
     pub fn current_limit_a(&self) -> f64 {
@@ -372,6 +391,13 @@ impl Drive {
                     self.current_limit_a = current_limit_a;
                 }
             }
+            Command::SetVelGain(g) => {
+                // fw-v0.5.6 stores any float (`can_simple.cpp:327-330`); a non-finite or
+                // negative gain is refused here (the codec refuses non-finite on the wire).
+                if g.is_finite() && g >= 0.0 {
+                    self.vel_gain_nm_s_per_turn = g;
+                }
+            }
             Command::Estop => self.disarm(DriveErrors::ESTOP_REQUESTED),
             Command::ClearErrors => {
                 self.errors = DriveErrors::NONE;
@@ -396,6 +422,8 @@ impl Drive {
     }
 
     fn request_state(&mut self, now_ns: u64, s: AxisState) {
+        // fw-v0.5.6 `axis.cpp:487`: a new request clears the last INVALID_STATE.
+        self.errors = DriveErrors(self.errors.0 & !DriveErrors::INVALID_STATE.0);
         match s {
             AxisState::Undefined => {}
             AxisState::Idle => {
@@ -405,6 +433,14 @@ impl Drive {
                 self.state = AxisState::Idle;
                 self.torque_output_nm = 0.0;
                 self.torque_setpoint_nm = 0.0;
+            }
+            AxisState::ClosedLoopControl if !self.calibrated => {
+                // fw-v0.5.6 `axis.cpp:575-576, 587-588` (motor not calibrated); 0.6.x:
+                // refused with NOT_CALIBRATED (unverified: closed firmware).
+                self.counters.closed_loop_refused += 1;
+                self.errors.insert(DriveErrors::INVALID_STATE);
+                self.procedure_result = ProcedureResult::NotCalibrated;
+                self.state = AxisState::Idle;
             }
             AxisState::ClosedLoopControl => {
                 if !self.errors.is_empty() {
@@ -464,6 +500,8 @@ impl Drive {
         if self.procedure_result == ProcedureResult::Busy && now_ns >= self.busy_until_ns {
             self.state = AxisState::Idle;
             self.procedure_result = ProcedureResult::Success;
+            // The simulated calibration always succeeds (kept until a reboot).
+            self.calibrated = true;
         }
         let closed_loop = self.state == AxisState::ClosedLoopControl;
         if self.cfg.enable_watchdog
@@ -503,7 +541,9 @@ impl Drive {
         .clamp(-t_lim, t_lim);
         let mut torque = self.torque_setpoint_nm;
         if self.cfg.enable_torque_mode_vel_limit {
-            let g = self.cfg.vel_gain_nm_s_per_turn;
+            // fw-v0.5.6 `controller.cpp:137-141` (limitVel), applied in torque mode at
+            // `:388-393`.
+            let g = self.vel_gain_nm_s_per_turn;
             let t_max = (self.vel_limit_turn_s - vel) * g;
             let t_min = (-self.vel_limit_turn_s - vel) * g;
             // max/min rather than clamp: clamp panics if t_min > t_max, which cannot happen

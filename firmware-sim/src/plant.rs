@@ -636,11 +636,18 @@ impl<B: CanBus> Plant<B> {
             },
             Message::Estop => Command::Estop,
             Message::ClearErrors { .. } => Command::ClearErrors,
-            // Save/erase configuration also reboot on ODrive; DFU is not emulated: a reboot.
-            Message::Reboot(RebootAction::Reboot | RebootAction::SaveConfiguration)
-            | Message::Reboot(RebootAction::EraseConfiguration | RebootAction::EnterDfu) => {
-                Command::Reboot
-            }
+            // Save/erase configuration also reboot on ODrive. DFU (0.6 Enter_DFU_Mode) is
+            // not emulated beyond what the master sees: the node leaves the bus, as a reboot.
+            Message::Reboot(
+                RebootAction::Reboot
+                | RebootAction::SaveConfiguration
+                | RebootAction::EraseConfiguration,
+            )
+            | Message::EnterDfuMode => Command::Reboot,
+            Message::SetVelGains {
+                vel_gain_nm_s_per_turn,
+                ..
+            } => Command::SetVelGain(vel_gain_nm_s_per_turn as f64),
             _ => Command::Other,
         };
         let seen = self.drive.handle(t, cmd);

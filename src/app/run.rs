@@ -15,22 +15,37 @@
 //!
 //! # Drive settings the daemon needs on a real ODrive
 //! Set once with `odrivetool` (and `save_configuration()`), as for the virtual
-//! prototype (`vscreen::daemon::sim::plant_config_for_daemon`):
-//! - `axis0.config.can.node_id` = the config's `drive.node_id`; CAN bitrate 1 Mbit/s;
-//! - `axis0.config.can.encoder_msg_rate_ms = 1` (one estimate per 1 kHz tick;
-//!   the factory 10 ms would trip the encoder-silent fault), and
-//!   `heartbeat_msg_rate_ms = 10` (fast enough for a 0.3 s heartbeat timeout with margin);
+//! prototype (`vscreen::daemon::sim::plant_config_for_daemon`). The README's table
+//! ("Settings the real ODrive needs") has both firmware lines side by side with the
+//! sources; in short (0.5.x name / 0.6.x name):
+//! - `axis0.config.can.node_id` = `drive.node_id`; `odrv0.can.config.baud_rate` = 1 Mbit/s;
+//! - encoder estimates every 1 ms: `axis0.config.can.encoder_rate_ms = 1` /
+//!   `encoder_msg_rate_ms = 1` (the factory 10 ms trips the encoder-silent fault);
+//! - 0.5.x only: `axis0.config.can.encoder_count_rate_ms = 1` (Get_Encoder_Count: the
+//!   crank angle comes from its exact counts there) and `encoder.cpr` in vscreen.toml =
+//!   `axis0.encoder.config.cpr`; 0.6.x instead: `axis0.pos_vel_mapper.config.circular =
+//!   True` with `circular_output_range = encoder.gear_ratio` (unverified);
+//! - heartbeat every 10 ms: `heartbeat_rate_ms = 10` / `heartbeat_msg_rate_ms = 10`;
 //! - `axis0.config.enable_watchdog = True`, `watchdog_timeout = 0.05` s: the daemon
 //!   sends a torque command every tick, so the drive stops on its own within 50 ms
 //!   if the daemon or the bus dies;
-//! - torque control: the daemon sends Set_Controller_Mode(TORQUE_CONTROL,
-//!   PASSTHROUGH) when arming, and Set_Limits with a velocity limit
-//!   `drive.vel_limit_margin` times its overspeed threshold (ODrive's default
-//!   `vel_limit` of 2 turn/s would otherwise throttle torque mode via
-//!   `enable_torque_mode_vel_limit`) and a current limit matching `limits.torque_nm`
-//!   through `drive.torque_constant_nm_per_a`;
-//! - the motor and encoder calibrated (`pre_calibrated = True`) so that
-//!   CLOSED_LOOP_CONTROL is entered at once when the daemon arms.
+//! - calibration kept: 0.5.x `axis0.motor.config.pre_calibrated = True` and
+//!   `axis0.encoder.config.pre_calibrated = True` (an incremental encoder needs its
+//!   index, `use_index = True` with `startup_encoder_index_search = True`, or
+//!   `startup_encoder_offset_calibration = True`: fw-v0.5.6 forces the encoder's flag off
+//!   at every boot otherwise, `encoder.cpp:130-137`); 0.6.x a saved full calibration
+//!   (`motor.config.phase_resistance_valid`, `phase_inductance_valid`,
+//!   `commutation_mapper.config.offset_valid`);
+//! - set by the daemon when arming, both lines: Set_Controller_Mode(TORQUE_CONTROL,
+//!   PASSTHROUGH); Set_Limits with a velocity limit `drive.vel_limit_margin` times its
+//!   overspeed threshold and a current limit matching `limits.torque_nm` through
+//!   `drive.torque_constant_nm_per_a`; Set_Vel_Gains with `drive.vel_gain_nm_s_per_turn`,
+//!   because in torque mode the drive clamps torque to `(vel_limit - |vel|) x vel_gain`
+//!   (fw-v0.5.6 `controller.cpp:137-141`): a config whose torque limit that clamp would
+//!   cut at the overspeed threshold is refused at load.
+//!
+//! A fault at arming or start-up is logged with the setting it most likely points at
+//! ([`crate::daemon::diagnose`]).
 
 use crate::app::startup::attach;
 use crate::can::socketcan_bus::SocketCanBus;

@@ -55,6 +55,10 @@ pub struct DriveLink {
     pub torque_constant_nm_per_a: f64,
     /// The drive's velocity limit as a multiple of the daemon's overspeed threshold.
     pub vel_limit_margin: f64,
+    /// `drive.vel_gain_nm_s_per_turn`, sent with Set_Vel_Gains when arming.
+    pub vel_gain_nm_s_per_turn: f64,
+    /// `drive.vel_integrator_gain_nm_per_turn`, sent in the same frame.
+    pub vel_integrator_gain_nm_per_turn: f64,
     /// The bus bitrate, bit/s (`bus.bitrate_bps`): an encoder frame's own time on the wire
     /// is taken off its arrival time ([`DriveLink::sampled_ns`]).
     pub bitrate_bps: u32,
@@ -89,6 +93,8 @@ impl DriveLink {
             torque_constant_nm_per_a: cfg.drive.torque_constant_nm_per_a,
             vel_limit_margin: cfg.drive.vel_limit_margin,
             bitrate_bps: cfg.bus.bitrate_bps,
+            vel_gain_nm_s_per_turn: cfg.drive.vel_gain_nm_s_per_turn,
+            vel_integrator_gain_nm_per_turn: cfg.drive.vel_integrator_gain_nm_per_turn,
         })
     }
 }
@@ -101,6 +107,8 @@ impl Default for DriveLink {
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
             bitrate_bps: 1_000_000,
+            vel_gain_nm_s_per_turn: 1.0 / 6.0,
+            vel_integrator_gain_nm_per_turn: 1.0 / 3.0,
         }
     }
 }
@@ -153,6 +161,7 @@ pub struct Controller<D> {
     last: Option<StepOutput>,
     injected: Option<Command>,
     stop_confirmation_logged: bool,
+    last_fault_hint: Option<&'static str>,
 }
 
 fn axis_state(s: AxisState) -> DriveState {
@@ -227,6 +236,7 @@ impl<D: CrankDynamics> Controller<D> {
         };
         Controller {
             stop_confirmation_logged: false,
+            last_fault_hint: None,
             core: ControlCore::new(params, model),
             link,
             links,
@@ -279,6 +289,11 @@ impl<D: CrankDynamics> Controller<D> {
     /// Execution time histogram, ns.
     pub fn exec(&self) -> &Histogram {
         &self.exec
+    }
+    /// The drive setting the last latched fault most likely points at
+    /// ([`crate::daemon::diagnose::missing_setting`]), if any.
+    pub fn last_fault_hint(&self) -> Option<&'static str> {
+        self.last_fault_hint
     }
     /// The last tick's step output.
     pub fn last_step(&self) -> Option<StepOutput> {
@@ -608,6 +623,18 @@ impl<D: CrankDynamics> Controller<D> {
                 &mut sent,
             );
             self.send_msg(bus, &Message::SetLimits(limits), now_ns, &mut sent);
+            // The drive's torque-mode speed clamp uses vel_gain (controller.cpp:137-141):
+            // set it to the value the config was checked with (DaemonConfig::validate).
+            self.send_msg(
+                bus,
+                &Message::SetVelGains {
+                    vel_gain_nm_s_per_turn: self.link.vel_gain_nm_s_per_turn as f32,
+                    vel_integrator_gain_nm_per_turn: self.link.vel_integrator_gain_nm_per_turn
+                        as f32,
+                },
+                now_ns,
+                &mut sent,
+            );
         }
         if a.closed_loop {
             self.send_msg(
@@ -634,6 +661,7 @@ impl<D: CrankDynamics> Controller<D> {
             self.send_telemetry(bus, &step, motor_torque_nm, now_ns, &mut sent);
         }
 
+        let before = self.last_state;
         if step.state != self.last_state {
             self.emit(LogEvent::State {
                 t_ns: now_ns,
@@ -643,9 +671,18 @@ impl<D: CrankDynamics> Controller<D> {
             self.last_state = step.state;
         }
         if let Some(f) = step.new_fault {
+            let hint = crate::daemon::diagnose::missing_setting(
+                f,
+                before,
+                self.link.protocol,
+                self.core.heartbeat(),
+                self.core.estimator(),
+            );
+            self.last_fault_hint = hint;
             self.emit(LogEvent::Fault {
                 t_ns: now_ns,
                 fault: f,
+                hint,
             });
         }
         if let Some(bits) = step.watchdog_cleared {

@@ -36,6 +36,8 @@ pub enum LogEvent {
         t_ns: u64,
         /// The fault.
         fault: FaultCode,
+        /// The drive setting it most likely points at ([`crate::daemon::diagnose`]).
+        hint: Option<&'static str>,
     },
     /// An operator request was answered.
     Request {
@@ -128,12 +130,17 @@ fn write(e: &LogEvent) {
     let s = |t_ns: u64| t_ns as f64 * 1e-9;
     match *e {
         LogEvent::State { t_ns, from, to } => log::info!("t={:.3}s state {} -> {}", s(t_ns), from.name(), to.name()),
-        LogEvent::Fault { t_ns, fault } => match fault {
-            FaultCode::AxisError(bits) => {
-                log::error!("t={:.3}s FAULT {} (drive axis error bits {bits:#x}); zero torque, axis idle", s(t_ns), fault.name())
+        LogEvent::Fault { t_ns, fault, hint } => {
+            match fault {
+                FaultCode::AxisError(bits) => {
+                    log::error!("t={:.3}s FAULT {} (drive axis error bits {bits:#x}); zero torque, axis idle", s(t_ns), fault.name())
+                }
+                _ => log::error!("t={:.3}s FAULT {}; zero torque, axis idle", s(t_ns), fault.name()),
             }
-            _ => log::error!("t={:.3}s FAULT {}; zero torque, axis idle", s(t_ns), fault.name()),
-        },
+            if let Some(h) = hint {
+                log::error!("t={:.3}s most likely: {h}", s(t_ns));
+            }
+        }
         LogEvent::Request { t_ns, id, ok, message } => {
             if ok {
                 log::info!("t={:.3}s request {id}: {message}", s(t_ns))

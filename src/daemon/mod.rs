@@ -2,6 +2,7 @@
 //!
 //! The edges around the pure control step ([`crate::control`]):
 //! - [`controller`]: one tick's work on a bus (drain, step, send), no clock;
+//! - [`diagnose`]: which drive setting a fault most likely points at;
 //! - [`runner`]: the absolute-deadline loop on a clock, overruns, SIGTERM;
 //! - [`status`]: the status snapshot published without blocking the loop;
 //! - [`events`]: fixed-size log events and the logger thread;
@@ -15,6 +16,7 @@
 //! (`tests/structure.rs` checks it): its threads talk to the outside only
 //! through [`handoff`].
 pub mod controller;
+pub mod diagnose;
 pub mod events;
 pub mod handoff;
 pub mod rt;

@@ -156,6 +156,17 @@ fn cansimple_vectors() -> Vec<Vector> {
         exact(&[("Identify", 1.0)]),
     );
     push(
+        Message::SetVelGains {
+            vel_gain_nm_s_per_turn: 0.166_666_7,
+            vel_integrator_gain_nm_per_turn: 0.333_333_3,
+        },
+        exact(&[
+            ("Vel_Gain", 0.166_666_7_f32 as f64),
+            ("Vel_Integrator_Gain", 0.333_333_3_f32 as f64),
+        ]),
+    );
+    push(Message::EnterDfuMode, vec![]);
+    push(
         Message::Torques {
             torque_target_nm: 0.05,
             torque_estimate_nm: -0.0487,

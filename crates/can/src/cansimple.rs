@@ -160,13 +160,21 @@ pub enum CmdId {
     GetBusVoltageCurrent = 0x17,
     /// 0x18 Clear_Errors (master → node).
     ClearErrors = 0x18,
+    /// 0x1B Set_Vel_Gains (master → node): `vel_gain` f32 N·m/(turn/s) at byte 0,
+    /// `vel_integrator_gain` f32 N·m/turn at byte 4 (fw-v0.5.6 `can_simple.cpp:327-330`;
+    /// ros_odrive `can_simple_messages.hpp` `Set_Vel_Gains_msg_t`, cmd 0x01B). In torque
+    /// control the drive uses `vel_gain` only in its speed clamp (`controller.cpp:137-141`).
+    SetVelGains = 0x1B,
     /// 0x1C Get_Torques (0.6.x; node → master).
     GetTorques = 0x1C,
+    /// 0x1F Enter_DFU_Mode (0.6.x; master → node, no data; ros_odrive
+    /// `can_simple_messages.hpp` `Enter_DFU_Mode_msg_t`, cmd 0x01F).
+    EnterDfuMode = 0x1F,
 }
 
 impl CmdId {
     /// Every command this codec knows, in id order.
-    pub const ALL: [CmdId; 15] = [
+    pub const ALL: [CmdId; 17] = [
         CmdId::GetVersion,
         CmdId::Heartbeat,
         CmdId::Estop,
@@ -181,7 +189,9 @@ impl CmdId {
         CmdId::Reboot,
         CmdId::GetBusVoltageCurrent,
         CmdId::ClearErrors,
+        CmdId::SetVelGains,
         CmdId::GetTorques,
+        CmdId::EnterDfuMode,
     ];
 
     /// The raw 5-bit id.
@@ -208,7 +218,10 @@ impl CmdId {
     pub const fn exists_in(self, version: ProtocolVersion) -> bool {
         match version {
             ProtocolVersion::V0_6 => !matches!(self, CmdId::GetEncoderCount),
-            ProtocolVersion::V0_5 => !matches!(self, CmdId::GetVersion | CmdId::GetTorques),
+            ProtocolVersion::V0_5 => !matches!(
+                self,
+                CmdId::GetVersion | CmdId::GetTorques | CmdId::EnterDfuMode
+            ),
         }
     }
 
@@ -216,7 +229,7 @@ impl CmdId {
     /// the DBC length). For a requestable command it is also the DLC of the RTR request.
     pub const fn payload_len(self) -> u8 {
         match self {
-            CmdId::Estop => 0,
+            CmdId::Estop | CmdId::EnterDfuMode => 0,
             CmdId::Reboot | CmdId::ClearErrors => 1,
             CmdId::SetAxisState | CmdId::SetInputTorque => 4,
             _ => 8,
@@ -240,7 +253,9 @@ impl CmdId {
             CmdId::Reboot => "Reboot",
             CmdId::GetBusVoltageCurrent => "Get_Bus_Voltage_Current",
             CmdId::ClearErrors => "Clear_Errors",
+            CmdId::SetVelGains => "Set_Vel_Gains",
             CmdId::GetTorques => "Get_Torques",
+            CmdId::EnterDfuMode => "Enter_DFU_Mode",
         }
     }
 }
@@ -258,7 +273,11 @@ pub const fn split_id(id: u16) -> (NodeId, u8) {
     )
 }
 
-/// ODrive axis states (`AxisState` enum, identical numbering in 0.5.x and 0.6.x).
+/// ODrive axis states (`AxisState` enum, identical numbering in 0.5.x and 0.6.x). Value 5
+/// is defined by neither: fw-v0.5.6 `odrive-interface.yaml:1535-1546` (MOTOR_CALIBRATION,
+/// then ENCODER_INDEX_SEARCH with `value: 6`) and ros_odrive `odrive_enums.h:48-49` skip
+/// it (it was SENSORLESS_CONTROL in older firmware): a 5 on the wire decodes as
+/// [`DecodeError::InvalidEnum`] naming the signal and the value.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u8)]
@@ -273,8 +292,6 @@ pub enum AxisState {
     FullCalibrationSequence = 3,
     /// 4: measure phase resistance and inductance.
     MotorCalibration = 4,
-    /// 5: sensorless control.
-    SensorlessControl = 5,
     /// 6: search the encoder index pulse.
     EncoderIndexSearch = 6,
     /// 7: encoder offset calibration.
@@ -335,7 +352,11 @@ pub enum InputMode {
     Tuning = 8,
 }
 
-/// `Reboot` action byte (0.6.x). 0.5.x ignores the payload and always reboots.
+/// `Reboot` action byte (0.6.x: ros_odrive `can_simple_messages.hpp` `Reboot_msg_t`, one
+/// byte; 0 reboot, 1 save configuration, 2 erase configuration as ODrive's 0.6 DBC names
+/// them). 0.5.x ignores the payload and always resets (fw-v0.5.6 `can_simple.cpp:136-137`,
+/// `NVIC_SystemReset()`). DFU is not a reboot action: 0.6.x has its own message,
+/// [`CmdId::EnterDfuMode`] (0x1F).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u8)]
@@ -346,11 +367,10 @@ pub enum RebootAction {
     SaveConfiguration = 1,
     /// 2: erase configuration (and reboot).
     EraseConfiguration = 2,
-    /// 3: enter DFU mode.
-    EnterDfu = 3,
 }
 
-/// Result of the last procedure, heartbeat byte 5 (0.6.x `ProcedureResult`). The heartbeat
+/// Result of the last procedure, heartbeat byte 5 (0.6.x `ProcedureResult`, values 0..=15 as
+/// ros_odrive `odrive_enums.h:117-132` numbers them). The heartbeat
 /// keeps the byte raw ([`Heartbeat::procedure_result`]) so that a result this list does not
 /// name still decodes; `ProcedureResult::try_from(byte)` names it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, TryFromPrimitive, IntoPrimitive)]
@@ -365,8 +385,30 @@ pub enum ProcedureResult {
     Cancelled = 2,
     /// 3: the axis was disarmed (an error, or closed loop refused because of one).
     Disarmed = 3,
+    /// 4: no response (e.g. from the encoder during calibration).
+    NoResponse = 4,
+    /// 5: the pole pairs and the encoder's CPR do not match.
+    PolePairCprMismatch = 5,
+    /// 6: measured phase resistance out of range.
+    PhaseResistanceOutOfRange = 6,
+    /// 7: measured phase inductance out of range.
+    PhaseInductanceOutOfRange = 7,
+    /// 8: unbalanced phases.
+    UnbalancedPhases = 8,
+    /// 9: invalid motor type.
+    InvalidMotorType = 9,
+    /// 10: illegal hall state.
+    IllegalHallState = 10,
+    /// 11: the procedure timed out.
+    Timeout = 11,
+    /// 12: homing requested without an endstop.
+    HomingWithoutEndstop = 12,
     /// 13: the requested state is not available.
     InvalidState = 13,
+    /// 14: not calibrated (the state needs a calibration first).
+    NotCalibrated = 14,
+    /// 15: the calibration did not converge.
+    NotConverging = 15,
 }
 
 /// An enumerated signal's value as a variant, if the firmware defines it. Set_Axis_State and
@@ -746,6 +788,15 @@ pub enum Message {
         /// Blink the status LED to identify the node (0.6.x).
         identify: bool,
     },
+    /// 0x1B Set_Vel_Gains.
+    SetVelGains {
+        /// Velocity loop gain, N·m per turn/s.
+        vel_gain_nm_s_per_turn: f32,
+        /// Velocity integrator gain, N·m per turn.
+        vel_integrator_gain_nm_per_turn: f32,
+    },
+    /// 0x1F Enter_DFU_Mode (0.6.x).
+    EnterDfuMode,
     /// 0x1C Get_Torques reply (0.6.x).
     Torques {
         /// Torque target, N·m.
@@ -774,6 +825,8 @@ impl Message {
             Message::Reboot(_) => CmdId::Reboot,
             Message::BusVoltageCurrent { .. } => CmdId::GetBusVoltageCurrent,
             Message::ClearErrors { .. } => CmdId::ClearErrors,
+            Message::SetVelGains { .. } => CmdId::SetVelGains,
+            Message::EnterDfuMode => CmdId::EnterDfuMode,
             Message::Torques { .. } => CmdId::GetTorques,
         }
     }
@@ -817,6 +870,13 @@ impl Message {
             } => [
                 (*torque_target_nm, "Torque_Target"),
                 (*torque_estimate_nm, "Torque_Estimate"),
+            ],
+            Message::SetVelGains {
+                vel_gain_nm_s_per_turn,
+                vel_integrator_gain_nm_per_turn,
+            } => [
+                (*vel_gain_nm_s_per_turn, "Vel_Gain"),
+                (*vel_integrator_gain_nm_per_turn, "Vel_Integrator_Gain"),
             ],
             _ => return None,
         };
@@ -957,7 +1017,15 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
             b[7] = h.controller_error_flag as u8 | (h.trajectory_done as u8) << 7;
             8
         }
-        Message::Estop => 0,
+        Message::Estop | Message::EnterDfuMode => 0,
+        Message::SetVelGains {
+            vel_gain_nm_s_per_turn,
+            vel_integrator_gain_nm_per_turn,
+        } => {
+            put_f32(&mut b, 0, *vel_gain_nm_s_per_turn);
+            put_f32(&mut b, 4, *vel_integrator_gain_nm_per_turn);
+            8
+        }
         Message::Error {
             active_errors,
             disarm_reason,
@@ -1214,6 +1282,11 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
             torque_target_nm: f(0, "Torque_Target")?,
             torque_estimate_nm: f(4, "Torque_Estimate")?,
         },
+        CmdId::SetVelGains => Message::SetVelGains {
+            vel_gain_nm_s_per_turn: f(0, "Vel_Gain")?,
+            vel_integrator_gain_nm_per_turn: f(4, "Vel_Integrator_Gain")?,
+        },
+        CmdId::EnterDfuMode => Message::EnterDfuMode,
     };
     Ok((node, msg))
 }

@@ -110,7 +110,10 @@ fn finite_f32() -> impl Strategy<Value = f32> {
 }
 
 fn arb_axis_state() -> impl Strategy<Value = AxisState> {
-    (0u8..=14).prop_map(|v| AxisState::try_from(v).unwrap())
+    // 5 is defined by neither firmware (see AxisState).
+    (0u8..=14)
+        .prop_filter("5 is undefined", |v| *v != 5)
+        .prop_map(|v| AxisState::try_from(v).unwrap())
 }
 
 fn arb_message() -> impl Strategy<Value = Message> {
@@ -170,6 +173,11 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 count_in_cpr: c
             }
         )),
+        (finite_f32(), finite_f32()).prop_map(|(g, i)| Message::SetVelGains {
+            vel_gain_nm_s_per_turn: g,
+            vel_integrator_gain_nm_per_turn: i
+        }),
+        Just(Message::EnterDfuMode),
         (0u8..=3, 0u8..=8).prop_map(|(c, i)| Message::SetControllerMode {
             control_mode: ControlMode::try_from(c).unwrap(),
             input_mode: InputMode::try_from(i).unwrap(),
@@ -183,7 +191,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
             iq_setpoint_a: s,
             iq_measured_a: m
         }),
-        (0u8..=3).prop_map(|a| Message::Reboot(RebootAction::try_from(a).unwrap())),
+        (0u8..=2).prop_map(|a| Message::Reboot(RebootAction::try_from(a).unwrap())),
         (finite_f32(), finite_f32()).prop_map(|(v, c)| Message::BusVoltageCurrent {
             bus_voltage_v: v,
             bus_current_a: c
@@ -205,7 +213,8 @@ fn version_of(m: &Message) -> Vec<ProtocolVersion> {
         Message::Heartbeat(_)
         | Message::Error { .. }
         | Message::Version(_)
-        | Message::Torques { .. } => vec![ProtocolVersion::V0_6],
+        | Message::Torques { .. }
+        | Message::EnterDfuMode => vec![ProtocolVersion::V0_6],
         Message::Request(c) if !c.exists_in(ProtocolVersion::V0_5) => {
             vec![ProtocolVersion::V0_6]
         }
