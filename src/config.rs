@@ -133,10 +133,10 @@ pub enum ConfigError {
     },
     /// The drive's torque-mode speed clamp would cut the torque limit at the top speed.
     #[error(
-        "config {file}: drive.vel_gain_nm_s_per_turn = {vel_gain}: the drive clamps torque to \
+        "config {file}: drive.vel_gain_nm_s_per_rad = {vel_gain}: the drive clamps torque to \
          (vel_limit - |vel|) * vel_gain in torque mode (ODrive controller.cpp:137-141), which \
          leaves {available_nm:.4} N*m at the overspeed threshold, below the torque limit \
-         {torque_nm:.4} N*m at the motor; set drive.vel_gain_nm_s_per_turn >= {needed:.4} \
+         {torque_nm:.4} N*m at the motor; set drive.vel_gain_nm_s_per_rad >= {needed:.5} \
          (the daemon sends it with Set_Vel_Gains when arming), or raise drive.vel_limit_margin"
     )]
     VelGainClamp {
@@ -220,17 +220,17 @@ pub struct DriveSection {
     /// threshold (at the motor), so that the drive's torque-mode speed limiting never
     /// acts before the daemon's overspeed fault does (a dimensionless factor >= 1).
     pub vel_limit_margin: f64,
-    /// The drive's `controller.config.vel_gain`, N*m per turn/s, sent with Set_Vel_Gains
-    /// (0x1B) when arming. In torque control ODrive clamps the torque to
+    /// The drive's `controller.config.vel_gain` in SI, N*m*s/rad (ODrive's N*m/(turn/s) is
+    /// 2 pi times this), sent with Set_Vel_Gains (0x1B, in turns) when arming. In torque control ODrive clamps the torque to
     /// `(vel_limit - |vel|) * vel_gain` (fw-v0.5.6 `controller.cpp:137-141`, applied at
     /// `:388-393` with `enable_torque_mode_vel_limit`, on by default), so this gain and
     /// `vel_limit_margin` decide how much torque is left at the top speed; a config whose
-    /// torque limit that clamp would cut is refused. Default ODrive's 1/6
-    /// (`controller.hpp:28`).
-    pub vel_gain_nm_s_per_turn: f64,
-    /// `controller.config.vel_integrator_gain`, N*m per turn, sent in the same frame (not
-    /// used in torque control). Default ODrive's 1/3 (`controller.hpp:30`).
-    pub vel_integrator_gain_nm_per_turn: f64,
+    /// torque limit that clamp would cut is refused. Default ODrive's 1/6 N*m/(turn/s)
+    /// (`controller.hpp:28`) = 0.02653 N*m*s/rad.
+    pub vel_gain_nm_s_per_rad: f64,
+    /// `controller.config.vel_integrator_gain` in SI, N*m/rad, sent in the same frame (not
+    /// used in torque control). Default ODrive's 1/3 N*m/turn (`controller.hpp:30`).
+    pub vel_integrator_gain_nm_per_rad: f64,
 }
 
 impl Default for DriveSection {
@@ -241,8 +241,8 @@ impl Default for DriveSection {
             // ODrive S1's onboard motor data: 8.27 / 270 KV.
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
-            vel_gain_nm_s_per_turn: 1.0 / 6.0,
-            vel_integrator_gain_nm_per_turn: 1.0 / 3.0,
+            vel_gain_nm_s_per_rad: 1.0 / 6.0 / core::f64::consts::TAU,
+            vel_integrator_gain_nm_per_rad: 1.0 / 3.0 / core::f64::consts::TAU,
         }
     }
 }
@@ -480,18 +480,17 @@ impl DaemonConfig {
 
     /// ODrive's torque-mode speed clamp at the top speed the daemon allows: the drive's
     /// velocity limit is `vel_limit_margin` times the overspeed threshold (both at the
-    /// motor, turn/s), so at the threshold `(margin - 1) * threshold * vel_gain` N*m are
-    /// left (fw-v0.5.6 `controller.cpp:137-141`). `Some((vel_gain needed, torque left))`
-    /// when that is below the torque limit at the motor.
+    /// motor), so at the threshold `(margin - 1) * threshold * vel_gain` N*m are left
+    /// (fw-v0.5.6 `controller.cpp:137-141`). `Some((vel_gain needed, N*m*s/rad; torque
+    /// left, N*m))` when that is below the torque limit at the motor.
     pub fn torque_mode_clamp_cut(&self) -> Option<(f64, f64)> {
         let g = self.encoder.gear_ratio;
-        let top_turn_s = self.limits.speed_rad_s * g / core::f64::consts::TAU;
-        let headroom_turn_s = (self.drive.vel_limit_margin - 1.0) * top_turn_s;
+        let headroom_rad_s = (self.drive.vel_limit_margin - 1.0) * self.limits.speed_rad_s * g;
         let torque_motor_nm = self.limits.torque_nm / g;
-        let left_nm = headroom_turn_s * self.drive.vel_gain_nm_s_per_turn;
+        let left_nm = headroom_rad_s * self.drive.vel_gain_nm_s_per_rad;
         if left_nm < torque_motor_nm {
             Some((
-                torque_motor_nm / headroom_turn_s.max(f64::MIN_POSITIVE),
+                torque_motor_nm / headroom_rad_s.max(f64::MIN_POSITIVE),
                 left_nm,
             ))
         } else {
@@ -593,12 +592,12 @@ impl DaemonConfig {
         }
         for (field, g) in [
             (
-                "drive.vel_gain_nm_s_per_turn",
-                self.drive.vel_gain_nm_s_per_turn,
+                "drive.vel_gain_nm_s_per_rad",
+                self.drive.vel_gain_nm_s_per_rad,
             ),
             (
-                "drive.vel_integrator_gain_nm_per_turn",
-                self.drive.vel_integrator_gain_nm_per_turn,
+                "drive.vel_integrator_gain_nm_per_rad",
+                self.drive.vel_integrator_gain_nm_per_rad,
             ),
         ] {
             if !(g.is_finite() && (0.0..=1e3).contains(&g)) {
@@ -608,7 +607,7 @@ impl DaemonConfig {
         if let Some((needed, have)) = self.torque_mode_clamp_cut() {
             return Err(ConfigError::VelGainClamp {
                 file: file.into(),
-                vel_gain: self.drive.vel_gain_nm_s_per_turn,
+                vel_gain: self.drive.vel_gain_nm_s_per_rad,
                 needed,
                 available_nm: have,
                 torque_nm: self.limits.torque_nm / self.encoder.gear_ratio,

@@ -14,9 +14,9 @@ use vscreen_plant::FaultPlan;
 /// ODrive clamps torque in torque mode to `(vel_limit - |vel|) * vel_gain`
 /// (fw-v0.5.6 `controller.cpp:137-141`). The daemon sets `vel_limit` to
 /// `vel_limit_margin` x the overspeed threshold, so at the threshold the clamp leaves
-/// `(margin - 1) x threshold x vel_gain`. By hand: 50 rad/s = 7.9577 turn/s, margin
-/// 1.25 -> 1.9894 turn/s of headroom; x 1/6 = 0.3316 N*m < the 0.5 N*m limit: refused,
-/// and the gain needed is 0.5 / 1.9894 = 0.2513 N*m/(turn/s).
+/// `(margin - 1) x threshold x vel_gain`. By hand: 50 rad/s x 0.25 = 12.5 rad/s of
+/// headroom (1.9894 turn/s); x ODrive's 1/6 N*m/(turn/s) = 0.3316 N*m < the 0.5 N*m limit:
+/// refused, and the gain needed is 0.5 / 12.5 = 0.04 N*m*s/rad (0.2513 N*m/(turn/s)).
 #[test]
 fn a_config_whose_torque_limit_the_drive_clamp_would_cut_is_refused() {
     let mut cfg = DaemonConfig::default();
@@ -24,11 +24,11 @@ fn a_config_whose_torque_limit_the_drive_clamp_would_cut_is_refused() {
     cfg.limits.torque_nm = 0.5;
     cfg.drive.vel_limit_margin = 1.25;
     let e = cfg.validate("t.toml").unwrap_err().to_string();
-    assert!(e.contains("drive.vel_gain_nm_s_per_turn = 0.1666"), "{e}");
+    assert!(e.contains("drive.vel_gain_nm_s_per_rad = 0.0265"), "{e}");
     assert!(e.contains("controller.cpp:137-141"), "{e}");
     assert!(e.contains("leaves 0.3316 N*m"), "{e}");
-    assert!(e.contains(">= 0.2513"), "{e}");
-    cfg.drive.vel_gain_nm_s_per_turn = 0.2514;
+    assert!(e.contains(">= 0.04000"), "{e}");
+    cfg.drive.vel_gain_nm_s_per_rad = 0.04;
     assert!(cfg.validate("t.toml").is_ok());
     // The defaults pass: 60 rad/s, margin 1.5 -> 4.77 turn/s x 1/6 = 0.80 N*m >= 0.5.
     assert!(DaemonConfig::default().validate("t.toml").is_ok());
@@ -80,7 +80,7 @@ fn the_daemon_sets_vel_gain_when_arming_so_the_drive_clamp_does_not_cut_torque()
 
     let mut r = SimRig::new(&cfg, plant, FaultPlan::none(), Links::default()).unwrap();
     let link = DriveLink {
-        vel_gain_nm_s_per_turn: 0.003,
+        vel_gain_nm_s_per_rad: 0.003 / core::f64::consts::TAU,
         ..DriveLink::from_config(&cfg).unwrap()
     };
     r.ctl = Controller::new(

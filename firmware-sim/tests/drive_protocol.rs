@@ -397,9 +397,9 @@ fn protocol_0_5_heartbeat_layout_and_error_bits() {
 #[test]
 fn malformed_frames_for_the_node_are_counted_not_fatal() {
     let mut h = Harness::new(PlantConfig::default());
-    // Set_Input_Torque with 2 bytes instead of 4; an unknown command id 0x1F.
+    // Set_Input_Torque with 2 bytes instead of 4; an unknown command id 0x1E (between Get_Powers 0x1D and Enter_DFU_Mode 0x1F).
     h.send_frame(vscreen_can::Frame::new(vscreen_can::CanId::Standard(0x0E), &[1, 2]).unwrap());
-    h.send_frame(vscreen_can::Frame::new(vscreen_can::CanId::Standard(0x1F), &[0; 8]).unwrap());
+    h.send_frame(vscreen_can::Frame::new(vscreen_can::CanId::Standard(0x1E), &[0; 8]).unwrap());
     h.run_ms(101);
     assert_eq!(h.plant.stats().rx_decode_errors, 2);
     assert_eq!(h.last_heartbeat().axis_state, AxisState::Idle);

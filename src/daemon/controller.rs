@@ -55,10 +55,10 @@ pub struct DriveLink {
     pub torque_constant_nm_per_a: f64,
     /// The drive's velocity limit as a multiple of the daemon's overspeed threshold.
     pub vel_limit_margin: f64,
-    /// `drive.vel_gain_nm_s_per_turn`, sent with Set_Vel_Gains when arming.
-    pub vel_gain_nm_s_per_turn: f64,
-    /// `drive.vel_integrator_gain_nm_per_turn`, sent in the same frame.
-    pub vel_integrator_gain_nm_per_turn: f64,
+    /// `drive.vel_gain_nm_s_per_rad`, sent with Set_Vel_Gains (in turns) when arming.
+    pub vel_gain_nm_s_per_rad: f64,
+    /// `drive.vel_integrator_gain_nm_per_rad`, sent in the same frame.
+    pub vel_integrator_gain_nm_per_rad: f64,
     /// The bus bitrate, bit/s (`bus.bitrate_bps`): an encoder frame's own time on the wire
     /// is taken off its arrival time ([`DriveLink::sampled_ns`]).
     pub bitrate_bps: u32,
@@ -93,8 +93,8 @@ impl DriveLink {
             torque_constant_nm_per_a: cfg.drive.torque_constant_nm_per_a,
             vel_limit_margin: cfg.drive.vel_limit_margin,
             bitrate_bps: cfg.bus.bitrate_bps,
-            vel_gain_nm_s_per_turn: cfg.drive.vel_gain_nm_s_per_turn,
-            vel_integrator_gain_nm_per_turn: cfg.drive.vel_integrator_gain_nm_per_turn,
+            vel_gain_nm_s_per_rad: cfg.drive.vel_gain_nm_s_per_rad,
+            vel_integrator_gain_nm_per_rad: cfg.drive.vel_integrator_gain_nm_per_rad,
         })
     }
 }
@@ -107,8 +107,8 @@ impl Default for DriveLink {
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
             bitrate_bps: 1_000_000,
-            vel_gain_nm_s_per_turn: 1.0 / 6.0,
-            vel_integrator_gain_nm_per_turn: 1.0 / 3.0,
+            vel_gain_nm_s_per_rad: 1.0 / 6.0 / core::f64::consts::TAU,
+            vel_integrator_gain_nm_per_rad: 1.0 / 3.0 / core::f64::consts::TAU,
         }
     }
 }
@@ -628,8 +628,12 @@ impl<D: CrankDynamics> Controller<D> {
             self.send_msg(
                 bus,
                 &Message::SetVelGains {
-                    vel_gain_nm_s_per_turn: self.link.vel_gain_nm_s_per_turn as f32,
-                    vel_integrator_gain_nm_per_turn: self.link.vel_integrator_gain_nm_per_turn
+                    // SI to the drive's turns: N*m*s/rad x 2 pi rad/turn.
+                    vel_gain_nm_s_per_turn: (self.link.vel_gain_nm_s_per_rad
+                        * cansimple::RAD_PER_TURN)
+                        as f32,
+                    vel_integrator_gain_nm_per_turn: (self.link.vel_integrator_gain_nm_per_rad
+                        * cansimple::RAD_PER_TURN)
                         as f32,
                 },
                 now_ns,
