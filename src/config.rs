@@ -63,19 +63,17 @@ pub mod bus_budget;
 
 pub use crate::control::params::Limits;
 
+/// Largest configuration file read, bytes (the example is ~3 KiB; a megabyte is a
+/// wrong file).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// Why a configuration was refused.
 #[derive(Debug, Error)]
 #[non_exhaustive]
 pub enum ConfigError {
-    /// The file could not be read.
-    #[error("config {}: {source}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
+    /// The file is not a regular file, is a link, is too large, or could not be read.
+    #[error("config {0}")]
+    File(#[from] crate::safe_fs::SafeFsError),
     /// The TOML did not parse, or has an unknown or mistyped field (the message
     /// names the key, the line and the column).
     #[error("config {file}: {message}")]
@@ -85,14 +83,14 @@ pub enum ConfigError {
         /// The parser's message.
         message: String,
     },
-    /// `[model] params_file` could not be read.
+    /// `[model] params_file` could not be read as a regular, bounded file.
     #[error("model.params_file {}: {source}", path.display())]
-    ModelParamsRead {
+    ModelParamsFile {
         /// The file.
         path: PathBuf,
-        /// The OS error.
+        /// Why (the OS error, a link, not a regular file, too large).
         #[source]
-        source: std::io::Error,
+        source: crate::safe_fs::SafeFsError,
     },
     /// `[model] params_file` did not parse, or describes a mechanism that cannot be built.
     #[error("model.params_file {}: {message}", path.display())]
@@ -131,6 +129,26 @@ pub enum ConfigError {
         value: String,
         /// What was expected.
         expected: &'static str,
+    },
+    /// The drive's torque-mode speed clamp would cut the torque limit at the top speed.
+    #[error(
+        "config {file}: drive.vel_gain_nm_s_per_rad = {vel_gain}: the drive clamps torque to \
+         (vel_limit - |vel|) * vel_gain in torque mode (ODrive controller.cpp:137-141), which \
+         leaves {available_nm:.4} N*m at the overspeed threshold, below the torque limit \
+         {torque_nm:.4} N*m at the motor; set drive.vel_gain_nm_s_per_rad >= {needed:.5} \
+         (the daemon sends it with Set_Vel_Gains when arming), or raise drive.vel_limit_margin"
+    )]
+    VelGainClamp {
+        /// The file.
+        file: String,
+        /// The configured gain.
+        vel_gain: f64,
+        /// The smallest gain that leaves the torque limit.
+        needed: f64,
+        /// What the clamp leaves at the top speed, N*m at the motor.
+        available_nm: f64,
+        /// The torque limit at the motor, N*m.
+        torque_nm: f64,
     },
     /// The schedule's worst-case bus load is above [`crate::config::bus_budget::LOAD_LIMIT_PERCENT`].
     #[error(
@@ -201,6 +219,17 @@ pub struct DriveSection {
     /// threshold (at the motor), so that the drive's torque-mode speed limiting never
     /// acts before the daemon's overspeed fault does (a dimensionless factor >= 1).
     pub vel_limit_margin: f64,
+    /// The drive's `controller.config.vel_gain` in SI, N*m*s/rad (ODrive's N*m/(turn/s) is
+    /// 2 pi times this), sent with Set_Vel_Gains (0x1B, in turns) when arming. In torque control ODrive clamps the torque to
+    /// `(vel_limit - |vel|) * vel_gain` (fw-v0.5.6 `controller.cpp:137-141`, applied at
+    /// `:388-393` with `enable_torque_mode_vel_limit`, on by default), so this gain and
+    /// `vel_limit_margin` decide how much torque is left at the top speed; a config whose
+    /// torque limit that clamp would cut is refused. Default ODrive's 1/6 N*m/(turn/s)
+    /// (`controller.hpp:28`) = 0.02653 N*m*s/rad.
+    pub vel_gain_nm_s_per_rad: f64,
+    /// `controller.config.vel_integrator_gain` in SI, N*m/rad, sent in the same frame (not
+    /// used in torque control). Default ODrive's 1/3 N*m/turn (`controller.hpp:30`).
+    pub vel_integrator_gain_nm_per_rad: f64,
 }
 
 impl Default for DriveSection {
@@ -211,6 +240,8 @@ impl Default for DriveSection {
             // ODrive S1's onboard motor data: 8.27 / 270 KV.
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
+            vel_gain_nm_s_per_rad: 1.0 / 6.0 / core::f64::consts::TAU,
+            vel_integrator_gain_nm_per_rad: 1.0 / 3.0 / core::f64::consts::TAU,
         }
     }
 }
@@ -349,10 +380,9 @@ impl DaemonConfig {
 
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        // read as a file (issue 10 item 5): not through a link, not a FIFO or a
+        // device, and bounded
+        let text = crate::safe_fs::read_text(path, MAX_CONFIG_BYTES, None)?;
         DaemonConfig::from_toml_str(&path.display().to_string(), &text)
     }
 
@@ -399,11 +429,12 @@ impl DaemonConfig {
                 }
             });
         };
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::ModelParamsRead {
+        let text = crate::safe_fs::read_text(path, MAX_CONFIG_BYTES, None).map_err(|source| {
+            ConfigError::ModelParamsFile {
                 path: path.clone(),
                 source,
-            })?;
+            }
+        })?;
         let bad = |message: String| ConfigError::ModelParams {
             path: path.clone(),
             message,
@@ -447,6 +478,26 @@ impl DaemonConfig {
             faults: self.faults,
             stop: self.stop,
             torque_delay_s: self.model.torque_delay_s,
+        }
+    }
+
+    /// ODrive's torque-mode speed clamp at the top speed the daemon allows: the drive's
+    /// velocity limit is `vel_limit_margin` times the overspeed threshold (both at the
+    /// motor), so at the threshold `(margin - 1) * threshold * vel_gain` N*m are left
+    /// (fw-v0.5.6 `controller.cpp:137-141`). `Some((vel_gain needed, N*m*s/rad; torque
+    /// left, N*m))` when that is below the torque limit at the motor.
+    pub fn torque_mode_clamp_cut(&self) -> Option<(f64, f64)> {
+        let g = self.encoder.gear_ratio;
+        let headroom_rad_s = (self.drive.vel_limit_margin - 1.0) * self.limits.speed_rad_s * g;
+        let torque_motor_nm = self.limits.torque_nm / g;
+        let left_nm = headroom_rad_s * self.drive.vel_gain_nm_s_per_rad;
+        if left_nm < torque_motor_nm {
+            Some((
+                torque_motor_nm / headroom_rad_s.max(f64::MIN_POSITIVE),
+                left_nm,
+            ))
+        } else {
+            None
         }
     }
 
@@ -518,7 +569,7 @@ impl DaemonConfig {
         if !(kt.is_finite() && kt > 0.0) {
             return Err(invalid(
                 "drive.torque_constant_nm_per_a",
-                kt.to_string(),
+                crate::numfmt::Num(kt).to_string(),
                 "a positive torque constant, N*m/A",
             ));
         }
@@ -528,7 +579,7 @@ impl DaemonConfig {
         if !(m.is_finite() && (1.0..=100.0).contains(&m)) {
             return Err(invalid(
                 "drive.vel_limit_margin",
-                m.to_string(),
+                crate::numfmt::Num(m).to_string(),
                 "a factor in 1 ..= 100",
             ));
         }
@@ -538,9 +589,32 @@ impl DaemonConfig {
         if !(amps.is_finite() && amps <= 1000.0) {
             return Err(invalid(
                 "limits.torque_nm",
-                self.limits.torque_nm.to_string(),
+                crate::numfmt::Num(self.limits.torque_nm).to_string(),
                 "a torque whose current (limits.torque_nm / drive.torque_constant_nm_per_a) is at most 1000 A",
             ));
+        }
+        for (field, g) in [
+            (
+                "drive.vel_gain_nm_s_per_rad",
+                self.drive.vel_gain_nm_s_per_rad,
+            ),
+            (
+                "drive.vel_integrator_gain_nm_per_rad",
+                self.drive.vel_integrator_gain_nm_per_rad,
+            ),
+        ] {
+            if !(g.is_finite() && (0.0..=1e3).contains(&g)) {
+                return Err(invalid(field, g.to_string(), "a gain in 0 ..= 1000"));
+            }
+        }
+        if let Some((needed, have)) = self.torque_mode_clamp_cut() {
+            return Err(ConfigError::VelGainClamp {
+                file: file.into(),
+                vel_gain: self.drive.vel_gain_nm_s_per_rad,
+                needed,
+                available_nm: have,
+                torque_nm: self.limits.torque_nm / self.encoder.gear_ratio,
+            });
         }
         if self.rt.sched_fifo_priority > 99 {
             return Err(invalid(
@@ -562,7 +636,7 @@ impl DaemonConfig {
         if !(j.is_finite() && (0.0..=1.0).contains(&j)) {
             return Err(invalid(
                 "model.rotor_inertia_kg_m2",
-                j.to_string(),
+                crate::numfmt::Num(j).to_string(),
                 "an inertia in 0 ..= 1 kg*m^2",
             ));
         }
@@ -699,5 +773,40 @@ mod tests {
         let p = vscreen_model::Params::from_toml_str("[friction]\nviscous_nm_s_per_rad = 2e-4\n")
             .unwrap();
         assert_eq!(p.friction.viscous_nm_per_rad_s, 2e-4);
+    }
+
+    /// Issue 10 item 5 for the configuration: read as a file, with the same checks
+    /// as profiles and the state file (a link to /dev/zero grew RSS until out of
+    /// memory; a FIFO blocked the start for ever).
+    #[test]
+    fn the_config_is_read_as_a_regular_bounded_file() {
+        let dir = std::env::temp_dir().join(format!("vscreen-cfg-file-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("link.toml");
+        std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
+        let fifo = dir.join("fifo.toml");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let big = dir.join("big.toml");
+        std::fs::write(&big, vec![b'#'; MAX_CONFIG_BYTES as usize + 1]).unwrap();
+        for (path, want) in [
+            (&link, "symbolic link"),
+            (&fifo, "FIFO"),
+            (&big, "limit"),
+            (&dir, "directory"),
+        ] {
+            let e = DaemonConfig::load(path).unwrap_err().to_string();
+            assert!(
+                e.contains(want) && e.contains(&*path.to_string_lossy()),
+                "{}: {e}",
+                path.display()
+            );
+        }
+        let ok = dir.join("ok.toml");
+        std::fs::write(&ok, "[loop]\nrate_hz = 500\n").unwrap();
+        assert_eq!(DaemonConfig::load(&ok).unwrap().loop_.rate_hz, 500);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
