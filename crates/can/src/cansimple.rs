@@ -227,6 +227,13 @@ impl CmdId {
 
     /// Length in bytes of the data frame this command carries (what [`encode`] emits, and
     /// the DBC length). For a requestable command it is also the DLC of the RTR request.
+    ///
+    /// Set_Axis_State and Set_Input_Torque go out with 4 bytes, the signal's own, as ODrive's
+    /// ROS node sends them (ros_odrive `odrive_can_node.cpp:247-249`, `:283-286`); ODrive's
+    /// 0.6 DBC gives them length 8 (`can_simple_messages.hpp:222`, `:392`) and the firmware
+    /// reads the first 32 bits whatever the length (fw-v0.5.6 `can_simple.cpp:227`, `:287`).
+    /// [`decode`] accepts both. 4 bytes are 32 bits less per 1 kHz torque command (3.2 % of a
+    /// 1 Mbit/s bus).
     pub const fn payload_len(self) -> u8 {
         match self {
             CmdId::Estop | CmdId::EnterDfuMode => 0,
