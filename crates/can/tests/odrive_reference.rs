@@ -26,12 +26,15 @@ fn le_f32(v: f32) -> [u8; 4] {
     v.to_le_bytes()
 }
 
+/// (ours, 0.6 cmd_id with its can_simple_messages.hpp line, 0.5.6 enum position).
+type IdRow = (CmdId, Option<(u8, u32)>, Option<u8>);
+
 /// Command ids: can_simple_messages.hpp `cmd_id` (0.6.x) and can_simple.hpp's enum
 /// (fw-v0.5.6 `can_simple.hpp:10-39`, counted from MSG_CO_NMT_CTRL = 0x000).
 #[test]
 fn command_ids_match_both_firmware_lines() {
     // (ours, 0.6 cmd_id with its can_simple_messages.hpp line, 0.5.6 enum position)
-    let table: [(CmdId, Option<(u8, u32)>, Option<u8>); 17] = [
+    let table: [IdRow; 17] = [
         (CmdId::GetVersion, Some((0x000, 47)), None),
         (CmdId::Heartbeat, Some((0x001, 91)), Some(0x01)), // MSG_ODRIVE_HEARTBEAT :11
         (CmdId::Estop, Some((0x002, 123)), Some(0x02)),    // MSG_ODRIVE_ESTOP :12
