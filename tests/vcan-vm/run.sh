@@ -166,16 +166,26 @@ RESULTS_B64=$WORK/ttyS1.txt
 # -10 a load of 15 (eight parallel builds) still starved the guest to 50 % tick
 # overruns and an encoder-silence fault; -19 gives its vCPU threads most of a core.
 QEMU_NICE=${VCAN_VM_NICE:-$([ "$(id -u)" = 0 ] && echo -19 || echo 0)}
-say "booting the guest (TCG, nice $QEMU_NICE), scenarios: $SCENARIOS"
+# Nice alone was not enough: at host load 11 (four helpers' builds on the 2 cores)
+# the guest still lost its vCPUs for 100-130 ms, past the drive's 0.1 s watchdog,
+# in most runs (issue 16). As root, qemu's threads run SCHED_RR 1 (VCAN_VM_RT=0:
+# off): they preempt every normal task whenever the guest has work, as the real
+# controller's loop would on its own machine. The guest needs about 0.6-0.9 of a
+# CPU (measured: plant 0.30, daemon 0.15, candump 0.16 of a vCPU, plus TCG), and
+# the kernel's RT throttling (sched_rt_runtime_us, 95 %) keeps the host alive.
+QEMU_RT=${VCAN_VM_RT:-$([ "$(id -u)" = 0 ] && chrt -r 1 true 2>/dev/null && echo 1 || echo 0)}
+QEMU_SCHED=(nice -n "$QEMU_NICE")
+[ "$QEMU_RT" = 1 ] && QEMU_SCHED=(chrt -r 1)
+say "booting the guest (TCG, ${QEMU_SCHED[*]}), scenarios: $SCENARIOS"
 set +e
 if [ $VERBOSE = 1 ]; then
-    timeout "$QEMU_TIMEOUT_S" nice -n "$QEMU_NICE" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
+    timeout "$QEMU_TIMEOUT_S" "${QEMU_SCHED[@]}" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
         -nographic -no-reboot -nic none -serial mon:stdio -serial "file:$RESULTS_B64" \
         -kernel "$VMLINUZ" -initrd "$WORK/initrd.gz" \
         -append "console=ttyS0 quiet panic=-1 vmscen=$SCENARIOS" </dev/null 2>&1 | tee "$OUT/console.log"
     qemu_rc=${PIPESTATUS[0]}
 else
-    timeout "$QEMU_TIMEOUT_S" nice -n "$QEMU_NICE" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
+    timeout "$QEMU_TIMEOUT_S" "${QEMU_SCHED[@]}" qemu-system-x86_64 -accel tcg -cpu "$QEMU_CPU" -m 512 -smp 2 \
         -nographic -no-reboot -nic none -serial mon:stdio -serial "file:$RESULTS_B64" \
         -kernel "$VMLINUZ" -initrd "$WORK/initrd.gz" \
         -append "console=ttyS0 quiet panic=-1 vmscen=$SCENARIOS" </dev/null >"$OUT/console.log" 2>&1
