@@ -139,6 +139,12 @@ readme_deb=$(sed -nE 's|^sudo apt-get install \./target/debian/([^ ]+\.deb)$|\1|
 # "then edit": the VM's settings (tests/systemd-vm/vm/vscreen.toml, 100 Hz for TCG).
 after_block=$(subst '^sudoedit /etc/vscreen/vscreen.toml( .*)?$' \
     'install -m0644 /opt/vmtest/vm/vscreen.toml /etc/vscreen/vscreen.toml  # sudoedit: the VM settings' "$after_block")
+# The shipped profiles' speed-loop gains are tuned for a 1 kHz loop, and the
+# stability judge refuses them for the VM's 100 Hz (rightly; tests/deb checks
+# them against the shipped 1 kHz configuration): the bench user checks the
+# profile this rig runs.
+after_block=$(subst '^vscreen profile check --config /etc/vscreen/vscreen.toml /usr/share/vscreen/profiles/\*\.toml$' \
+    'vscreen profile check --config /etc/vscreen/vscreen.toml /opt/vmtest/vm/vm-hold-2hz.toml  # the shipped profiles are tuned for 1 kHz' "$after_block")
 # A bench rig on vcan0: no can0 files; the bench block starts the daemon.
 after_block=$(subst '^sudo install -m0644 /usr/share/doc/vscreen/examples/network/80-can0.*$' \
     '# can0 network files skipped: a bench rig on vcan0' "$after_block")
@@ -185,6 +191,19 @@ say "image $(du -h --apparent-size "$WORK/root.img" | cut -f1) (kernel $K), base
 
 # ---------------------------------------------------------------- 4. boots
 QEMU_NICE=$([ "$(id -u)" = 0 ] && echo -19 || echo 0)   # as tests/vcan-vm/run.sh
+# At nice -19 a loaded host (load 15, helpers building) still starved the 100 Hz
+# loop: its speed loop overshot into the overspeed fault twice in one boot. As
+# root (SYSTEMD_VM_RT=0: off), one vCPU's qemu runs SCHED_RR 1 on the host's last
+# CPU: the guest has most of that CPU whenever it has work, the rest of the
+# host keeps the other CPU(s) (this guest is CPU-bound for minutes: boot, apt),
+# and inside the guest the daemon (FIFO 80) and the plant (FIFO 70) preempt
+# everything else on its one CPU, as on a one-CPU bench.
+QEMU_SCHED=(nice -n "$QEMU_NICE")
+QEMU_SMP=2
+if [ "${SYSTEMD_VM_RT:-1}" = 1 ] && [ "$(id -u)" = 0 ] && chrt -r 1 true 2>/dev/null; then
+    QEMU_SCHED=(taskset -c "$(( $(nproc) - 1 ))" chrt -r 1)
+    QEMU_SMP=1
+fi
 # no_timer_check: at host load 25 the kernel's IO-APIC timer check failed under TCG
 # (panic "IO-APIC + timer doesn't work", seen once); the usual remedy for VMs.
 boot() { # boot N: one boot of the image, results from its second disk
@@ -192,8 +211,8 @@ boot() { # boot N: one boot of the image, results from its second disk
     truncate -s 0 "$WORK/results$n.img" && truncate -s 64M "$WORK/results$n.img"
     t0=$(date +%s)
     set +e
-    local qemu=(timeout "$BOOT_TIMEOUT_S" nice -n "$QEMU_NICE" qemu-system-x86_64 -accel tcg -cpu Nehalem
-        -m 1024 -smp 2 -nographic -no-reboot -nic none -serial mon:stdio
+    local qemu=(timeout "$BOOT_TIMEOUT_S" "${QEMU_SCHED[@]}" qemu-system-x86_64 -accel tcg -cpu Nehalem
+        -m 1024 -smp "$QEMU_SMP" -nographic -no-reboot -nic none -serial mon:stdio
         -kernel "$VMLINUZ" -initrd "$INITRD"
         -drive "file=$WORK/root.img,if=virtio,format=raw"
         -drive "file=$WORK/results$n.img,if=virtio,format=raw"
@@ -211,7 +230,7 @@ boot() { # boot N: one boot of the image, results from its second disk
     [ "$rc" = 0 ] || { tr -d '\r' < "$OUT/console-boot$n.log" | tail -n 40 >&2; die "boot $n: qemu exit $rc (124: timeout ${BOOT_TIMEOUT_S}s)"; }
     say "boot $n: $(( $(date +%s) - t0 )) s"
 }
-say "boot 1: install, start-up, scheduling, groups, stop, watchdog, restart (TCG, nice $QEMU_NICE)"
+say "boot 1: install, start-up, scheduling, groups, stop, watchdog, restart (TCG, ${QEMU_SCHED[*]}, $QEMU_SMP vCPU)"
 boot 1
 if [ -f "$OUT/boot1/stage1-complete" ]; then
     say "boot 2: after the reboot, crash-loop limit, sandbox"
