@@ -354,6 +354,34 @@ fn the_identify_sequence_excites_better_than_a_speed_hold_run() {
     let hold = d.join("hold.log");
     demo(&plant_file, &relaxed, "20", Some(&hold));
     let (cs, ch) = (cond(&seq), cond(&hold));
+    // --plot: measured against predicted torque over the crank angle, before and after
+    let plots = d.join("plots");
+    let (ok, _, err) = run(&[
+        "identify",
+        "--capture",
+        seq.to_str().unwrap(),
+        "--config",
+        relaxed.to_str().unwrap(),
+        "--out",
+        d.join("f.toml").to_str().unwrap(),
+        "--plot",
+        plots.to_str().unwrap(),
+    ]);
+    assert!(ok, "identify --plot failed: {err}");
+    for (file, title) in [
+        ("torque-before.svg", "base model"),
+        ("torque-after.svg", "fitted model"),
+    ] {
+        let svg = std::fs::read_to_string(plots.join(file)).unwrap();
+        assert!(svg.starts_with("<svg") || svg.starts_with("<?xml"), "{file}: not SVG");
+        assert!(svg.trim_end().ends_with("</svg>"), "{file}: truncated");
+        for want in [title, "measured (commanded)", "predicted", "crank angle (deg)"] {
+            assert!(svg.contains(want), "{file} lacks {want:?}");
+        }
+        // both series drawn: one polyline or path per series at least
+        let lines = svg.matches("<polyline").count() + svg.matches("<path").count();
+        assert!(lines >= 2, "{file}: {lines} lines drawn");
+    }
     eprintln!("condition number (inertia, viscous, Coulomb): identify sequence {cs:.1}, speed-hold run {ch:.1}");
     assert!(cs < 10.0, "sequence {cs}");
     assert!(cs < 0.5 * ch, "sequence {cs} vs speed hold {ch}");
