@@ -373,9 +373,17 @@ fn the_identify_sequence_excites_better_than_a_speed_hold_run() {
         ("torque-after.svg", "fitted model"),
     ] {
         let svg = std::fs::read_to_string(plots.join(file)).unwrap();
-        assert!(svg.starts_with("<svg") || svg.starts_with("<?xml"), "{file}: not SVG");
+        assert!(
+            svg.starts_with("<svg") || svg.starts_with("<?xml"),
+            "{file}: not SVG"
+        );
         assert!(svg.trim_end().ends_with("</svg>"), "{file}: truncated");
-        for want in [title, "measured (commanded)", "predicted", "crank angle (deg)"] {
+        for want in [
+            title,
+            "measured (commanded)",
+            "predicted",
+            "crank angle (deg)",
+        ] {
             assert!(svg.contains(want), "{file} lacks {want:?}");
         }
         // both series drawn: one polyline or path per series at least
