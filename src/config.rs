@@ -607,15 +607,6 @@ impl DaemonConfig {
                 return Err(invalid(field, g.to_string(), "a gain in 0 ..= 1000"));
             }
         }
-        if let Some((needed, have)) = self.torque_mode_clamp_cut() {
-            return Err(ConfigError::VelGainClamp {
-                file: file.into(),
-                vel_gain: self.drive.vel_gain_nm_s_per_rad,
-                needed,
-                available_nm: have,
-                torque_nm: self.limits.torque_nm / self.encoder.gear_ratio,
-            });
-        }
         if self.rt.sched_fifo_priority > 99 {
             return Err(invalid(
                 "rt.sched_fifo_priority",
@@ -646,6 +637,17 @@ impl DaemonConfig {
                 file: file.into(),
                 source,
             })?;
+        // after the parameters: it divides by encoder.gear_ratio, whose bound should be
+        // the message when that is the typo
+        if let Some((needed, have)) = self.torque_mode_clamp_cut() {
+            return Err(ConfigError::VelGainClamp {
+                file: file.into(),
+                vel_gain: self.drive.vel_gain_nm_s_per_rad,
+                needed,
+                available_nm: have,
+                torque_nm: self.limits.torque_nm / self.encoder.gear_ratio,
+            });
+        }
         crate::config::bus_budget::check(self).map_err(|breakdown| ConfigError::BusLoad {
             file: file.into(),
             breakdown,

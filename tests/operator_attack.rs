@@ -474,7 +474,8 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
             .count()
     };
     assert_eq!(record_of(&dir), 1);
-    // now a reader (status group, not operator) sends 10,000 refused stops
+    // now a reader (status group, not operator) sends refused stops for 20 s (the
+    // issue's acceptance), at least 10,000 of them
     let f = start_in(
         dir.clone(),
         AccessPolicy {
@@ -489,7 +490,9 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     let mut r = BufReader::new(s.try_clone().unwrap());
     let mut line = String::new();
-    for k in 0..10_000 {
+    let mut k = 0u64;
+    while k < 10_000 || t0.elapsed() < Duration::from_secs(20) {
+        k += 1;
         s.write_all(
             vscreen::protocol::encode_request(&vscreen::protocol::Command::Stop {}).as_bytes(),
         )
@@ -499,6 +502,23 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
         assert!(line.contains("not-authorized"), "request {k}: {line}");
     }
     drop((s, r));
+    let refused_stops = k;
+    // summarized by the accept thread within a second even though nobody connects
+    // after the reader (the summary once ran only after an accept)
+    std::thread::sleep(Duration::from_millis(1500));
+    let summaries = || {
+        LOGGER
+            .lines
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|l| l.contains("refused") && l.contains("connection(s) or request(s)"))
+            .count()
+    };
+    assert!(
+        summaries() >= 1,
+        "{refused_stops} refused requests on one connection were not summarized"
+    );
     // and, if we can, a stranger floods connections for a few seconds
     let mut flood_s = 0.0;
     if is_root() {
@@ -541,16 +561,9 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
             .take(5)
             .collect::<Vec<_>>()
     );
-    let summaries = LOGGER
-        .lines
-        .lock()
-        .unwrap()
-        .iter()
-        .filter(|l| l.contains("refused") && l.contains("connection(s) or request(s)"))
-        .count();
-    assert!(summaries >= 1, "refusals were not summarized at all");
+    assert!(summaries() >= 1, "refusals were not summarized at all");
     eprintln!(
-        "10000 refused stops + {flood_s} s of refused connects: {logged} bytes of log over {elapsed:.1} s, record kept"
+        "{refused_stops} refused stops + {flood_s} s of refused connects: {logged} bytes of log over {elapsed:.1} s, record kept"
     );
 }
 

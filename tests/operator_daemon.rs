@@ -2,8 +2,11 @@
 //! the virtual prototype) against crafted state files and bad start-up
 //! settings: issue 10 items 4, 5 and 10, as the operator would meet them.
 
+mod support;
+
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -162,27 +165,94 @@ fn crafted_state_files_are_refused_and_the_daemon_comes_up_idle() {
     }
 }
 
-/// Issue 10 item 3: 2 runs of 3 of `vscreen run --iface virtual` with
-/// `speed-5hz.toml` latched `encoder_silent` within 10 s. Three runs of
-/// `VSCREEN_RUN_S` seconds each (default 5; the issue's acceptance is 15):
-/// all still running, no fault.
+/// A user in neither group (nobody, as the flood of issue 10 item 3).
+const STRANGER: u32 = 65534;
+
+/// The helper: connects to `VSCREEN_FLOOD_SOCKET` as fast as it can for
+/// `VSCREEN_FLOOD_S` seconds (run as uid 65534) and prints how many connects
+/// the kernel accepted.
 #[test]
-#[ignore = "timing on a shared host: run by hand (VSCREEN_RUN_S=15 cargo nextest run --run-ignored all -E 'test(keeps_running)')"]
+#[ignore = "a helper process of the other tests"]
+fn helper_stranger_floods() {
+    let Ok(sock) = std::env::var("VSCREEN_FLOOD_SOCKET") else {
+        return;
+    };
+    let secs: f64 = std::env::var("VSCREEN_FLOOD_S").unwrap().parse().unwrap();
+    let t0 = Instant::now();
+    let mut n = 0u64;
+    while t0.elapsed().as_secs_f64() < secs {
+        for _ in 0..1000 {
+            if UnixStream::connect(&sock).is_ok() {
+                n += 1;
+            }
+        }
+    }
+    println!("connects {n}");
+}
+
+fn stranger_floods(sock: &Path, secs: f64) -> Child {
+    Command::new(std::env::current_exe().unwrap())
+        .args([
+            "helper_stranger_floods",
+            "--exact",
+            "--include-ignored",
+            "--nocapture",
+        ])
+        .env("VSCREEN_FLOOD_SOCKET", sock)
+        .env("VSCREEN_FLOOD_S", secs.to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .uid(STRANGER)
+        .gid(STRANGER)
+        .spawn()
+        .unwrap()
+}
+
+/// Issue 10 item 3: 2 runs of 3 of `vscreen run --iface virtual` with
+/// `speed-5hz.toml` latched `encoder_silent` within 10 s, and a connection
+/// flood from a user in neither group latched `axis_error 0x1000000` in 4 runs
+/// of 4. Three runs of `VSCREEN_RUN_S` seconds each (default 5; `.ci/run` runs
+/// the issue's 15), with the shipped example's `[rt]` (the loop SCHED_FIFO 80, the
+/// in-process plant just below it), as root with uid 65534 flooding the socket
+/// with connects for the whole run: all still running, no fault.
+#[test]
+#[ignore = "timing on a shared host: run by .ci/run alone (VSCREEN_RUN_S=15 cargo nextest run --run-ignored all -E 'test(keeps_running)')"]
 fn run_on_the_in_process_bus_keeps_running() {
     let secs: f64 = std::env::var("VSCREEN_RUN_S")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(5.0);
+    let root = support::is_root();
+    let _ = support::require(root, "root, to flood the socket as uid 65534");
     let profile = Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-5hz.toml");
     for k in 0..3 {
         let dir = temp_dir(&format!("keep{k}"));
         let sock = dir.join("control.sock");
-        let child = run_daemon(&config(&dir, &sock, &dir.join("state")));
+        let cfg = dir.join("vscreen.toml");
+        // the shipped example's real-time settings (systemd/vscreen.toml.example: the
+        // unit grants them), and readers and operators in group root, which the
+        // stranger is not in
+        std::fs::write(
+            &cfg,
+            format!(
+                "[bus]\niface = \"virtual\"\n[rt]\nsched_fifo_priority = 80\nmlockall = true\n\
+                 [operator]\nsocket_path = \"{}\"\nstate_dir = \"{}\"\n\
+                 status_group = \"root\"\noperator_group = \"root\"\n",
+                sock.display(),
+                dir.join("state").display()
+            ),
+        )
+        .unwrap();
+        let child = run_daemon(&cfg);
         let t0 = Instant::now();
         while status(&sock).is_none() {
             assert!(t0.elapsed() < Duration::from_secs(10), "no socket");
             std::thread::sleep(Duration::from_millis(20));
         }
+        // the worst case: a socket the stranger can reach (the daemon makes it 0660
+        // for its status group), so each connect is accepted and refused by the daemon
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&sock, std::fs::Permissions::from_mode(0o666)).unwrap();
         let cli = |args: &[&str]| {
             let out = Command::new(env!("CARGO_BIN_EXE_vscreen"))
                 .args(args)
@@ -198,10 +268,18 @@ fn run_on_the_in_process_bus_keeps_running() {
         };
         cli(&["profile", "apply", profile.to_str().unwrap()]);
         cli(&["start"]);
+        let flood = root.then(|| stranger_floods(&sock, secs));
         let t1 = Instant::now();
-        let mut last = serde_json::Value::Null;
+        let (mut answered, mut asked) = (0u32, 0u32);
         while t1.elapsed() < Duration::from_secs_f64(secs) {
-            last = status(&sock).expect("status");
+            // under the flood root's status may wait behind the stranger's connects in
+            // the listen backlog (2 s timeout here); a fault latches, so the check
+            // after the flood sees any the flood caused
+            asked += 1;
+            let Some(last) = status(&sock) else {
+                continue;
+            };
+            answered += 1;
             assert!(
                 last["status"]["fault"].is_null(),
                 "run {k}: fault after {:?}: {}",
@@ -210,15 +288,46 @@ fn run_on_the_in_process_bus_keeps_running() {
             );
             std::thread::sleep(Duration::from_millis(200));
         }
+        let connects = flood.map(|f| {
+            let out = f.wait_with_output().unwrap();
+            assert!(out.status.success(), "the flood helper failed");
+            let text = String::from_utf8_lossy(&out.stdout);
+            let n: u64 = text
+                .lines()
+                .find_map(|l| l.strip_prefix("connects "))
+                .and_then(|n| n.trim().parse().ok())
+                .unwrap_or_else(|| panic!("no count from the flood: {text}"));
+            // the flood must have reached the daemon's accept, or it proves nothing
+            assert!(n > 1000, "run {k}: the stranger connected only {n} times");
+            n
+        });
+        // the run went on through the flood
+        let last = status(&sock).expect("status after the flood");
+        assert!(last["status"]["fault"].is_null(), "run {k}: {last}");
         assert_eq!(last["status"]["state"], "running", "run {k}: {last}");
+        assert!(
+            last["status"]["fault_history"]
+                .as_array()
+                .is_some_and(|h| h.is_empty()),
+            "run {k}: {last}"
+        );
         let tol = last["encoder_silent_s"].as_f64().unwrap();
         let err = stop(child);
         eprintln!(
-            "run {k}: running after {secs} s at {:.2} Hz, overruns {}, encoder tolerance {:.0} ms",
+            "run {k}: running after {secs} s at {:.2} Hz, overruns {}, encoder tolerance {:.0} ms, \
+             {} connects from uid {STRANGER} ({:.0}/s), root's status answered {answered} of {asked}",
             last["status"]["crank_hz"],
             last["status"]["overruns"],
-            tol * 1e3
+            tol * 1e3,
+            connects.unwrap_or(0),
+            connects.unwrap_or(0) as f64 / secs
         );
+        if root {
+            assert!(
+                err.contains("refused") && err.contains("connection(s) or request(s)"),
+                "run {k}: the refused connects were not summarized:\n{err}"
+            );
+        }
         assert!(err.contains("in-process plant:"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }

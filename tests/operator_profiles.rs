@@ -475,6 +475,12 @@ fn config_check_names_what_would_make_every_start_fail() {
             "[model]\nrotor_inertia_kg_m2 = 1e300\n",
             "model.rotor_inertia_kg_m2",
         ),
+        // overspeed at 1.65e300 Hz at start, and a model residual at once
+        ("[encoder]\ngear_ratio = 1e-300\n", "encoder.gear_ratio"),
+        (
+            "[encoder]\nzero_offset_rad = 1e300\n",
+            "encoder.zero_offset_rad",
+        ),
     ] {
         std::fs::write(&f, text).unwrap();
         let out = std::process::Command::new(exe)

@@ -2,13 +2,17 @@
 # systemd unit checks for CI: `systemd-analyze verify` is clean and the
 # security exposure of systemd/vscreen.service and systemd/vscreen-hmi.service
 # is at most 2.0. Skips (exit 0,
-# saying why) where systemd-analyze is not installed. The same checks, plus the
+# saying why) where systemd-analyze is not installed; fails under CI=true. The same checks, plus the
 # consistency of the unit with sysusers.d, tmpfiles.d, the example config and
 # the networkd files, run as the Rust test tests/systemd_units.rs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 if ! command -v systemd-analyze >/dev/null; then
+    if [ "${CI:-}" = true ]; then
+        echo "FAILED: systemd-analyze is not installed (CI=true: apt-get install systemd)" >&2
+        exit 1
+    fi
     echo "skipped: systemd-analyze is not installed (apt-get install systemd)"
     exit 0
 fi

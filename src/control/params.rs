@@ -18,6 +18,11 @@ pub struct ParamError {
     pub expected: &'static str,
 }
 
+/// Smallest and largest plausible `encoder.gear_ratio`, motor turns per crank turn.
+pub const MIN_GEAR_RATIO: f64 = 0.01;
+/// See [`MIN_GEAR_RATIO`].
+pub const MAX_GEAR_RATIO: f64 = 1000.0;
+
 fn check(
     field: &'static str,
     value: f64,
@@ -254,8 +259,10 @@ impl ControlParams {
         check(
             "encoder.gear_ratio",
             e.gear_ratio,
-            e.gear_ratio > 0.0,
-            "a positive ratio (motor turns per crank turn)",
+            // a reducer beyond 1000:1 or an overdrive beyond 1:100 is a typo on a
+            // screen drive, and at 1e-300 every speed limit overflows (overspeed at start)
+            (MIN_GEAR_RATIO..=MAX_GEAR_RATIO).contains(&e.gear_ratio),
+            "0.01 ..= 1000 motor turns per crank turn",
         )?;
         check(
             "encoder.cpr",
@@ -272,8 +279,10 @@ impl ControlParams {
         check(
             "encoder.zero_offset_rad",
             e.zero_offset_rad,
-            true,
-            "a finite angle, rad",
+            // the crank's zero within one turn; at 1e300 rad every angle the model
+            // sees is rounding noise (model_residual at start)
+            e.zero_offset_rad.abs() <= std::f64::consts::TAU,
+            "an angle within one turn, -2*pi ..= 2*pi rad",
         )?;
         check(
             "model.torque_delay_s",

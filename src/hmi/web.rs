@@ -315,7 +315,14 @@ async fn login(State(app): State<Arc<App>>, Json(form): Json<LoginForm>) -> Resp
     }
 }
 
-async fn logout(State(app): State<Arc<App>>, headers: HeaderMap) -> Response {
+/// `_body`: read, though unused, before the reply: a reply to a request whose body
+/// is still arriving makes hyper close the connection, and the client's late body
+/// then resets it, losing the reply (seen as "peer disconnected" in a test).
+async fn logout(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    _body: axum::body::Bytes,
+) -> Response {
     if let Some((id, _)) = current(&app, &headers) {
         app.sessions
             .lock()
@@ -364,6 +371,8 @@ async fn command(
     State(app): State<Arc<App>>,
     axum::extract::Path(what): axum::extract::Path<String>,
     headers: HeaderMap,
+    // read before the reply, as in `logout`
+    _body: axum::body::Bytes,
 ) -> Response {
     let sess = match authorize_change(&app, &headers) {
         Ok(s) => s,

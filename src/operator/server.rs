@@ -700,6 +700,9 @@ fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
     }
     while !shared.shutdown.load(Ordering::SeqCst) {
         wait_readable(&listener);
+        // every pass, not only after an accept: refused requests on a connection
+        // admitted earlier are summarized even when nobody connects any more
+        shared.refusals.summarize();
         let stream = match listener.accept() {
             Ok((s, _)) => match s.set_nonblocking(false) {
                 Ok(()) => s,
@@ -718,7 +721,6 @@ fn accept_loop(listener: UnixListener, shared: Arc<Shared>) {
             }
         };
         admit(stream, &shared);
-        shared.refusals.summarize();
     }
 }
 
