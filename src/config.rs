@@ -20,7 +20,7 @@
 //! telemetry_hz = 100
 //! [limits]
 //! torque_nm = 0.5
-//! slew_nm_per_s = 50.0
+//! slew_nm_s = 50.0
 //! speed_rad_s = 60.0        # overspeed fault
 //! [encoder]
 //! gear_ratio = 1.0          # motor turns per crank turn
@@ -132,10 +132,10 @@ pub enum ConfigError {
     },
     /// The drive's torque-mode speed clamp would cut the torque limit at the top speed.
     #[error(
-        "config {file}: drive.vel_gain_nm_s_per_rad = {vel_gain}: the drive clamps torque to \
+        "config {file}: drive.vel_gain_nm_per_rad_s = {vel_gain}: the drive clamps torque to \
          (vel_limit - |vel|) * vel_gain in torque mode (ODrive controller.cpp:137-141), which \
          leaves {available_nm:.4} N*m at the overspeed threshold, below the torque limit \
-         {torque_nm:.4} N*m at the motor; set drive.vel_gain_nm_s_per_rad >= {needed:.5} \
+         {torque_nm:.4} N*m at the motor; set drive.vel_gain_nm_per_rad_s >= {needed:.5} \
          (the daemon sends it with Set_Vel_Gains when arming), or raise drive.vel_limit_margin"
     )]
     VelGainClamp {
@@ -225,8 +225,10 @@ pub struct DriveSection {
     /// `:388-393` with `enable_torque_mode_vel_limit`, on by default), so this gain and
     /// `vel_limit_margin` decide how much torque is left at the top speed; a config whose
     /// torque limit that clamp would cut is refused. Default ODrive's 1/6 N*m/(turn/s)
-    /// (`controller.hpp:28`) = 0.02653 N*m*s/rad.
-    pub vel_gain_nm_s_per_rad: f64,
+    /// (`controller.hpp:28`) = 0.02653 N*m per rad/s. Spelled `vel_gain_nm_s_per_rad` before
+    /// the unit-suffix convention; that key still loads.
+    #[serde(alias = "vel_gain_nm_s_per_rad")]
+    pub vel_gain_nm_per_rad_s: f64,
     /// `controller.config.vel_integrator_gain` in SI, N*m/rad, sent in the same frame (not
     /// used in torque control). Default ODrive's 1/3 N*m/turn (`controller.hpp:30`).
     pub vel_integrator_gain_nm_per_rad: f64,
@@ -240,7 +242,7 @@ impl Default for DriveSection {
             // ODrive S1's onboard motor data: 8.27 / 270 KV.
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
-            vel_gain_nm_s_per_rad: 1.0 / 6.0 / core::f64::consts::TAU,
+            vel_gain_nm_per_rad_s: 1.0 / 6.0 / core::f64::consts::TAU,
             vel_integrator_gain_nm_per_rad: 1.0 / 3.0 / core::f64::consts::TAU,
         }
     }
@@ -490,7 +492,7 @@ impl DaemonConfig {
         let g = self.encoder.gear_ratio;
         let headroom_rad_s = (self.drive.vel_limit_margin - 1.0) * self.limits.speed_rad_s * g;
         let torque_motor_nm = self.limits.torque_nm / g;
-        let left_nm = headroom_rad_s * self.drive.vel_gain_nm_s_per_rad;
+        let left_nm = headroom_rad_s * self.drive.vel_gain_nm_per_rad_s;
         if left_nm < torque_motor_nm {
             Some((
                 torque_motor_nm / headroom_rad_s.max(f64::MIN_POSITIVE),
@@ -595,8 +597,8 @@ impl DaemonConfig {
         }
         for (field, g) in [
             (
-                "drive.vel_gain_nm_s_per_rad",
-                self.drive.vel_gain_nm_s_per_rad,
+                "drive.vel_gain_nm_per_rad_s",
+                self.drive.vel_gain_nm_per_rad_s,
             ),
             (
                 "drive.vel_integrator_gain_nm_per_rad",
@@ -610,7 +612,7 @@ impl DaemonConfig {
         if let Some((needed, have)) = self.torque_mode_clamp_cut() {
             return Err(ConfigError::VelGainClamp {
                 file: file.into(),
-                vel_gain: self.drive.vel_gain_nm_s_per_rad,
+                vel_gain: self.drive.vel_gain_nm_per_rad_s,
                 needed,
                 available_nm: have,
                 torque_nm: self.limits.torque_nm / self.encoder.gear_ratio,
@@ -646,9 +648,9 @@ impl DaemonConfig {
                 file: file.into(),
                 source,
             })?;
-        crate::config::bus_budget::check(self).map_err(|breakdown| ConfigError::BusLoad {
+        crate::config::bus_budget::check(self).map_err(|e| ConfigError::BusLoad {
             file: file.into(),
-            breakdown,
+            breakdown: e.breakdown,
         })?;
         Ok(())
     }
@@ -773,6 +775,17 @@ mod tests {
         let p = vscreen_model::Params::from_toml_str("[friction]\nviscous_nm_s_per_rad = 2e-4\n")
             .unwrap();
         assert_eq!(p.friction.viscous_nm_per_rad_s, 2e-4);
+        // N*m/s was also spelled "nm_per_s"
+        let c = DaemonConfig::from_toml_str(
+            "t",
+            "[drive]\nvel_gain_nm_s_per_rad = 0.04\n[limits]\nslew_nm_per_s = 20.0\n\
+             [stop]\nspeed_limit_gain_nm_s_per_rad = 0.07\n",
+        )
+        .unwrap();
+        assert_eq!(c.drive.vel_gain_nm_per_rad_s, 0.04);
+        let p = c.control_params();
+        assert_eq!(p.limits.slew_nm_s, 20.0);
+        assert_eq!(p.stop.speed_limit_gain_nm_per_rad_s, 0.07);
     }
 
     /// Issue 10 item 5 for the configuration: read as a file, with the same checks

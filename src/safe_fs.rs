@@ -279,6 +279,7 @@ mod tests {
         assert!(e.to_string().contains("a character device"), "{e}");
         let fifo = d.join("fifo");
         let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: `c` is a NUL-terminated path that outlives the call.
         assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
         let t0 = std::time::Instant::now();
         let e = read_file(&fifo, 1024, None).unwrap_err();
@@ -294,6 +295,7 @@ mod tests {
         assert_eq!(read_file(&big, 2000, None).unwrap().len(), 2000);
         let e = read_file(&d, 1024, None).unwrap_err();
         assert!(e.to_string().contains("a directory"), "{e}");
+        // SAFETY: geteuid has no preconditions and cannot fail.
         let me = unsafe { libc::geteuid() };
         let e = read_file(&big, 4096, Some(me + 1)).unwrap_err();
         assert!(matches!(e, SafeFsError::WrongOwner { .. }), "{e}");
@@ -303,6 +305,7 @@ mod tests {
     #[test]
     fn private_dirs_are_created_and_checked() {
         let d = tmp("dir");
+        // SAFETY: geteuid has no preconditions and cannot fail.
         let me = unsafe { libc::geteuid() };
         let sub = d.join("state");
         check_private_dir(&sub, me, 0o750).unwrap();

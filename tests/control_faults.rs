@@ -264,7 +264,7 @@ fn overspeed_faults_on_the_tick_the_speed_exceeds_the_threshold() {
     // 25 rad/s leaves 12.5 rad/s of headroom under the drive's velocity limit (margin 1.5):
     // the config check wants vel_gain >= 0.5 N*m / 12.5 rad/s for the 0.5 N*m limit
     // (ODrive's torque-mode clamp, controller.cpp:137-141); the daemon sends it when arming.
-    cfg.drive.vel_gain_nm_s_per_rad = 0.05;
+    cfg.drive.vel_gain_nm_per_rad_s = 0.05;
     let mut r = rig_with(&cfg, vec![]);
     // 0.15 N*m constant with the profile's speed limiter at the same 25 rad/s: the
     // limiter is soft (ODrive-like), and the crank's speed swings with its varying

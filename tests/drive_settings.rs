@@ -24,11 +24,11 @@ fn a_config_whose_torque_limit_the_drive_clamp_would_cut_is_refused() {
     cfg.limits.torque_nm = 0.5;
     cfg.drive.vel_limit_margin = 1.25;
     let e = cfg.validate("t.toml").unwrap_err().to_string();
-    assert!(e.contains("drive.vel_gain_nm_s_per_rad = 0.0265"), "{e}");
+    assert!(e.contains("drive.vel_gain_nm_per_rad_s = 0.0265"), "{e}");
     assert!(e.contains("controller.cpp:137-141"), "{e}");
     assert!(e.contains("leaves 0.3316 N*m"), "{e}");
     assert!(e.contains(">= 0.04000"), "{e}");
-    cfg.drive.vel_gain_nm_s_per_rad = 0.04;
+    cfg.drive.vel_gain_nm_per_rad_s = 0.04;
     assert!(cfg.validate("t.toml").is_ok());
     // The defaults pass: 60 rad/s, margin 1.5 -> 4.77 turn/s x 1/6 = 0.80 N*m >= 0.5.
     assert!(DaemonConfig::default().validate("t.toml").is_ok());
@@ -70,17 +70,17 @@ fn speed_hold(r: &mut SimRig) -> (f64, Vec<vscreen::control::fault::FaultCode>) 
 fn the_daemon_sets_vel_gain_when_arming_so_the_drive_clamp_does_not_cut_torque() {
     let cfg = daemon_config_for_sim(1000);
     let mut plant = plant_config_for_daemon();
-    plant.drive.vel_gain_nm_s_per_turn = 0.003;
+    plant.drive.vel_gain_nm_per_turn_s = 0.003;
     let mut r = SimRig::new(&cfg, plant.clone(), FaultPlan::none(), Links::default()).unwrap();
     let (rms, faults) = speed_hold(&mut r);
     assert!(faults.is_empty(), "{faults:?}");
     assert_eq!(r.ctl.core().state(), SafetyState::Running);
     assert!(rms <= 1.0, "tracking RMS {rms} %");
-    assert!((r.plant.drive().vel_gain_nm_s_per_turn() - 1.0 / 6.0).abs() < 1e-6);
+    assert!((r.plant.drive().vel_gain_nm_per_turn_s() - 1.0 / 6.0).abs() < 1e-6);
 
     let mut r = SimRig::new(&cfg, plant, FaultPlan::none(), Links::default()).unwrap();
     let link = DriveLink {
-        vel_gain_nm_s_per_rad: 0.003 / core::f64::consts::TAU,
+        vel_gain_nm_per_rad_s: 0.003 / core::f64::consts::TAU,
         ..DriveLink::from_config(&cfg).unwrap()
     };
     r.ctl = Controller::new(

@@ -48,6 +48,7 @@ fn have(tool: &str) -> bool {
 }
 
 fn is_root() -> bool {
+    // SAFETY: geteuid has no preconditions and cannot fail.
     unsafe { libc::geteuid() == 0 }
 }
 
@@ -435,7 +436,9 @@ fn refusals_cannot_erase_the_change_record_or_flood_the_log() {
     let _ = log::set_logger(&LOGGER);
     log::set_max_level(log::LevelFilter::Info);
     let dir = temp_dir("record");
+    // SAFETY: geteuid and getegid have no preconditions and cannot fail.
     let me = unsafe { libc::geteuid() };
+    // SAFETY: as geteuid.
     let gid = unsafe { libc::getegid() };
     // an operator applies a profile
     let text = std::fs::read_to_string(

@@ -68,6 +68,7 @@ fn rss_kib(pid: u32) -> u64 {
 }
 
 fn stop(mut child: Child) -> String {
+    // SAFETY: kill has no memory preconditions; the pid is our own child, not yet reaped.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let deadline = Instant::now() + Duration::from_secs(10);
     while child.try_wait().unwrap().is_none() {
@@ -117,6 +118,7 @@ fn crafted_state_files_are_refused_and_the_daemon_comes_up_idle() {
             "fifo",
             |p| {
                 let c = std::ffi::CString::new(p.to_str().unwrap()).unwrap();
+                // SAFETY: `c` is a NUL-terminated path that outlives the call.
                 assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
             },
             "is a FIFO",

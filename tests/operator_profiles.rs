@@ -393,8 +393,10 @@ fn the_cli_handles_write_errors_like_a_unix_tool() {
     // a reader that closed its end before we wrote
     let (reader, writer) = {
         let mut fds = [0; 2];
+        // SAFETY: `fds` has room for the two descriptors pipe writes.
         assert_eq!(unsafe { libc::pipe(fds.as_mut_ptr()) }, 0);
         use std::os::fd::FromRawFd;
+        // SAFETY: both descriptors were just opened by pipe and are owned by nothing else.
         unsafe {
             (
                 std::fs::File::from_raw_fd(fds[0]),

@@ -263,6 +263,7 @@ fn apply_persists_logs_and_shows_the_profile() {
     // show returns the text byte for byte
     let r = c.ask(&json!({"cmd": "profile-show"}));
     assert_eq!(r["profile"]["toml"], text.as_str());
+    // SAFETY: geteuid has no preconditions and cannot fail.
     assert_eq!(r["profile"]["applied_by_uid"], unsafe { libc::geteuid() });
     // saved whole, and restorable
     let restored = persist::load_active(
@@ -279,6 +280,7 @@ fn apply_persists_logs_and_shows_the_profile() {
     // the change log names the uid and the hash
     let log = std::fs::read_to_string(f.dir.join(persist::CHANGE_LOG_FILE)).unwrap();
     let last: Value = serde_json::from_str(log.lines().last().unwrap()).unwrap();
+    // SAFETY: geteuid has no preconditions and cannot fail.
     assert_eq!(last["uid"], unsafe { libc::geteuid() });
     assert_eq!(last["hash"], hash.as_str());
     assert_eq!(last["change"], "profile-apply");
@@ -581,6 +583,7 @@ fn a_stalled_loop_gets_a_timeout_answer_not_a_hang() {
 
 #[test]
 fn authorization_by_peer_credentials() {
+    // SAFETY: geteuid and getegid have no preconditions and cannot fail.
     let (uid, gid) = unsafe { (libc::geteuid(), libc::getegid()) };
     let other_gid = gid.wrapping_add(4242);
     // not privileged, not in the status group: nothing allowed

@@ -58,7 +58,7 @@ fn arming_set_limits_carries_the_velocity_limit_in_turns_s() {
     // A margin of 1.25 leaves 2 turn/s of headroom at 50 rad/s: ODrive's vel_gain of 1/6
     // would cut the 0.5 N*m limit there (controller.cpp:137-141), which the config check
     // refuses; the daemon sends this gain with Set_Vel_Gains.
-    cfg.drive.vel_gain_nm_s_per_rad = 0.08; // 0.5 N*m/(turn/s)
+    cfg.drive.vel_gain_nm_per_rad_s = 0.08; // 0.5 N*m/(turn/s)
     cfg.drive.node_id = 3;
     let mut plant = plant_config_for_daemon();
     plant.can.node_id = 3;

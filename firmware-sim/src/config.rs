@@ -135,8 +135,10 @@ pub struct DriveConfig {
     /// Velocity limit, turn/s. ODrive default 2 (slow, on purpose: a safety default).
     pub vel_limit_turn_s: f64,
     /// Velocity gain, N·m per turn/s. ODrive default 1/6. In torque mode it sets how hard
-    /// the torque is cut as the speed reaches `vel_limit`.
-    pub vel_gain_nm_s_per_turn: f64,
+    /// the torque is cut as the speed reaches `vel_limit`. Spelled `vel_gain_nm_s_per_turn`
+    /// before the unit-suffix convention; that key still loads.
+    #[serde(alias = "vel_gain_nm_s_per_turn")]
+    pub vel_gain_nm_per_turn_s: f64,
     /// Limit speed in torque mode (ODrive default true): the torque is clamped to
     /// `[(-vel_limit - vel) * vel_gain, (vel_limit - vel) * vel_gain]`.
     pub enable_torque_mode_vel_limit: bool,
@@ -185,7 +187,7 @@ impl Default for DriveConfig {
             torque_constant_nm_per_a: 8.27 / 270.0,
             current_limit_a: 10.0,
             vel_limit_turn_s: 2.0,
-            vel_gain_nm_s_per_turn: 1.0 / 6.0,
+            vel_gain_nm_per_turn_s: 1.0 / 6.0,
             enable_torque_mode_vel_limit: true,
             enable_overspeed_error: true,
             vel_limit_tolerance: 1.2,
@@ -439,8 +441,8 @@ impl PlantConfig {
             "0..=10000 turn/s",
         )?;
         finite_in(
-            "drive.vel_gain_nm_s_per_turn",
-            d.vel_gain_nm_s_per_turn,
+            "drive.vel_gain_nm_per_turn_s",
+            d.vel_gain_nm_per_turn_s,
             0.0,
             1e4,
             ">= 0 N*m/(turn/s)",
@@ -647,6 +649,13 @@ mod tests {
         assert_eq!(c.model.geometry, Params::reference().geometry);
         assert_ne!(c.model.masses_kg, Params::reference().masses_kg);
         assert_ne!(c.build, BuildConfig::drawing());
+    }
+
+    #[test]
+    fn the_old_vel_gain_spelling_still_loads() {
+        // N*m per turn/s was spelled "nm_s_per_turn"; the convention is "nm_per_turn_s"
+        let c = PlantConfig::from_toml_str("[drive]\nvel_gain_nm_s_per_turn = 0.25\n").unwrap();
+        assert_eq!(c.drive.vel_gain_nm_per_turn_s, 0.25);
     }
 
     #[test]

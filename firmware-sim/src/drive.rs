@@ -216,7 +216,7 @@ pub struct Drive {
     torque_output_nm: f64,
     vel_limit_turn_s: f64,
     current_limit_a: f64,
-    vel_gain_nm_s_per_turn: f64,
+    vel_gain_nm_per_turn_s: f64,
     last_feed_ns: u64,
     busy_until_ns: u64,
     rebooting_until_ns: Option<u64>,
@@ -242,7 +242,7 @@ impl Drive {
             torque_output_nm: 0.0,
             vel_limit_turn_s: cfg.vel_limit_turn_s,
             current_limit_a: cfg.current_limit_a,
-            vel_gain_nm_s_per_turn: cfg.vel_gain_nm_s_per_turn,
+            vel_gain_nm_per_turn_s: cfg.vel_gain_nm_per_turn_s,
             last_feed_ns: 0,
             busy_until_ns: 0,
             rebooting_until_ns: None,
@@ -273,8 +273,8 @@ impl Drive {
         self.vel_limit_turn_s
     }
     /// Present `vel_gain`, N·m per turn/s (config, or the last Set_Vel_Gains).
-    pub fn vel_gain_nm_s_per_turn(&self) -> f64 {
-        self.vel_gain_nm_s_per_turn
+    pub fn vel_gain_nm_per_turn_s(&self) -> f64 {
+        self.vel_gain_nm_per_turn_s
     }
     /// Present current limit, A.
     pub fn current_limit_a(&self) -> f64 {
@@ -395,7 +395,7 @@ impl Drive {
                 // fw-v0.5.6 stores any float (`can_simple.cpp:327-330`); a non-finite or
                 // negative gain is refused here (the codec refuses non-finite on the wire).
                 if g.is_finite() && g >= 0.0 {
-                    self.vel_gain_nm_s_per_turn = g;
+                    self.vel_gain_nm_per_turn_s = g;
                 }
             }
             Command::Estop => self.disarm(DriveErrors::ESTOP_REQUESTED),
@@ -543,7 +543,7 @@ impl Drive {
         if self.cfg.enable_torque_mode_vel_limit {
             // fw-v0.5.6 `controller.cpp:137-141` (limitVel), applied in torque mode at
             // `:388-393`.
-            let g = self.vel_gain_nm_s_per_turn;
+            let g = self.vel_gain_nm_per_turn_s;
             let t_max = (self.vel_limit_turn_s - vel) * g;
             let t_min = (-self.vel_limit_turn_s - vel) * g;
             // max/min rather than clamp: clamp panics if t_min > t_max, which cannot happen

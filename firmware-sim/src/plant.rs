@@ -645,9 +645,9 @@ impl<B: CanBus> Plant<B> {
             )
             | Message::EnterDfuMode => Command::Reboot,
             Message::SetVelGains {
-                vel_gain_nm_s_per_turn,
+                vel_gain_nm_per_turn_s,
                 ..
-            } => Command::SetVelGain(vel_gain_nm_s_per_turn as f64),
+            } => Command::SetVelGain(vel_gain_nm_per_turn_s as f64),
             _ => Command::Other,
         };
         let seen = self.drive.handle(t, cmd);

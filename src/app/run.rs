@@ -39,7 +39,7 @@
 //! - set by the daemon when arming, both lines: Set_Controller_Mode(TORQUE_CONTROL,
 //!   PASSTHROUGH); Set_Limits with a velocity limit `drive.vel_limit_margin` times its
 //!   overspeed threshold and a current limit matching `limits.torque_nm` through
-//!   `drive.torque_constant_nm_per_a`; Set_Vel_Gains with `drive.vel_gain_nm_s_per_rad`,
+//!   `drive.torque_constant_nm_per_a`; Set_Vel_Gains with `drive.vel_gain_nm_per_rad_s`,
 //!   because in torque mode the drive clamps torque to `(vel_limit - |vel|) x vel_gain`
 //!   (fw-v0.5.6 `controller.cpp:137-141`): a config whose torque limit that clamp would
 //!   cut at the overspeed threshold is refused at load.

@@ -86,11 +86,24 @@ pub fn describe(cfg: &DaemonConfig) -> String {
     budget::describe(&streams(cfg), cfg.bus.bitrate_bps)
 }
 
-/// `Err(breakdown)` when the worst-case load exceeds [`LOAD_LIMIT_PERCENT`].
-pub fn check(cfg: &DaemonConfig) -> Result<f64, String> {
+/// A schedule whose worst-case load exceeds [`LOAD_LIMIT_PERCENT`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("worst-case bus load {load_percent:.1} % is above {LOAD_LIMIT_PERCENT} %: {breakdown}")]
+pub struct Overloaded {
+    /// The worst-case load, percent of the bitrate.
+    pub load_percent: f64,
+    /// Stream by stream, with the total ([`describe`]).
+    pub breakdown: String,
+}
+
+/// The worst-case load, percent; refused when it exceeds [`LOAD_LIMIT_PERCENT`].
+pub fn check(cfg: &DaemonConfig) -> Result<f64, Overloaded> {
     let load = load_percent(cfg);
     if load > LOAD_LIMIT_PERCENT {
-        Err(describe(cfg))
+        Err(Overloaded {
+            load_percent: load,
+            breakdown: describe(cfg),
+        })
     } else {
         Ok(load)
     }
@@ -161,6 +174,8 @@ mod tests {
         }
         let slow = cfg(2000, 1, 500_000);
         let e = check(&slow).unwrap_err();
+        assert!((e.load_percent - 85.7).abs() < 0.01, "{e}");
+        let e = e.breakdown;
         assert!(e.contains("total 85.7 % of 500000 bit/s"), "{e}");
         assert!(
             e.contains("Set_Input_Torque 2000/s x 95 bit = 38.0 %"),

@@ -456,7 +456,7 @@ impl TorqueLaw {
         // the torque allowed toward the limit falls to zero at the limit speed.
         let mut tau = raw;
         if matches!(self.plan, Plan::Torque { .. }) {
-            let g = stop.speed_limit_gain_nm_s_per_rad;
+            let g = stop.speed_limit_gain_nm_per_rad_s;
             let hi = g * (speed_limit - inp.qd_rad_s);
             let lo = g * (-speed_limit - inp.qd_rad_s);
             if tau > hi || tau < lo {
@@ -468,7 +468,7 @@ impl TorqueLaw {
             tau = tau.clamp(-torque_limit, torque_limit);
             out.limits.insert(LimitFlags::TORQUE);
         }
-        let max_step = limits.slew_nm_per_s * inp.dt_s;
+        let max_step = limits.slew_nm_s * inp.dt_s;
         if (tau - inp.prev_torque_nm).abs() > max_step {
             tau = inp.prev_torque_nm + (tau - inp.prev_torque_nm).clamp(-max_step, max_step);
             out.limits.insert(LimitFlags::SLEW);
@@ -503,7 +503,7 @@ mod tests {
     };
     const LIM: Limits = Limits {
         torque_nm: 0.5,
-        slew_nm_per_s: 50.0,
+        slew_nm_s: 50.0,
         speed_rad_s: 60.0,
     };
 
@@ -617,7 +617,7 @@ mod tests {
         law.engage(Some(p), 0, 0.0, 0.0, 0.0, &J);
         let (qd, max_step) = simulate(&mut law, 3.0, 0.0);
         assert!((qd - 3.0 * TAU).abs() < 0.01 * 3.0 * TAU, "qd {qd}");
-        assert!(max_step <= LIM.slew_nm_per_s * 1e-3 + 1e-12);
+        assert!(max_step <= LIM.slew_nm_s * 1e-3 + 1e-12);
     }
 
     #[test]

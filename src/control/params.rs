@@ -41,8 +41,10 @@ fn check(
 pub struct Limits {
     /// Largest |torque| commanded at R1, N*m.
     pub torque_nm: f64,
-    /// Largest torque change per second, N*m/s.
-    pub slew_nm_per_s: f64,
+    /// Largest torque change per second, N*m/s. Spelled `slew_nm_per_s` before the
+    /// unit-suffix convention; that key still loads.
+    #[serde(alias = "slew_nm_per_s")]
+    pub slew_nm_s: f64,
     /// Crank overspeed fault threshold, rad/s.
     pub speed_rad_s: f64,
 }
@@ -53,7 +55,7 @@ impl Default for Limits {
         // against gravity on the reference prototype. 60 rad/s is ~9.5 Hz crank.
         Limits {
             torque_nm: 0.5,
-            slew_nm_per_s: 50.0,
+            slew_nm_s: 50.0,
             speed_rad_s: 60.0,
         }
     }
@@ -170,7 +172,10 @@ pub struct StopConfig {
     pub confirm_timeout_s: f64,
     /// Gain of the speed limiter that enforces a profile's speed limit in
     /// torque modes (as ODrive's vel_limit does in torque control), N*m per rad/s.
-    pub speed_limit_gain_nm_s_per_rad: f64,
+    /// Spelled `speed_limit_gain_nm_s_per_rad` before the unit-suffix convention; that
+    /// key still loads.
+    #[serde(alias = "speed_limit_gain_nm_s_per_rad")]
+    pub speed_limit_gain_nm_per_rad_s: f64,
 }
 
 impl Default for StopConfig {
@@ -182,7 +187,7 @@ impl Default for StopConfig {
             ki_nm_per_rad: 0.2,
             timeout_s: 10.0,
             confirm_timeout_s: 0.1,
-            speed_limit_gain_nm_s_per_rad: 0.05,
+            speed_limit_gain_nm_per_rad_s: 0.05,
         }
     }
 }
@@ -239,9 +244,9 @@ impl ControlParams {
             "a positive torque, N*m",
         )?;
         check(
-            "limits.slew_nm_per_s",
-            l.slew_nm_per_s,
-            l.slew_nm_per_s > 0.0,
+            "limits.slew_nm_s",
+            l.slew_nm_s,
+            l.slew_nm_s > 0.0,
             "a positive slew rate, N*m/s",
         )?;
         check(
@@ -369,9 +374,9 @@ impl ControlParams {
             "a positive time up to 10 s",
         )?;
         check(
-            "stop.speed_limit_gain_nm_s_per_rad",
-            s.speed_limit_gain_nm_s_per_rad,
-            s.speed_limit_gain_nm_s_per_rad > 0.0,
+            "stop.speed_limit_gain_nm_per_rad_s",
+            s.speed_limit_gain_nm_per_rad_s,
+            s.speed_limit_gain_nm_per_rad_s > 0.0,
             "a positive gain",
         )?;
         Ok(())

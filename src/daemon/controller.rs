@@ -58,8 +58,8 @@ pub struct DriveLink {
     pub torque_constant_nm_per_a: f64,
     /// The drive's velocity limit as a multiple of the daemon's overspeed threshold.
     pub vel_limit_margin: f64,
-    /// `drive.vel_gain_nm_s_per_rad`, sent with Set_Vel_Gains (in turns) when arming.
-    pub vel_gain_nm_s_per_rad: f64,
+    /// `drive.vel_gain_nm_per_rad_s`, sent with Set_Vel_Gains (in turns) when arming.
+    pub vel_gain_nm_per_rad_s: f64,
     /// `drive.vel_integrator_gain_nm_per_rad`, sent in the same frame.
     pub vel_integrator_gain_nm_per_rad: f64,
     /// The bus bitrate, bit/s (`bus.bitrate_bps`): an encoder frame's own time on the wire
@@ -79,6 +79,18 @@ impl DriveLink {
         cansimple::Limits::from_si(vel_limit_rad_s, current_limit_a)
     }
 
+    /// The drive's Set_Vel_Gains for the configured gains. The drive's torque-mode speed
+    /// clamp uses vel_gain (controller.cpp:137-141): it gets the value the config was
+    /// checked with (`DaemonConfig::validate`). SI to the drive's turns: per rad times
+    /// 2 pi rad/turn.
+    pub fn set_vel_gains(&self) -> Message {
+        Message::SetVelGains {
+            vel_gain_nm_per_turn_s: (self.vel_gain_nm_per_rad_s * cansimple::RAD_PER_TURN) as f32,
+            vel_integrator_gain_nm_per_turn: (self.vel_integrator_gain_nm_per_rad
+                * cansimple::RAD_PER_TURN) as f32,
+        }
+    }
+
     /// When the drive sampled what `frame` carries, from its arrival time `rx_ns`: the
     /// kernel (and the virtual bus) stamp a frame at its end, and the drive sampled it at
     /// least the frame's own nominal time (111 bit for 8 bytes: 111 us at 1 Mbit/s, 2 mrad
@@ -96,7 +108,7 @@ impl DriveLink {
             torque_constant_nm_per_a: cfg.drive.torque_constant_nm_per_a,
             vel_limit_margin: cfg.drive.vel_limit_margin,
             bitrate_bps: cfg.bus.bitrate_bps,
-            vel_gain_nm_s_per_rad: cfg.drive.vel_gain_nm_s_per_rad,
+            vel_gain_nm_per_rad_s: cfg.drive.vel_gain_nm_per_rad_s,
             vel_integrator_gain_nm_per_rad: cfg.drive.vel_integrator_gain_nm_per_rad,
         })
     }
@@ -110,7 +122,7 @@ impl Default for DriveLink {
             torque_constant_nm_per_a: 8.27 / 270.0,
             vel_limit_margin: 1.5,
             bitrate_bps: 1_000_000,
-            vel_gain_nm_s_per_rad: 1.0 / 6.0 / core::f64::consts::TAU,
+            vel_gain_nm_per_rad_s: 1.0 / 6.0 / core::f64::consts::TAU,
             vel_integrator_gain_nm_per_rad: 1.0 / 3.0 / core::f64::consts::TAU,
         }
     }
@@ -626,96 +638,111 @@ impl<D: CrankDynamics> Controller<D> {
         let items = self.drain(bus, now_ns);
         let (cmd, req_id) = self.take_request(now_ns);
         let step = self.core.step(now_ns, cmd);
-        if let Some((ok, message)) = step.reply {
-            let id = req_id.unwrap_or(0);
-            if req_id.is_some() {
-                self.reply(id, ok, message, now_ns);
-            }
-            self.emit(LogEvent::Request {
-                t_ns: now_ns,
-                id,
-                ok,
-                message,
-            });
+        self.answer_request(&step, req_id, now_ns);
+
+        let mut sent = 0u32;
+        let motor_torque_nm = self.send_commands(bus, &step, now_ns, &mut sent);
+        self.turns
+            .update(now_ns, step.crank.q_rad, step.platform.acc_g);
+        self.ticks += 1;
+        if self.telemetry_every > 0 && self.ticks % self.telemetry_every == 0 {
+            self.send_telemetry(bus, &step, motor_torque_nm, now_ns, &mut sent);
         }
 
-        // Torque first, every tick.
-        let mut sent = 0u32;
+        self.log_transitions(&step, now_ns);
+        self.retry_reclaim();
+        self.last = Some(step);
+        self.publish_when_due(now_ns);
+        TickReport {
+            step,
+            motor_torque_nm,
+            frames_sent: sent,
+            items_received: items,
+        }
+    }
+
+    /// The step's answer to this tick's command: replied to the operator who sent it
+    /// (an injected command has nobody waiting) and logged.
+    fn answer_request(&mut self, step: &StepOutput, req_id: Option<u64>, now_ns: u64) {
+        let Some((ok, message)) = step.reply else {
+            return;
+        };
+        let id = req_id.unwrap_or(0);
+        if req_id.is_some() {
+            self.reply(id, ok, message, now_ns);
+        }
+        self.emit(LogEvent::Request {
+            t_ns: now_ns,
+            id,
+            ok,
+            message,
+        });
+    }
+
+    /// The tick's frames to the drive, in the order the module doc gives: the torque
+    /// command first (every tick), then the drive requests the step asked for.
+    /// Returns the motor torque sent, N*m.
+    fn send_commands<B: CanBus>(
+        &mut self,
+        bus: &mut B,
+        step: &StepOutput,
+        now_ns: u64,
+        sent: &mut u32,
+    ) -> f64 {
         let motor_torque_nm = self.core.params().encoder.motor_torque_nm(step.torque_nm);
         self.send_msg(
             bus,
             &Message::set_input_torque(motor_torque_nm),
             now_ns,
-            &mut sent,
+            sent,
         );
         let a = step.actions;
         if a.clear_errors {
-            self.send_msg(
-                bus,
-                &Message::ClearErrors { identify: false },
-                now_ns,
-                &mut sent,
-            );
+            self.send_msg(bus, &Message::ClearErrors { identify: false }, now_ns, sent);
         }
         if a.configure {
-            let limits = self.link.set_limits(self.core.params());
-            self.send_msg(
-                bus,
-                &Message::SetControllerMode {
-                    control_mode: ControlMode::TorqueControl,
-                    input_mode: InputMode::Passthrough,
-                },
-                now_ns,
-                &mut sent,
-            );
-            self.send_msg(bus, &Message::SetLimits(limits), now_ns, &mut sent);
-            // The drive's torque-mode speed clamp uses vel_gain (controller.cpp:137-141):
-            // set it to the value the config was checked with (DaemonConfig::validate).
-            self.send_msg(
-                bus,
-                &Message::SetVelGains {
-                    // SI to the drive's turns: N*m*s/rad x 2 pi rad/turn.
-                    vel_gain_nm_s_per_turn: (self.link.vel_gain_nm_s_per_rad
-                        * cansimple::RAD_PER_TURN)
-                        as f32,
-                    vel_integrator_gain_nm_per_turn: (self.link.vel_integrator_gain_nm_per_rad
-                        * cansimple::RAD_PER_TURN)
-                        as f32,
-                },
-                now_ns,
-                &mut sent,
-            );
+            self.send_configuration(bus, now_ns, sent);
         }
         if a.closed_loop {
             self.send_msg(
                 bus,
                 &Message::SetAxisState(AxisState::ClosedLoopControl),
                 now_ns,
-                &mut sent,
+                sent,
             );
         }
         if a.idle {
-            self.send_msg(
-                bus,
-                &Message::SetAxisState(AxisState::Idle),
-                now_ns,
-                &mut sent,
-            );
+            self.send_msg(bus, &Message::SetAxisState(AxisState::Idle), now_ns, sent);
         }
+        motor_torque_nm
+    }
 
-        self.turns
-            .update(now_ns, step.crank.q_rad, step.platform.acc_g);
+    /// Arming: torque control with passthrough input, the drive's limits and its
+    /// velocity gains.
+    fn send_configuration<B: CanBus>(&mut self, bus: &mut B, now_ns: u64, sent: &mut u32) {
+        let limits = self.link.set_limits(self.core.params());
+        self.send_msg(
+            bus,
+            &Message::SetControllerMode {
+                control_mode: ControlMode::TorqueControl,
+                input_mode: InputMode::Passthrough,
+            },
+            now_ns,
+            sent,
+        );
+        self.send_msg(bus, &Message::SetLimits(limits), now_ns, sent);
+        let gains = self.link.set_vel_gains();
+        self.send_msg(bus, &gains, now_ns, sent);
+    }
 
-        self.ticks += 1;
-        if self.telemetry_every > 0 && self.ticks % self.telemetry_every == 0 {
-            self.send_telemetry(bus, &step, motor_torque_nm, now_ns, &mut sent);
-        }
-
+    /// Logs a state change and a new fault (with the drive setting it most likely
+    /// points at), and a drive watchdog error the step cleared.
+    fn log_transitions(&mut self, step: &StepOutput, now_ns: u64) {
         let before = self.last_state;
-        if step.state != self.last_state {
+        if step.state != before {
             self.emit(LogEvent::State {
                 t_ns: now_ns,
-                from: self.last_state,
+                from: before,
                 to: step.state,
             });
             self.last_state = step.state;
@@ -742,20 +769,16 @@ impl<D: CrankDynamics> Controller<D> {
                 count: self.core.watchdog_clears(),
             });
         }
-        self.retry_reclaim();
-        self.last = Some(step);
+    }
 
+    /// The tick count every tick; the status snapshot at the status rate, and on the
+    /// next tick again when the last one could not be published.
+    fn publish_when_due(&mut self, now_ns: u64) {
         if let Some(cell) = &self.links.status {
             cell.set_ticks(self.ticks);
         }
         if self.status_pending || self.ticks % self.status_every == 0 {
             self.status_pending = !self.publish(now_ns);
-        }
-        TickReport {
-            step,
-            motor_torque_nm,
-            frames_sent: sent,
-            items_received: items,
         }
     }
 
@@ -772,7 +795,7 @@ impl<D: CrankDynamics> Controller<D> {
             z_m: p.z_m,
             alpha_rad: p.alpha_rad,
             beta_rad: p.beta_rad,
-            zd_m_per_s: p.z_m_s,
+            zd_m_s: p.z_m_s,
             alphad_rad_s: p.alpha_rad_s,
             betad_rad_s: p.beta_rad_s,
             peak_acc_g: self.turns.peak_acc_g(),

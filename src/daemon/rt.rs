@@ -7,15 +7,24 @@
 
 use crate::config::RtConfig;
 
-/// What the setup achieved; each item `Ok` or the OS error text.
+/// What the setup achieved; each item `Ok` or the OS's refusal.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct RtReport {
     /// SCHED_FIFO at the given priority (None: not asked for).
-    pub sched_fifo: Option<Result<u8, String>>,
+    pub sched_fifo: Option<Result<u8, OsError>>,
     /// Affinity to the given CPUs (None: not asked for).
-    pub affinity: Option<Result<(), String>>,
+    pub affinity: Option<Result<(), OsError>>,
     /// mlockall (None: not asked for).
-    pub mlockall: Option<Result<(), String>>,
+    pub mlockall: Option<Result<(), OsError>>,
+}
+
+/// A refused system call: its errno, shown as the OS's text. Kept as the number so
+/// the report stays `Copy`-cheap and comparable (an `io::Error` is neither).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{}", std::io::Error::from_raw_os_error(*errno))]
+pub struct OsError {
+    /// The errno value.
+    pub errno: i32,
 }
 
 impl RtReport {
@@ -43,8 +52,10 @@ impl RtReport {
     }
 }
 
-fn os_err() -> String {
-    std::io::Error::last_os_error().to_string()
+fn os_err() -> OsError {
+    OsError {
+        errno: std::io::Error::last_os_error().raw_os_error().unwrap_or(0),
+    }
 }
 
 /// Apply `cfg` to the calling thread (call it on the loop thread, before the loop).

@@ -252,6 +252,7 @@ fn user_name(uid: u32) -> Option<String> {
 /// The uid of the user named `name`, if it exists.
 pub fn user_id(name: &str) -> Option<u32> {
     let cname = CString::new(name).ok()?;
+    // SAFETY: libc::passwd is plain old data (integers and pointers); all-zero is a valid value, and getpwnam_r fills it.
     let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
     let mut result: *mut libc::passwd = std::ptr::null_mut();
     let mut buf = vec![0 as libc::c_char; 16384];
@@ -386,8 +387,10 @@ mod tests {
     fn peer_groups_of_a_socketpair_are_ours() {
         let (a, _b) = UnixStream::pair().unwrap();
         let mut ours: Vec<u32> = {
+            // SAFETY: getgroups(0, NULL) only returns the count; nothing is written.
             let n = unsafe { libc::getgroups(0, std::ptr::null_mut()) };
             let mut g = vec![0; n.max(0) as usize];
+            // SAFETY: `g` holds `n` gid_t, the size passed, so getgroups writes within it.
             let n = unsafe { libc::getgroups(n, g.as_mut_ptr()) };
             g.truncate(n.max(0) as usize);
             g

@@ -638,6 +638,9 @@ fn is_bidi_or_invisible(c: char) -> bool {
         | '\u{2060}'..='\u{2069}' | '\u{FEFF}' | '\u{00AD}' | '\u{180E}')
 }
 
+/// The whole profile, top down: the name, the ramp, the limits, which section
+/// the mode uses, then that section. Problems go to `rep`; `None` when there is
+/// not enough left to build the profile.
 fn validate(
     rep: &mut Report<'_>,
     raw: &RawProfile,
@@ -646,24 +649,7 @@ fn validate(
     model: &dyn InverseDynamics,
     judge: &Judge,
 ) -> Option<CheckedProfile> {
-    // name
-    let mut name = heapless::String::<64>::new();
-    let name_raw = raw.name.get_ref().trim();
-    if name_raw.is_empty()
-        || name_raw
-            .chars()
-            .any(|c| c.is_control() || is_bidi_or_invisible(c))
-        || name.push_str(name_raw).is_err()
-    {
-        rep.push(
-            Some(raw.name.span()),
-            "name",
-            Problem::BadText {
-                expected: "a non-empty name of at most 64 bytes without control, bidirectional or invisible formatting characters",
-            },
-        );
-    }
-
+    let name = validate_name(rep, &raw.name);
     let ramp_s = rep.in_range(
         &raw.ramp_s,
         "ramp_s",
@@ -671,50 +657,117 @@ fn validate(
         MAX_RAMP_S,
         "a ramp time from 0 to 600 s",
     );
-
-    // limits: each defaults to the daemon's and may only tighten it
-    let mut limit = |v: Option<&SpF>, field: &str, daemon_value: f64| -> Option<f64> {
-        let Some(v) = v else {
-            return Some(daemon_value);
-        };
-        let x = rep.finite(v, field)?;
-        if x <= 0.0 {
-            rep.push(
-                Some(v.span()),
-                field,
-                Problem::OutOfRange {
-                    expected: "a positive limit".into(),
-                    found: x,
-                },
-            );
-            return None;
-        }
-        if x > daemon_value {
-            rep.push(
-                Some(v.span()),
-                field,
-                Problem::AboveDaemonLimit {
-                    found: x,
-                    daemon: daemon_value,
-                },
-            );
-            return None;
-        }
-        Some(x)
-    };
     let lim = raw.limits.as_ref().map(|l| l.get_ref());
-    let torque_limit = limit(
+    let torque_limit = tightened_limit(
+        rep,
         lim.and_then(|l| l.torque_nm.as_ref()),
         "limits.torque_nm",
         daemon.torque_nm,
     );
-    let speed_limit = limit(
+    let speed_limit = tightened_limit(
+        rep,
         lim.and_then(|l| l.speed_rad_s.as_ref()),
         "limits.speed_rad_s",
         daemon.speed_rad_s,
     );
+    let mode_name = validate_mode_sections(rep, raw)?;
+    let (mode, hold_peak_nm) = match mode_name {
+        "constant" => {
+            let c = required_section(rep, &raw.mode, raw.constant.as_ref(), "constant")?;
+            (validate_constant(rep, c, torque_limit)?, None)
+        }
+        "table" => {
+            let tb = required_section(rep, &raw.mode, raw.table.as_ref(), "table")?;
+            (validate_table(rep, tb, torque_limit)?, None)
+        }
+        "sequence" => {
+            let sq = required_section(rep, &raw.mode, raw.sequence.as_ref(), "sequence")?;
+            validate_sequence(rep, sq, ramp_s?, torque_limit, speed_limit, model, judge)?
+        }
+        _ => {
+            let sp = required_section(rep, &raw.mode, raw.speed.as_ref(), "speed")?;
+            validate_speed(rep, sp.get_ref(), torque_limit, speed_limit, model, judge)?
+        }
+    };
 
-    // mode and its section; the other sections must be absent
+    Some(CheckedProfile {
+        profile: TorqueProfile {
+            name,
+            mode,
+            ramp_s: ramp_s?,
+            limits: ProfileLimits {
+                torque_nm: torque_limit?,
+                speed_rad_s: speed_limit?,
+            },
+            content_hash: content_hash(text.as_bytes()),
+        },
+        hold_peak_nm,
+    })
+}
+
+/// The profile's name, trimmed: non-empty, at most 64 bytes, nothing that
+/// makes it display as something else. A bad name is reported and comes back
+/// empty (the other fields are still checked).
+fn validate_name(rep: &mut Report<'_>, raw: &Spanned<String>) -> heapless::String<64> {
+    let mut name = heapless::String::<64>::new();
+    let trimmed = raw.get_ref().trim();
+    if trimmed.is_empty()
+        || trimmed
+            .chars()
+            .any(|c| c.is_control() || is_bidi_or_invisible(c))
+        || name.push_str(trimmed).is_err()
+    {
+        rep.push(
+            Some(raw.span()),
+            "name",
+            Problem::BadText {
+                expected: "a non-empty name of at most 64 bytes without control, bidirectional or invisible formatting characters",
+            },
+        );
+    }
+    name
+}
+
+/// One `[limits]` entry: absent means the daemon's own; present, it must be
+/// positive and may only tighten the daemon's.
+fn tightened_limit(
+    rep: &mut Report<'_>,
+    v: Option<&SpF>,
+    field: &str,
+    daemon_value: f64,
+) -> Option<f64> {
+    let Some(v) = v else {
+        return Some(daemon_value);
+    };
+    let x = rep.finite(v, field)?;
+    if x <= 0.0 {
+        rep.push(
+            Some(v.span()),
+            field,
+            Problem::OutOfRange {
+                expected: "a positive limit".into(),
+                found: x,
+            },
+        );
+        return None;
+    }
+    if x > daemon_value {
+        rep.push(
+            Some(v.span()),
+            field,
+            Problem::AboveDaemonLimit {
+                found: x,
+                daemon: daemon_value,
+            },
+        );
+        return None;
+    }
+    Some(x)
+}
+
+/// The mode must be a known one, and the sections of the other modes absent
+/// (each present one is reported). Returns the mode's name.
+fn validate_mode_sections<'r>(rep: &mut Report<'_>, raw: &'r RawProfile) -> Option<&'r str> {
     let mode_name = raw.mode.get_ref().as_str();
     let known = ["constant", "table", "speed", "sequence"];
     if !known.contains(&mode_name) {
@@ -747,166 +800,158 @@ fn validate(
             }
         }
     }
+    Some(mode_name)
+}
 
-    let mut hold_peak_nm = None;
-    let mode = match mode_name {
-        "constant" => {
-            let Some(c) = raw.constant.as_ref() else {
-                rep.push(
-                    Some(raw.mode.span()),
-                    "mode",
-                    Problem::MissingSection { mode: "constant" },
-                );
-                return None;
-            };
-            let c = c.get_ref();
-            let torque_nm = match (&c.torque_nm, &c.torque_nmm) {
-                (Some(t), None) => rep
-                    .finite(t, "constant.torque_nm")
-                    .map(|x| (x, t.span(), "constant.torque_nm")),
-                (None, Some(t)) => rep
-                    .finite(t, "constant.torque_nmm")
-                    .map(|x| (x * 1e-3, t.span(), "constant.torque_nmm")),
-                _ => {
-                    let span = raw.constant.as_ref().map(|s| s.span());
-                    rep.push(
-                        span,
-                        "constant",
-                        Problem::OneOf {
-                            a: "torque_nm",
-                            b: "torque_nmm",
-                        },
-                    );
-                    None
-                }
-            };
-            let (t, span, field) = torque_nm?;
-            if let Some(limit_nm) = torque_limit {
-                if t.abs() > limit_nm {
-                    rep.push(
-                        Some(span),
-                        field,
-                        Problem::TorqueAboveLimit {
-                            found_nm: t,
-                            limit_nm,
-                        },
-                    );
-                }
-            }
-            ProfileMode::Constant { torque_nm: t }
-        }
-        "table" => {
-            let Some(tb) = raw.table.as_ref() else {
-                rep.push(
-                    Some(raw.mode.span()),
-                    "mode",
-                    Problem::MissingSection { mode: "table" },
-                );
-                return None;
-            };
-            validate_table(rep, tb, torque_limit)?
-        }
-        "sequence" => {
-            let Some(sq) = raw.sequence.as_ref() else {
-                rep.push(
-                    Some(raw.mode.span()),
-                    "mode",
-                    Problem::MissingSection { mode: "sequence" },
-                );
-                return None;
-            };
-            let (mode, peak) =
-                validate_sequence(rep, sq, ramp_s?, torque_limit, speed_limit, model, judge)?;
-            hold_peak_nm = peak;
-            mode
-        }
+/// The section the mode needs, or a problem reported at `mode` when it is missing.
+fn required_section<'r, T>(
+    rep: &mut Report<'_>,
+    mode: &Spanned<String>,
+    section: Option<&'r Spanned<T>>,
+    name: &'static str,
+) -> Option<&'r Spanned<T>> {
+    if section.is_none() {
+        rep.push(
+            Some(mode.span()),
+            "mode",
+            Problem::MissingSection { mode: name },
+        );
+    }
+    section
+}
+
+/// The `[constant]` section: exactly one of `torque_nm` / `torque_nmm`, finite
+/// and within the torque limit.
+fn validate_constant(
+    rep: &mut Report<'_>,
+    c: &Spanned<RawConstant>,
+    torque_limit: Option<f64>,
+) -> Option<ProfileMode> {
+    let torque_nm = match (&c.get_ref().torque_nm, &c.get_ref().torque_nmm) {
+        (Some(t), None) => rep
+            .finite(t, "constant.torque_nm")
+            .map(|x| (x, t.span(), "constant.torque_nm")),
+        (None, Some(t)) => rep
+            .finite(t, "constant.torque_nmm")
+            .map(|x| (x * 1e-3, t.span(), "constant.torque_nmm")),
         _ => {
-            let Some(sp) = raw.speed.as_ref() else {
-                rep.push(
-                    Some(raw.mode.span()),
-                    "mode",
-                    Problem::MissingSection { mode: "speed" },
-                );
-                return None;
-            };
-            let s = sp.get_ref();
-            let target_hz = rep.finite(&s.target_hz, "speed.target_hz");
-            let target_hz = target_hz.filter(|&f| {
-                let ok = f > 0.0;
-                if !ok {
-                    rep.push(
-                        Some(s.target_hz.span()),
-                        "speed.target_hz",
-                        Problem::OutOfRange {
-                            expected: "a positive frequency, Hz".into(),
-                            found: f,
-                        },
-                    );
-                }
-                ok
-            });
-            let gains = rep.speed_gains("speed", &s.kp_nm_per_rad_s, &s.ki_nm_per_rad, judge);
-            let target_hz = target_hz?;
-            let speed_rad_s = std::f64::consts::TAU * target_hz;
-            if let Some(limit_rad_s) = speed_limit {
-                if speed_rad_s > limit_rad_s {
-                    rep.push(
-                        Some(s.target_hz.span()),
-                        "speed.target_hz",
-                        Problem::SpeedAboveLimit {
-                            target_hz,
-                            speed_rad_s,
-                            limit_rad_s,
-                        },
-                    );
-                }
-            }
-            if let Some(limit_nm) = torque_limit {
-                match hold_torque_peak(model, speed_rad_s) {
-                    Ok((peak_nm, at_deg)) => {
-                        hold_peak_nm = Some(peak_nm);
-                        if peak_nm > limit_nm {
-                            rep.push(
-                                Some(s.target_hz.span()),
-                                "speed.target_hz",
-                                Problem::SpeedNotHoldable {
-                                    target_hz,
-                                    peak_nm,
-                                    at_deg,
-                                    limit_nm,
-                                },
-                            );
-                        }
-                    }
-                    Err((at_deg, reason)) => rep.push(
-                        Some(s.target_hz.span()),
-                        "speed.target_hz",
-                        Problem::ModelFailed { at_deg, reason },
-                    ),
-                }
-            }
-            let (kp, ki) = gains?;
-            ProfileMode::Speed {
-                target_hz,
-                kp_nm_per_rad_s: kp,
-                ki_nm_per_rad: ki,
-            }
+            rep.push(
+                Some(c.span()),
+                "constant",
+                Problem::OneOf {
+                    a: "torque_nm",
+                    b: "torque_nmm",
+                },
+            );
+            None
         }
     };
+    let (t, span, field) = torque_nm?;
+    if let Some(limit_nm) = torque_limit {
+        if t.abs() > limit_nm {
+            rep.push(
+                Some(span),
+                field,
+                Problem::TorqueAboveLimit {
+                    found_nm: t,
+                    limit_nm,
+                },
+            );
+        }
+    }
+    Some(ProfileMode::Constant { torque_nm: t })
+}
 
-    Some(CheckedProfile {
-        profile: TorqueProfile {
-            name,
-            mode,
-            ramp_s: ramp_s?,
-            limits: ProfileLimits {
-                torque_nm: torque_limit?,
-                speed_rad_s: speed_limit?,
-            },
-            content_hash: content_hash(text.as_bytes()),
-        },
-        hold_peak_nm,
-    })
+/// The `[speed]` section: a positive target within the speed limit that the
+/// model says can be held within the torque limit, and stable gains. Returns the
+/// mode and the peak torque the hold needs (when a torque limit was known).
+fn validate_speed(
+    rep: &mut Report<'_>,
+    s: &RawSpeed,
+    torque_limit: Option<f64>,
+    speed_limit: Option<f64>,
+    model: &dyn InverseDynamics,
+    judge: &Judge,
+) -> Option<(ProfileMode, Option<f64>)> {
+    let target_hz = rep.finite(&s.target_hz, "speed.target_hz");
+    let target_hz = target_hz.filter(|&f| {
+        let ok = f > 0.0;
+        if !ok {
+            rep.push(
+                Some(s.target_hz.span()),
+                "speed.target_hz",
+                Problem::OutOfRange {
+                    expected: "a positive frequency, Hz".into(),
+                    found: f,
+                },
+            );
+        }
+        ok
+    });
+    let gains = rep.speed_gains("speed", &s.kp_nm_per_rad_s, &s.ki_nm_per_rad, judge);
+    let target_hz = target_hz?;
+    let speed_rad_s = std::f64::consts::TAU * target_hz;
+    if let Some(limit_rad_s) = speed_limit {
+        if speed_rad_s > limit_rad_s {
+            rep.push(
+                Some(s.target_hz.span()),
+                "speed.target_hz",
+                Problem::SpeedAboveLimit {
+                    target_hz,
+                    speed_rad_s,
+                    limit_rad_s,
+                },
+            );
+        }
+    }
+    let hold_peak_nm = torque_limit.and_then(|limit_nm| {
+        check_hold(rep, &s.target_hz, target_hz, speed_rad_s, limit_nm, model)
+    });
+    let (kp, ki) = gains?;
+    let mode = ProfileMode::Speed {
+        target_hz,
+        kp_nm_per_rad_s: kp,
+        ki_nm_per_rad: ki,
+    };
+    Some((mode, hold_peak_nm))
+}
+
+/// Whether the model says holding `speed_rad_s` stays within `limit_nm`;
+/// reported at the target when not. Returns the peak torque when the model
+/// could compute it.
+fn check_hold(
+    rep: &mut Report<'_>,
+    target: &SpF,
+    target_hz: f64,
+    speed_rad_s: f64,
+    limit_nm: f64,
+    model: &dyn InverseDynamics,
+) -> Option<f64> {
+    match hold_torque_peak(model, speed_rad_s) {
+        Ok((peak_nm, at_deg)) => {
+            if peak_nm > limit_nm {
+                rep.push(
+                    Some(target.span()),
+                    "speed.target_hz",
+                    Problem::SpeedNotHoldable {
+                        target_hz,
+                        peak_nm,
+                        at_deg,
+                        limit_nm,
+                    },
+                );
+            }
+            Some(peak_nm)
+        }
+        Err((at_deg, reason)) => {
+            rep.push(
+                Some(target.span()),
+                "speed.target_hz",
+                Problem::ModelFailed { at_deg, reason },
+            );
+            None
+        }
+    }
 }
 
 /// Largest |inverse-dynamics torque| over one turn at constant crank speed
@@ -1320,7 +1365,7 @@ mod tests {
 
     const LIMITS: Limits = Limits {
         torque_nm: 0.5,
-        slew_nm_per_s: 50.0,
+        slew_nm_s: 50.0,
         speed_rad_s: 60.0,
     };
     const MODEL: FakeModel = FakeModel { slope: 0.001 };

@@ -96,12 +96,12 @@ pub struct ConfigField {
     pub doc: String,
 }
 
-/// Key suffixes and their units, longest first (`_nm_s_per_rad` before `_rad`).
+/// Key suffixes and their units, longest first (`_nm_per_rad_s` before `_rad_s`).
 const UNIT_SUFFIXES: [(&str, &str); 19] = [
-    ("_nm_s_per_rad", "N*m*s/rad"),
+    ("_nm_per_rad_s", "N*m per rad/s"),
     ("_nm_per_rad", "N*m/rad"),
     ("_nm_per_a", "N*m/A"),
-    ("_nm_per_s", "N*m/s"),
+    ("_nm_s", "N*m/s"),
     ("_per_rad_s", "1/(rad/s) (a fraction of the speed)"),
     ("_kg_m2", "kg*m^2"),
     ("_rad_s2", "rad/s^2"),
@@ -403,7 +403,9 @@ mod tests {
 
     #[test]
     fn units_come_from_the_longest_suffix() {
-        assert_eq!(unit_of("kp_nm_s_per_rad"), Some("N*m*s/rad"));
+        assert_eq!(unit_of("kp_nm_per_rad_s"), Some("N*m per rad/s"));
+        assert_eq!(unit_of("slew_nm_s"), Some("N*m/s"));
+        assert_eq!(unit_of("torque_ramp_rate_nm_s"), Some("N*m/s"));
         assert_eq!(unit_of("speed_rad_s"), Some("rad/s"));
         assert_eq!(unit_of("decel_rad_s2"), Some("rad/s^2"));
         assert_eq!(unit_of("zero_offset_rad"), Some("rad"));

@@ -510,80 +510,144 @@ pub fn to_table(run: &Run) -> String {
 /// Which vector of a sample a figure shows.
 type VectorOf = fn(&Sample) -> [f64; 3];
 
+/// The time axis every figure shares.
+const T_LABEL: &str = "t (s)";
+
+/// Figs. 5-8: one vector each, its three components in one panel:
+/// (file, title, y label, the vector).
+const VECTOR_FIGURES: [(&str, &str, &str, VectorOf); 4] = [
+    (
+        "fig5_velocity.svg",
+        "Fig. 5: platform COM velocity",
+        "v (m/s)",
+        |s| s.platform.vel_m_s,
+    ),
+    (
+        "fig6_acceleration.svg",
+        "Fig. 6: platform COM acceleration",
+        "a (m/s^2)",
+        |s| s.platform.acc_m_s2,
+    ),
+    (
+        "fig7_angular_velocity.svg",
+        "Fig. 7: platform angular velocity",
+        "omega (rad/s)",
+        |s| s.platform.omega_rad_s,
+    ),
+    (
+        "fig8_angular_acceleration.svg",
+        "Fig. 8: platform angular acceleration",
+        "epsilon (rad/s^2)",
+        |s| s.platform.omega_dot_rad_s2,
+    ),
+];
+
 /// Write the paper's figures into `dir`: Fig. 2 (crank) and Figs. 4-8 (platform),
 /// plus the platform's z, alpha, beta. Returns the files written.
 pub fn write_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let n = run.samples.len();
-    let col = |f: &dyn Fn(&Sample) -> f64| -> Vec<(f64, f64)> {
-        run.samples.iter().map(|s| (s.t_s, f(s))).collect()
-    };
-    let xyz = |f: &dyn Fn(&Sample) -> [f64; 3], scale: f64| -> [Vec<(f64, f64)>; 3] {
-        let mut out = [
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-        ];
-        for s in &run.samples {
-            let v = f(s);
-            for (o, c) in out.iter_mut().zip(v) {
-                o.push((s.t_s, c * scale));
-            }
-        }
-        out
-    };
-    let t = "t (s)";
-    let mut written = Vec::new();
+    let mut written = vec![plot_crank(run, dir)?, plot_displacement(run, dir)?];
+    for figure in VECTOR_FIGURES {
+        written.push(plot_vector(run, dir, figure)?);
+    }
+    written.push(plot_pose(run, dir)?);
+    Ok(written)
+}
 
-    // Fig. 2: the crank. The paper plots q in degrees (60 .. 146 deg).
-    let q = col(&|s| s.q_rad.to_degrees());
-    let qd = col(&|s| s.qd_rad_s);
-    let qdd = col(&|s| s.qdd_rad_s2);
-    let path = dir.join("fig2_crank.svg");
-    plot::figure(
-        &path,
+/// One panel of a figure that has one series per panel.
+struct Panel<'a> {
+    title: &'a str,
+    y_label: &'a str,
+    name: &'a str,
+    points: Vec<(f64, f64)>,
+}
+
+/// One quantity of every sample against time.
+fn column(run: &Run, f: impl Fn(&Sample) -> f64) -> Vec<(f64, f64)> {
+    run.samples.iter().map(|s| (s.t_s, f(s))).collect()
+}
+
+/// The three components of a vector of every sample against time, times `scale`.
+fn components(run: &Run, f: impl Fn(&Sample) -> [f64; 3], scale: f64) -> [Vec<(f64, f64)>; 3] {
+    let n = run.samples.len();
+    let mut out = [
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    ];
+    for s in &run.samples {
+        for (o, c) in out.iter_mut().zip(f(s)) {
+            o.push((s.t_s, c * scale));
+        }
+    }
+    out
+}
+
+/// Panels stacked in `dir/file` under `title`; returns the path written.
+fn stacked(dir: &Path, file: &str, title: &str, panels: &[Panel<'_>]) -> anyhow::Result<PathBuf> {
+    let path = dir.join(file);
+    let series: Vec<[Series<'_>; 1]> = panels
+        .iter()
+        .map(|p| {
+            [Series {
+                name: p.name,
+                points: &p.points,
+            }]
+        })
+        .collect();
+    let charts: Vec<Chart<'_>> = panels
+        .iter()
+        .zip(&series)
+        .map(|(p, series)| Chart {
+            title: p.title,
+            x_label: T_LABEL,
+            y_label: p.y_label,
+            series,
+        })
+        .collect();
+    plot::figure(&path, title, &charts).with_context(|| format!("--plot: {}", path.display()))?;
+    Ok(path)
+}
+
+/// Fig. 2: the crank. The paper plots q in degrees (60 .. 146 deg).
+fn plot_crank(run: &Run, dir: &Path) -> anyhow::Result<PathBuf> {
+    stacked(
+        dir,
+        "fig2_crank.svg",
         "Fig. 2: crank (generalized coordinate q) vs time",
         &[
-            Chart {
+            Panel {
                 title: "(a) generalized coordinate",
-                x_label: t,
                 y_label: "q (deg)",
-                series: &[Series {
-                    name: "q",
-                    points: &q,
-                }],
+                name: "q",
+                points: column(run, |s| s.q_rad.to_degrees()),
             },
-            Chart {
+            Panel {
                 title: "(b) generalized speed",
-                x_label: t,
                 y_label: "qd (rad/s)",
-                series: &[Series {
-                    name: "qd",
-                    points: &qd,
-                }],
+                name: "qd",
+                points: column(run, |s| s.qd_rad_s),
             },
-            Chart {
+            Panel {
                 title: "(c) generalized acceleration",
-                x_label: t,
                 y_label: "qdd (rad/s^2)",
-                series: &[Series {
-                    name: "qdd",
-                    points: &qdd,
-                }],
+                name: "qdd",
+                points: column(run, |s| s.qdd_rad_s2),
             },
         ],
     )
-    .with_context(|| format!("--plot: {}", path.display()))?;
-    written.push(path);
+}
 
-    // Fig. 4: COM displacement from its initial position, one panel per component
-    // (their absolute positions differ by far more than their motions).
+/// Fig. 4: COM displacement from its initial position, one panel per component
+/// (their absolute positions differ by far more than their motions).
+fn plot_displacement(run: &Run, dir: &Path) -> anyhow::Result<PathBuf> {
     let c0 = run
         .samples
         .first()
         .map(|s| s.platform.com_m)
         .unwrap_or_default();
-    let [dx, dy, dz] = xyz(
-        &|s| {
+    let [dx, dy, dz] = components(
+        run,
+        |s| {
             [
                 s.platform.com_m[0] - c0[0],
                 s.platform.com_m[1] - c0[1],
@@ -592,145 +656,91 @@ pub fn write_plots(run: &Run, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         },
         MM_PER_M,
     );
-    let path = dir.join("fig4_displacement.svg");
-    plot::figure(
-        &path,
-        &format!(
-            "Fig. 4: platform COM displacement from ({:.1}, {:.1}, {:.1}) mm",
-            c0[0] * MM_PER_M,
-            c0[1] * MM_PER_M,
-            c0[2] * MM_PER_M
-        ),
+    let title = format!(
+        "Fig. 4: platform COM displacement from ({:.1}, {:.1}, {:.1}) mm",
+        c0[0] * MM_PER_M,
+        c0[1] * MM_PER_M,
+        c0[2] * MM_PER_M
+    );
+    let panel = |axis, y_label, points| Panel {
+        title: axis,
+        y_label,
+        name: axis,
+        points,
+    };
+    stacked(
+        dir,
+        "fig4_displacement.svg",
+        &title,
         &[
-            Chart {
-                title: "x",
-                x_label: t,
-                y_label: "dx (mm)",
-                series: &[Series {
-                    name: "x",
-                    points: &dx,
-                }],
-            },
-            Chart {
-                title: "y",
-                x_label: t,
-                y_label: "dy (mm)",
-                series: &[Series {
-                    name: "y",
-                    points: &dy,
-                }],
-            },
-            Chart {
-                title: "z",
-                x_label: t,
-                y_label: "dz (mm)",
-                series: &[Series {
-                    name: "z",
-                    points: &dz,
-                }],
-            },
+            panel("x", "dx (mm)", dx),
+            panel("y", "dy (mm)", dy),
+            panel("z", "dz (mm)", dz),
         ],
     )
-    .with_context(|| format!("--plot: {}", path.display()))?;
-    written.push(path);
+}
 
-    // Figs. 5-8: vectors, the three components in one panel.
-    let vector_figs: [(&str, &str, &str, VectorOf); 4] = [
-        (
-            "fig5_velocity.svg",
-            "Fig. 5: platform COM velocity",
-            "v (m/s)",
-            |s| s.platform.vel_m_s,
-        ),
-        (
-            "fig6_acceleration.svg",
-            "Fig. 6: platform COM acceleration",
-            "a (m/s^2)",
-            |s| s.platform.acc_m_s2,
-        ),
-        (
-            "fig7_angular_velocity.svg",
-            "Fig. 7: platform angular velocity",
-            "omega (rad/s)",
-            |s| s.platform.omega_rad_s,
-        ),
-        (
-            "fig8_angular_acceleration.svg",
-            "Fig. 8: platform angular acceleration",
-            "epsilon (rad/s^2)",
-            |s| s.platform.omega_dot_rad_s2,
-        ),
-    ];
-    for (file, title, y_label, f) in vector_figs {
-        let [x, y, z] = xyz(&f, 1.0);
-        let path = dir.join(file);
-        plot::line_chart(
-            &path,
-            &Chart {
-                title,
-                x_label: t,
-                y_label,
-                series: &[
-                    Series {
-                        name: "x",
-                        points: &x,
-                    },
-                    Series {
-                        name: "y",
-                        points: &y,
-                    },
-                    Series {
-                        name: "z",
-                        points: &z,
-                    },
-                ],
-            },
-        )
-        .with_context(|| format!("--plot: {}", path.display()))?;
-        written.push(path);
-    }
-
-    // The paper's own output coordinates of the platform: z, alpha, beta.
-    let z = col(&|s| s.platform.z_m * MM_PER_M);
-    let alpha = col(&|s| s.platform.alpha_rad.to_degrees());
-    let beta = col(&|s| s.platform.beta_rad.to_degrees());
-    let path = dir.join("platform_pose.svg");
-    plot::figure(
+/// One of Figs. 5-8: a vector's three components in one panel.
+fn plot_vector(
+    run: &Run,
+    dir: &Path,
+    (file, title, y_label, vector): (&str, &str, &str, VectorOf),
+) -> anyhow::Result<PathBuf> {
+    let [x, y, z] = components(run, vector, 1.0);
+    let path = dir.join(file);
+    plot::line_chart(
         &path,
-        "Platform output coordinates z, alpha, beta vs time",
-        &[
-            Chart {
-                title: "heave z",
-                x_label: t,
-                y_label: "z (mm)",
-                series: &[Series {
+        &Chart {
+            title,
+            x_label: T_LABEL,
+            y_label,
+            series: &[
+                Series {
+                    name: "x",
+                    points: &x,
+                },
+                Series {
+                    name: "y",
+                    points: &y,
+                },
+                Series {
                     name: "z",
                     points: &z,
-                }],
+                },
+            ],
+        },
+    )
+    .with_context(|| format!("--plot: {}", path.display()))?;
+    Ok(path)
+}
+
+/// The paper's own output coordinates of the platform: z, alpha, beta.
+fn plot_pose(run: &Run, dir: &Path) -> anyhow::Result<PathBuf> {
+    stacked(
+        dir,
+        "platform_pose.svg",
+        "Platform output coordinates z, alpha, beta vs time",
+        &[
+            Panel {
+                title: "heave z",
+                y_label: "z (mm)",
+                name: "z",
+                points: column(run, |s| s.platform.z_m * MM_PER_M),
             },
-            Chart {
+            Panel {
                 title: "rotation alpha about x",
-                x_label: t,
                 y_label: "alpha (deg)",
-                series: &[Series {
-                    name: "alpha",
-                    points: &alpha,
-                }],
+                name: "alpha",
+                points: column(run, |s| s.platform.alpha_rad.to_degrees()),
             },
-            Chart {
+            Panel {
                 title: "rotation beta about R5",
-                x_label: t,
                 y_label: "beta (deg)",
-                series: &[Series {
-                    name: "beta",
-                    points: &beta,
-                }],
+                name: "beta",
+                points: column(run, |s| s.platform.beta_rad.to_degrees()),
             },
         ],
     )
-    .with_context(|| format!("--plot: {}", path.display()))?;
-    written.push(path);
-    Ok(written)
 }
 
 /// Run the command.

@@ -157,7 +157,7 @@ fn cansimple_vectors() -> Vec<Vector> {
     );
     push(
         Message::SetVelGains {
-            vel_gain_nm_s_per_turn: 0.166_666_7,
+            vel_gain_nm_per_turn_s: 0.166_666_7,
             vel_integrator_gain_nm_per_turn: 0.333_333_3,
         },
         exact(&[
@@ -193,7 +193,7 @@ fn telemetry_vectors() -> Vec<Vector> {
         z_m: 0.012_345_6,
         alpha_rad: -0.203_04,
         beta_rad: -0.431_17,
-        zd_m_per_s: 1.234_56,
+        zd_m_s: 1.234_56,
         alphad_rad_s: -12.345_6,
         betad_rad_s: 3.210_9,
         peak_acc_g: 7.512_3,
@@ -233,7 +233,7 @@ fn telemetry_vectors() -> Vec<Vector> {
             frame: rates,
             message: TelemetryKind::PlatformRates.name(),
             signals: vec![
-                ("Zd", m.zd_m_per_s, half(t::ZD_RES_M_PER_S)),
+                ("Zd", m.zd_m_s, half(t::ZD_RES_M_S)),
                 ("Alphad", m.alphad_rad_s, half(t::ANGLE_RATE_RES_RAD_S)),
                 ("Betad", m.betad_rad_s, half(t::ANGLE_RATE_RES_RAD_S)),
             ],

@@ -798,7 +798,7 @@ pub enum Message {
     /// 0x1B Set_Vel_Gains.
     SetVelGains {
         /// Velocity loop gain, N·m per turn/s.
-        vel_gain_nm_s_per_turn: f32,
+        vel_gain_nm_per_turn_s: f32,
         /// Velocity integrator gain, N·m per turn.
         vel_integrator_gain_nm_per_turn: f32,
     },
@@ -879,10 +879,10 @@ impl Message {
                 (*torque_estimate_nm, "Torque_Estimate"),
             ],
             Message::SetVelGains {
-                vel_gain_nm_s_per_turn,
+                vel_gain_nm_per_turn_s,
                 vel_integrator_gain_nm_per_turn,
             } => [
-                (*vel_gain_nm_s_per_turn, "Vel_Gain"),
+                (*vel_gain_nm_per_turn_s, "Vel_Gain"),
                 (*vel_integrator_gain_nm_per_turn, "Vel_Integrator_Gain"),
             ],
             _ => return None,
@@ -1026,10 +1026,10 @@ pub fn encode(node: NodeId, msg: &Message) -> Frame {
         }
         Message::Estop | Message::EnterDfuMode => 0,
         Message::SetVelGains {
-            vel_gain_nm_s_per_turn,
+            vel_gain_nm_per_turn_s,
             vel_integrator_gain_nm_per_turn,
         } => {
-            put_f32(&mut b, 0, *vel_gain_nm_s_per_turn);
+            put_f32(&mut b, 0, *vel_gain_nm_per_turn_s);
             put_f32(&mut b, 4, *vel_integrator_gain_nm_per_turn);
             8
         }
@@ -1290,7 +1290,7 @@ pub fn decode(frame: &Frame, version: ProtocolVersion) -> Result<(NodeId, Messag
             torque_estimate_nm: f(4, "Torque_Estimate")?,
         },
         CmdId::SetVelGains => Message::SetVelGains {
-            vel_gain_nm_s_per_turn: f(0, "Vel_Gain")?,
+            vel_gain_nm_per_turn_s: f(0, "Vel_Gain")?,
             vel_integrator_gain_nm_per_turn: f(4, "Vel_Integrator_Gain")?,
         },
         CmdId::EnterDfuMode => Message::EnterDfuMode,

@@ -743,7 +743,9 @@ mod tests {
     fn push_cmsg(buf: &mut Vec<u8>, level: i32, typ: i32, data: &[u8]) {
         let start = buf.len();
         let hdr = core::mem::size_of::<libc::cmsghdr>();
+        // SAFETY: CMSG_LEN and CMSG_SPACE are arithmetic on their argument; no memory is touched.
         let len = unsafe { libc::CMSG_LEN(data.len() as u32) } as usize;
+        // SAFETY: as CMSG_LEN.
         let space = unsafe { libc::CMSG_SPACE(data.len() as u32) } as usize;
         buf.resize(start + space, 0);
         let h = &mut buf[start..start + hdr];
@@ -751,6 +753,7 @@ mod tests {
         let lv = core::mem::offset_of!(libc::cmsghdr, cmsg_level);
         let ty = core::mem::offset_of!(libc::cmsghdr, cmsg_type);
         let len_bytes = len.to_ne_bytes();
+        // SAFETY: cmsghdr is plain old data; all-zero is a valid value (only its field's size is read).
         let n = core::mem::size_of_val(&unsafe { core::mem::zeroed::<libc::cmsghdr>() }.cmsg_len);
         h[lo..lo + n].copy_from_slice(&len_bytes[..n]);
         h[lv..lv + 4].copy_from_slice(&level.to_ne_bytes());
@@ -760,10 +763,12 @@ mod tests {
     }
 
     fn timespec_bytes(sec: i64, nsec: i64) -> Vec<u8> {
+        // SAFETY: timespec is plain old data; all-zero is a valid value.
         let mut ts: libc::timespec = unsafe { core::mem::zeroed() };
         ts.tv_sec = sec as libc::time_t;
         ts.tv_nsec = nsec as _;
         let p = (&ts as *const libc::timespec).cast::<u8>();
+        // SAFETY: `p` points at `ts`, alive and initialized for this whole expression, and the length is its size.
         unsafe { core::slice::from_raw_parts(p, core::mem::size_of::<libc::timespec>()) }.to_vec()
     }
 

@@ -44,7 +44,7 @@ pub const ANGLE_RES_RAD: f64 = 1e-4;
 /// Resolution of the peak platform acceleration, g per LSB.
 pub const PEAK_ACC_RES_G: f64 = 1e-3;
 /// Resolution of `zd`, m/s per LSB.
-pub const ZD_RES_M_PER_S: f64 = 1e-4;
+pub const ZD_RES_M_S: f64 = 1e-4;
 /// Resolution of `alphad` and `betad`, rad/s per LSB.
 pub const ANGLE_RATE_RES_RAD_S: f64 = 1e-3;
 /// Resolution of the crank angle, rad per LSB (a full turn in 16 bits).
@@ -134,7 +134,7 @@ pub struct PlatformMotion {
     /// Rotation about the R5 hinge axis, rad.
     pub beta_rad: f64,
     /// dz/dt, m/s.
-    pub zd_m_per_s: f64,
+    pub zd_m_s: f64,
     /// dalpha/dt, rad/s.
     pub alphad_rad_s: f64,
     /// dbeta/dt, rad/s.
@@ -203,7 +203,7 @@ pub enum Telemetry {
     /// `VS_Platform_Rates`.
     PlatformRates {
         /// m/s.
-        zd_m_per_s: f64,
+        zd_m_s: f64,
         /// rad/s.
         alphad_rad_s: f64,
         /// rad/s.
@@ -310,7 +310,7 @@ pub fn encode_platform(m: &PlatformMotion) -> [Frame; 2] {
     a[4..6].copy_from_slice(&q_i16(m.beta_rad, ANGLE_RES_RAD).to_le_bytes());
     a[6..8].copy_from_slice(&q_u16(m.peak_acc_g, PEAK_ACC_RES_G).to_le_bytes());
     let mut b = [0u8; 8];
-    b[0..2].copy_from_slice(&q_i16(m.zd_m_per_s, ZD_RES_M_PER_S).to_le_bytes());
+    b[0..2].copy_from_slice(&q_i16(m.zd_m_s, ZD_RES_M_S).to_le_bytes());
     b[2..4].copy_from_slice(&q_i16(m.alphad_rad_s, ANGLE_RATE_RES_RAD_S).to_le_bytes());
     b[4..6].copy_from_slice(&q_i16(m.betad_rad_s, ANGLE_RATE_RES_RAD_S).to_le_bytes());
     [
@@ -392,7 +392,7 @@ pub fn decode(f: &Frame) -> Result<Telemetry, TelemetryError> {
             peak_acc_g: d_u16(u16_at(6), PEAK_ACC_RES_G),
         },
         TelemetryKind::PlatformRates => Telemetry::PlatformRates {
-            zd_m_per_s: d_i16(i16_at(0), ZD_RES_M_PER_S),
+            zd_m_s: d_i16(i16_at(0), ZD_RES_M_S),
             alphad_rad_s: d_i16(i16_at(2), ANGLE_RATE_RES_RAD_S),
             betad_rad_s: d_i16(i16_at(4), ANGLE_RATE_RES_RAD_S),
         },
@@ -455,7 +455,7 @@ mod tests {
             z_m: 0.012_345,
             alpha_rad: -0.2,
             beta_rad: -0.43,
-            zd_m_per_s: 1.234,
+            zd_m_s: 1.234,
             alphad_rad_s: -12.3,
             betad_rad_s: 3.21,
             peak_acc_g: 7.5,
@@ -477,11 +477,11 @@ mod tests {
         }
         match decode(&b).unwrap() {
             Telemetry::PlatformRates {
-                zd_m_per_s,
+                zd_m_s,
                 alphad_rad_s,
                 betad_rad_s,
             } => {
-                assert!((zd_m_per_s - 1.234).abs() < 1e-9);
+                assert!((zd_m_s - 1.234).abs() < 1e-9);
                 assert!((alphad_rad_s + 12.3).abs() < 1e-9);
                 assert!((betad_rad_s - 3.21).abs() < 1e-9);
             }

@@ -225,7 +225,7 @@ fn dbc_scaling_decodes_telemetry_like_the_codec() {
         z_m: -0.0213,
         alpha_rad: 0.31,
         beta_rad: -0.42,
-        zd_m_per_s: -0.77,
+        zd_m_s: -0.77,
         alphad_rad_s: 5.5,
         betad_rad_s: -6.25,
         peak_acc_g: 4.321,
@@ -269,11 +269,11 @@ fn dbc_scaling_decodes_telemetry_like_the_codec() {
                 ("Peak_Acc", peak_acc_g),
             ],
             Telemetry::PlatformRates {
-                zd_m_per_s,
+                zd_m_s,
                 alphad_rad_s,
                 betad_rad_s,
             } => vec![
-                ("Zd", zd_m_per_s),
+                ("Zd", zd_m_s),
                 ("Alphad", alphad_rad_s),
                 ("Betad", betad_rad_s),
             ],

@@ -45,11 +45,11 @@ fn reencode_telemetry(t: &telemetry::Telemetry) -> Frame {
             ..Default::default()
         })[0],
         T::PlatformRates {
-            zd_m_per_s,
+            zd_m_s,
             alphad_rad_s,
             betad_rad_s,
         } => telemetry::encode_platform(&telemetry::PlatformMotion {
-            zd_m_per_s,
+            zd_m_s,
             alphad_rad_s,
             betad_rad_s,
             ..Default::default()
@@ -174,7 +174,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
             }
         )),
         (finite_f32(), finite_f32()).prop_map(|(g, i)| Message::SetVelGains {
-            vel_gain_nm_s_per_turn: g,
+            vel_gain_nm_per_turn_s: g,
             vel_integrator_gain_nm_per_turn: i
         }),
         Just(Message::EnterDfuMode),

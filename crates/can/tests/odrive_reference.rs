@@ -129,7 +129,7 @@ fn layouts_match_the_generated_0_6_definitions() {
     let f = encode(
         NodeId::ZERO,
         &Message::SetVelGains {
-            vel_gain_nm_s_per_turn: 0.25,
+            vel_gain_nm_per_turn_s: 0.25,
             vel_integrator_gain_nm_per_turn: 0.5,
         },
     );
