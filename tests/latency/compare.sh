@@ -10,7 +10,10 @@
 # thread SCHED_FIFO 50), and print both p99s and their ratio. Goal: demo p99 <= 1.5 x
 # cyclictest p99 measured in the same run.
 #
-# Usage: tests/latency/compare.sh [--seconds S] [--rounds N] [--vscreen PATH] [--json]
+# --also-unpinned runs the demo a second time per rate with `--no-pin` (loop and plant
+# threads not pinned to their own CPUs, deadlines not phased): the A/B of issue 14.
+#
+# Usage: tests/latency/compare.sh [--seconds S] [--rounds N] [--vscreen PATH] [--json] [--also-unpinned]
 # Needs root (or CAP_SYS_NICE) for SCHED_FIFO, and rt-tests (`apt-get install rt-tests`).
 # Under CI=true a missing cyclictest or a refused SCHED_FIFO is a failure, elsewhere
 # it is said and skipped. The exit status is 0 whatever the ratio (the host decides
@@ -23,6 +26,7 @@ rounds=1
 vscreen=target/release/vscreen
 json=0
 require_goal=0
+variants=(pinned)
 while [ $# -gt 0 ]; do
     case "$1" in
         --seconds) seconds="$2"; shift 2 ;;
@@ -30,6 +34,7 @@ while [ $# -gt 0 ]; do
         --vscreen) vscreen="$2"; shift 2 ;;
         --json) json=1; shift ;;
         --require-goal) require_goal=1; shift ;;
+        --also-unpinned) variants=(pinned unpinned); shift ;;
         *) echo "compare.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
@@ -82,16 +87,21 @@ for round in $(seq "$rounds"); do
             || { cat "$tmp/cyc.err" >&2; skip_or_fail "cyclictest failed"; }
         read -r cyc_p99 cyc_n cyc_over < <(cyclictest_p99 "$tmp/cyc.txt")
         cyc_max=$(sed -n 's/^# Max Latencies: *\([0-9]*\).*/\1/p' "$tmp/cyc.txt" | head -1)
-        "$vscreen" demo --seconds "$seconds" --rate-hz "$rate" --json --quiet >"$tmp/demo.json" 2>"$tmp/demo.err" \
+        # the same cyclictest run is the floor for each variant of the demo
+        for variant in "${variants[@]}"; do
+        pin_arg=""
+        [ "$variant" = unpinned ] && pin_arg="--no-pin"
+        "$vscreen" demo --seconds "$seconds" --rate-hz "$rate" --json --quiet $pin_arg >"$tmp/demo.json" 2>"$tmp/demo.err" \
             || { cat "$tmp/demo.err" >&2; echo "latency compare: demo failed" >&2; exit 1; }
-        line=$(python3 - "$tmp/demo.json" "$rate" "$cyc_p99" "$cyc_max" "$cyc_n" "$round" <<'PY'
+        line=$(python3 - "$tmp/demo.json" "$rate" "$cyc_p99" "$cyc_max" "$cyc_n" "$round" "$variant" <<'PY'
 import json, sys
 d = json.load(open(sys.argv[1]))
 rate, cyc_p99, cyc_max, cyc_n, rnd = int(sys.argv[2]), float(sys.argv[3]), sys.argv[4], sys.argv[5], sys.argv[6]
+variant = sys.argv[7]
 fifo = any("SCHED_FIFO priority" in l for l in d["rt"])
 p99 = d["jitter"]["p99_ns"] / 1e3
 ratio = p99 / cyc_p99 if cyc_p99 > 0 else float("inf")
-print(json.dumps({"round": int(rnd), "rate_hz": rate, "cyclictest_p99_us": cyc_p99,
+print(json.dumps({"round": int(rnd), "rate_hz": rate, "demo": variant, "cyclictest_p99_us": cyc_p99,
                   "cyclictest_max_us": int(cyc_max or 0), "cyclictest_samples": int(cyc_n),
                   "demo_p50_us": d["jitter"]["p50_ns"] / 1e3, "demo_p99_us": p99,
                   "demo_max_us": d["jitter"]["max_ns"] / 1e3, "demo_overruns": d["overruns"],
@@ -104,11 +114,12 @@ PY
             python3 -c '
 import json, sys
 r = json.loads(sys.argv[1])
-print("  {rate_hz:>4} Hz  cyclictest p99 {cyclictest_p99_us:7.0f} us (max {cyclictest_max_us} us)   "
+print("  {rate_hz:>4} Hz {demo:>8}  cyclictest p99 {cyclictest_p99_us:7.0f} us (max {cyclictest_max_us} us)   "
       "demo p99 {demo_p99_us:7.1f} us (p50 {demo_p50_us:.1f}, max {demo_max_us:.0f}, overruns {demo_overruns})   "
       "ratio {ratio:5.2f}  {v}".format(v="goal met" if r["goal_met"] else "GOAL MISSED (> 1.5)", **r))
 ' "$line"
         fi
+        done
     done
 done
 echo "latency compare: load after $(cut -d' ' -f1-3 /proc/loadavg)"
