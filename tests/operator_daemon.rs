@@ -192,6 +192,19 @@ fn helper_stranger_floods() {
     println!("connects {n}");
 }
 
+/// Kills the daemon if the test panics before it is stopped (a failed run must not
+/// leave a daemon ticking on the machine).
+struct KillOnDrop(Option<Child>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 fn stranger_floods(sock: &Path, secs: f64) -> Child {
     Command::new(std::env::current_exe().unwrap())
         .args([
@@ -245,7 +258,7 @@ fn run_on_the_in_process_bus_keeps_running() {
             ),
         )
         .unwrap();
-        let child = run_daemon(&cfg);
+        let mut child = KillOnDrop(Some(run_daemon(&cfg)));
         let t0 = Instant::now();
         while status(&sock).is_none() {
             assert!(t0.elapsed() < Duration::from_secs(10), "no socket");
@@ -270,7 +283,7 @@ fn run_on_the_in_process_bus_keeps_running() {
         };
         cli(&["profile", "apply", profile.to_str().unwrap()]);
         cli(&["start"]);
-        let flood = root.then(|| stranger_floods(&sock, secs));
+        let flood = root.then(|| KillOnDrop(Some(stranger_floods(&sock, secs))));
         let t1 = Instant::now();
         let (mut answered, mut asked) = (0u32, 0u32);
         while t1.elapsed() < Duration::from_secs_f64(secs) {
@@ -290,8 +303,8 @@ fn run_on_the_in_process_bus_keeps_running() {
             );
             std::thread::sleep(Duration::from_millis(200));
         }
-        let connects = flood.map(|f| {
-            let out = f.wait_with_output().unwrap();
+        let connects = flood.map(|mut f| {
+            let out = f.0.take().unwrap().wait_with_output().unwrap();
             assert!(out.status.success(), "the flood helper failed");
             let text = String::from_utf8_lossy(&out.stdout);
             let n: u64 = text
@@ -314,7 +327,7 @@ fn run_on_the_in_process_bus_keeps_running() {
             "run {k}: {last}"
         );
         let tol = last["encoder_silent_s"].as_f64().unwrap();
-        let err = stop(child);
+        let err = stop(child.0.take().unwrap());
         eprintln!(
             "run {k}: running after {secs} s at {:.2} Hz, overruns {}, encoder tolerance {:.0} ms, \
              {} connects from uid {STRANGER} ({:.0}/s), root's status answered {answered} of {asked}",

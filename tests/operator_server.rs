@@ -341,6 +341,9 @@ fn gains_that_would_trip_the_screen_are_refused_naming_the_bound() {
     let f = start("gains", |_| {});
     let good = profile_text("speed-5hz.toml");
     let mut c = Conn::open(&f.socket());
+    // a refusal searches the passing kp range for its message: ~1 s of CPU in a
+    // debug build (18 ms in release), past 5 s on a loaded 2-core host
+    c.w.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
     assert!(ok(&c.ask(&apply_req(&good))));
     let typo = good
         .replace("ramp_s = 3.0", "ramp_s = 0")

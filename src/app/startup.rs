@@ -11,7 +11,9 @@
 //!    daemon should exit non-zero so systemd restarts it);
 //! 2. binds the control socket and restores the saved profile (autostart if
 //!    configured);
-//! 3. sends READY=1;
+//! 3. waits until the loop has published a status snapshot since the restore
+//!    (a client asking right after READY sees the restored profile, not the
+//!    empty snapshot of a loop that has not published yet), then sends READY=1;
 //! 4. starts feeding the watchdog from the tick counter (if WatchdogSec is set).
 //!
 //! [`OperatorSide::shutdown`] sends STOPPING=1 and stops the server and the
@@ -77,6 +79,7 @@ pub fn attach(
     }
     let model = model_from_config(cfg)?;
     let scfg = ServerConfig::from_daemon(cfg, model)?;
+    let cell = Arc::clone(&status);
     let server = spawn(
         scfg,
         LoopHandle {
@@ -86,6 +89,18 @@ pub fn attach(
         },
     )
     .context("starting the control socket")?;
+    // the restore has been answered by the loop: its next snapshot shows it (found
+    // by tests/systemd-vm: `systemctl restart`, then status at once, read t_ns 0 and
+    // no profile on a starved guest)
+    let restored = cell.publications();
+    let deadline = std::time::Instant::now() + READY_TIMEOUT;
+    while cell.publications() == restored {
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "the control loop did not publish its status within {READY_TIMEOUT:?}"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
     // the loop ticks and the socket is up: READY (after one more tick)
     notify::ready_when_ticking(&ticks, READY_TIMEOUT)?;
     let watchdog = notify::spawn_watchdog(ticks).context("starting the watchdog feeder")?;
