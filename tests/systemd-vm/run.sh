@@ -193,16 +193,20 @@ say "image $(du -h --apparent-size "$WORK/root.img" | cut -f1) (kernel $K), base
 QEMU_NICE=$([ "$(id -u)" = 0 ] && echo -19 || echo 0)   # as tests/vcan-vm/run.sh
 # At nice -19 a loaded host (load 15, helpers building) still starved the 100 Hz
 # loop: its speed loop overshot into the overspeed fault twice in one boot. As
-# root (SYSTEMD_VM_RT=0: off), one vCPU's qemu runs SCHED_RR 1 on the host's last
-# CPU: the guest has most of that CPU whenever it has work, the rest of the
-# host keeps the other CPU(s) (this guest is CPU-bound for minutes: boot, apt),
-# and inside the guest the daemon (FIFO 80) and the plant (FIFO 70) preempt
-# everything else on its one CPU, as on a one-CPU bench.
+# root (SYSTEMD_VM_RT=0: off), qemu runs SCHED_RR 1: the guest has the host's CPUs
+# whenever it has work (the kernel's RT throttling keeps 5 % for the host), and
+# inside the guest the daemon (FIFO 80, on vCPU 0) and the plant (FIFO 70)
+# preempt everything else.
 QEMU_SCHED=(nice -n "$QEMU_NICE")
 QEMU_SMP=2
+# Two vCPUs, not pinned (as tests/vcan-vm): with one vCPU pinned to one host CPU
+# the guest's only CPU was saturated (boot, apt, journald beside the daemon and the
+# plant) and the daemon lost ~85 ms every second ("9 period(s) skipped" each
+# second), then the drive's watchdog or an overspeed tripped in 2 runs of 2 at
+# 11:00-11:10 UTC 15 Dec; with two vCPUs the same binaries passed every check at
+# load 19 (11:11-11:15).
 if [ "${SYSTEMD_VM_RT:-1}" = 1 ] && [ "$(id -u)" = 0 ] && chrt -r 1 true 2>/dev/null; then
-    QEMU_SCHED=(taskset -c "$(( $(nproc) - 1 ))" chrt -r 1)
-    QEMU_SMP=1
+    QEMU_SCHED=(chrt -r 1)
 fi
 # no_timer_check: at host load 25 the kernel's IO-APIC timer check failed under TCG
 # (panic "IO-APIC + timer doesn't work", seen once); the usual remedy for VMs.
