@@ -5,7 +5,7 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use vscreen::can::cansimple::{self, AxisState, Message, ProtocolVersion};
-use vscreen::can::{CanBus, Clock, Rx, SimClock};
+use vscreen::can::{CanBus, Clock, MonotonicNs, Rx, SimClock};
 use vscreen::control::core::Command;
 use vscreen::control::profile::{ProfileLimits, TorqueProfile};
 use vscreen::control::safety::SafetyState;
@@ -41,15 +41,15 @@ struct StallingClock {
 }
 
 impl Clock for StallingClock {
-    fn now_ns(&self) -> u64 {
+    fn now(&self) -> MonotonicNs {
         let c = self.calls.fetch_add(1, Ordering::SeqCst);
         if c == self.stall_at_call {
             self.inner.advance_ns(self.stall_ns);
         }
-        self.inner.now_ns()
+        self.inner.now()
     }
-    fn sleep_until_ns(&self, deadline_ns: u64) {
-        self.inner.sleep_until_ns(deadline_ns)
+    fn sleep_until(&self, deadline: MonotonicNs) {
+        self.inner.sleep_until(deadline)
     }
 }
 
@@ -59,7 +59,7 @@ fn graceful_stop_ends_idle_with_zero_torque_last() {
     r.tapped();
     let t0 = r.clock.now_ns();
     let stop = StopControl {
-        stop_at_ns: Some(t0 + 500_000_000),
+        stop_at: Some(MonotonicNs::from_ns(t0 + 500_000_000)),
         ..StopControl::default()
     };
     let SimRig {
@@ -123,7 +123,7 @@ fn a_late_tick_is_counted_and_the_schedule_keeps_its_phase() {
         stall_ns: 3 * period + period / 2,
     };
     let stop = StopControl {
-        hard_deadline_ns: Some(t0 + 400_000_000),
+        hard_deadline: Some(MonotonicNs::from_ns(t0 + 400_000_000)),
         ..StopControl::default()
     };
     let wakes = Arc::new(std::sync::Mutex::new(Vec::new()));
@@ -264,7 +264,7 @@ fn a_backlog_queued_during_start_up_is_not_an_encoder_silence() {
     );
     let t0 = r.clock.now_ns();
     let stop = StopControl {
-        stop_at_ns: Some(t0 + 300_000_000),
+        stop_at: Some(MonotonicNs::from_ns(t0 + 300_000_000)),
         ..StopControl::default()
     };
     let SimRig {

@@ -33,7 +33,7 @@ use vscreen_can::cansimple::{
     self, AxisError, CmdId, EncoderCount, EncoderEstimates, Heartbeat, HeartbeatV05, Message,
     NodeId, ProtocolVersion, RebootAction, Version,
 };
-use vscreen_can::{BusEvent, CanBus, CanId, Clock, Deadlines, Frame, Rx};
+use vscreen_can::{BusEvent, CanBus, CanId, Clock, Deadlines, DurationNs, Frame, Rx};
 
 /// The encoder PLL runs at least this often, Hz: ODrive updates its estimator in its
 /// 8 kHz control loop, so the simulated PLL's dynamics (and its discrete-time stability,
@@ -847,24 +847,25 @@ pub fn run_realtime_with<B: CanBus, C: Clock, F: FnMut(&Plant<B>)>(
     max_s: Option<f64>,
     mut after_service: F,
 ) -> RealtimeStats {
-    let start = clock.now_ns();
-    plant.set_epoch_ns(start);
-    let mut deadlines = Deadlines::starting_at(start, plant.tick_ns());
-    let end = max_s.map(|s| start + (s.max(0.0) * 1e9) as u64);
+    let start = clock.now();
+    plant.set_epoch_ns(start.as_ns());
+    let mut deadlines = Deadlines::starting_at(start, DurationNs::from_ns(plant.tick_ns()));
+    let end = max_s.map(|s| start + DurationNs::from_secs_f64(s));
     let mut stats = RealtimeStats::default();
     let mut late_sum_ns = 0.0;
     while !stop.load(Ordering::Relaxed) {
-        if end.is_some_and(|e| deadlines.next_ns() > e) {
+        if end.is_some_and(|e| deadlines.next() > e) {
             break;
         }
         let wake = deadlines.wait(clock);
-        late_sum_ns += wake.late_ns as f64;
-        stats.max_late_us = stats.max_late_us.max(wake.late_ns as f64 * 1e-3);
+        let late_ns = wake.late.as_ns() as f64;
+        late_sum_ns += late_ns;
+        stats.max_late_us = stats.max_late_us.max(late_ns * 1e-3);
         // Never run past the end: a late last wake-up must not add ticks beyond `max_s`.
-        plant.advance_to(end.map_or(wake.wake_ns, |e| wake.wake_ns.min(e)));
+        plant.advance_to(end.map_or(wake.wake, |e| wake.wake.min(e)).as_ns());
         after_service(plant);
         stats.periods += 1;
-        if deadlines.complete(clock.now_ns()).is_some() {
+        if deadlines.complete(clock.now()).is_some() {
             stats.overruns += 1;
         }
     }
@@ -873,7 +874,7 @@ pub fn run_realtime_with<B: CanBus, C: Clock, F: FnMut(&Plant<B>)>(
     if let Some(e) = end {
         if !stop.load(Ordering::Relaxed) {
             let before = plant.stats().ticks;
-            plant.advance_to(e);
+            plant.advance_to(e.as_ns());
             if plant.stats().ticks != before {
                 after_service(plant);
             }

@@ -866,7 +866,7 @@ fn pin_and_phase_loop(
     period_ns: u64,
     now_ns: u64,
     rt_lines: &mut Vec<String>,
-) -> Option<u64> {
+) -> Option<crate::can::MonotonicNs> {
     let (loop_cpu, plant_cpu) = cpus?;
     let r = rt::apply(&crate::config::RtConfig {
         sched_fifo_priority: 0,
@@ -885,11 +885,12 @@ fn pin_and_phase_loop(
         "loop: deadlines {:.0} us after the plant's",
         (period_ns / 2) as f64 * 1e-3
     ));
-    Some(rt::half_period_phase_ns(
-        plant_epoch_ns,
-        plant_tick_ns,
-        period_ns,
-        now_ns + period_ns,
+    use crate::can::{DurationNs, MonotonicNs};
+    Some(rt::half_period_phase(
+        MonotonicNs::from_ns(plant_epoch_ns),
+        DurationNs::from_ns(plant_tick_ns),
+        DurationNs::from_ns(period_ns),
+        MonotonicNs::from_ns(now_ns) + DurationNs::from_ns(period_ns),
     ))
 }
 
@@ -974,7 +975,7 @@ fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
     let stop_at_s = demo_stop_at_s(args, &cfg, ramp_s);
     let stop = demo_stop_control(args, t0, stop_at_s);
     let mut rec = Recorder::new(args, t0, ramp_s, stop_at_s);
-    let first_deadline_ns = pin_and_phase_loop(
+    let first_deadline = pin_and_phase_loop(
         cpus,
         shared.epoch_ns.load(Ordering::Acquire),
         plant_tick_ns,
@@ -989,7 +990,7 @@ fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
         &mut ctl_bus,
         &mut ctl,
         &stop,
-        first_deadline_ns,
+        first_deadline,
         |_| {},
         |rep, t_ns| {
             // The plant thread published its state at its own last service tick: carry
@@ -1052,8 +1053,12 @@ fn demo_stop_control(args: &Args, t0_ns: u64, stop_at_s: f64) -> StopControl {
     StopControl {
         stop: Arc::new(AtomicBool::new(false)),
         watch_signals: true,
-        stop_at_ns: Some(t0_ns + (stop_at_s * 1e9) as u64),
-        hard_deadline_ns: Some(t0_ns + ((args.seconds + 5.0) * 1e9) as u64),
+        stop_at: Some(crate::can::MonotonicNs::from_ns(
+            t0_ns + (stop_at_s * 1e9) as u64,
+        )),
+        hard_deadline: Some(crate::can::MonotonicNs::from_ns(
+            t0_ns + ((args.seconds + 5.0) * 1e9) as u64,
+        )),
     }
 }
 

@@ -5,6 +5,7 @@
 //! Under systemd the unit grants the scheduling (CPUSchedulingPolicy=fifo,
 //! CPUSchedulingPriority, LimitMEMLOCK), so the daemon needs no root for it.
 
+use crate::can::{DurationNs, MonotonicNs};
 use crate::config::RtConfig;
 
 /// What the setup achieved; each item `Ok` or the OS's refusal.
@@ -117,25 +118,23 @@ pub fn split_cpus(allowed: &[usize]) -> Option<(usize, usize)> {
     }
 }
 
-/// The first loop deadline at or after `not_before_ns` that falls half a loop period
-/// after a deadline of a plant serviced every `plant_period_ns` from `plant_epoch_ns`:
+/// The first loop deadline at or after `not_before` that falls half a loop period
+/// after a deadline of a plant serviced every `plant_period` from `plant_epoch`:
 /// the two threads then never wake, lock the bus or send at the same instant. When the
 /// plant's period is a multiple of the loop's, every later loop deadline keeps the
 /// half-period offset from every plant deadline.
-pub fn half_period_phase_ns(
-    plant_epoch_ns: u64,
-    plant_period_ns: u64,
-    loop_period_ns: u64,
-    not_before_ns: u64,
-) -> u64 {
-    let plant_period_ns = plant_period_ns.max(1);
-    let offset = loop_period_ns / 2;
-    let base = plant_epoch_ns + offset;
-    if not_before_ns <= base {
+pub fn half_period_phase(
+    plant_epoch: MonotonicNs,
+    plant_period: DurationNs,
+    loop_period: DurationNs,
+    not_before: MonotonicNs,
+) -> MonotonicNs {
+    let plant_period = plant_period.max(DurationNs::from_ns(1));
+    let base = plant_epoch + DurationNs::from_ns(loop_period.as_ns() / 2);
+    let Some(after) = not_before.checked_since(base) else {
         return base;
-    }
-    let k = (not_before_ns - base).div_ceil(plant_period_ns);
-    base + k * plant_period_ns
+    };
+    base + plant_period * after.as_ns().div_ceil(plant_period.as_ns())
 }
 
 /// Put the calling thread back on the default scheduler (helper threads spawned
@@ -171,10 +170,19 @@ mod tests {
     #[test]
     fn the_loop_starts_half_a_period_off_the_plant() {
         let (epoch, plant, lp) = (1_000_000, 1_000_000, 250_000);
-        assert_eq!(half_period_phase_ns(epoch, plant, lp, 0), 1_125_000);
-        assert_eq!(half_period_phase_ns(epoch, plant, lp, 1_125_000), 1_125_000);
-        assert_eq!(half_period_phase_ns(epoch, plant, lp, 1_125_001), 2_125_000);
-        let first = half_period_phase_ns(epoch, plant, lp, 7_777_777);
+        let phase = |not_before: u64| {
+            half_period_phase(
+                MonotonicNs::from_ns(epoch),
+                DurationNs::from_ns(plant),
+                DurationNs::from_ns(lp),
+                MonotonicNs::from_ns(not_before),
+            )
+            .as_ns()
+        };
+        assert_eq!(phase(0), 1_125_000);
+        assert_eq!(phase(1_125_000), 1_125_000);
+        assert_eq!(phase(1_125_001), 2_125_000);
+        let first = phase(7_777_777);
         assert_eq!(first, 8_125_000);
         for j in 0..100u64 {
             let d = first + j * lp;

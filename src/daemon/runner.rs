@@ -15,7 +15,7 @@
 //! included, ends with [`Controller::shutdown`], whose last frame is zero torque.
 
 use crate::can::clock::Wake;
-use crate::can::{CanBus, Clock, Deadlines};
+use crate::can::{CanBus, Clock, Deadlines, DurationNs, MonotonicNs};
 use crate::control::core::{Command, IdleConfirmation};
 use crate::control::dynamics::CrankDynamics;
 use crate::control::safety::SafetyState;
@@ -58,10 +58,10 @@ pub struct StopControl {
     pub stop: Arc<AtomicBool>,
     /// Also stop on SIGTERM/SIGINT (a second signal exits at once).
     pub watch_signals: bool,
-    /// Stop gracefully at this clock time, ns (e.g. the demo's length).
-    pub stop_at_ns: Option<u64>,
-    /// Exit (with zero torque) at this clock time however far stopping got, ns.
-    pub hard_deadline_ns: Option<u64>,
+    /// Stop gracefully at this clock time (e.g. the demo's length).
+    pub stop_at: Option<MonotonicNs>,
+    /// Exit (with zero torque) at this clock time however far stopping got.
+    pub hard_deadline: Option<MonotonicNs>,
 }
 
 /// Why the loop ended, and its counters.
@@ -98,9 +98,9 @@ where
     run_loop_with(clock, bus, ctl, stop, None, |_| {}, on_tick)
 }
 
-/// As [`run_loop`], with the first deadline at `first_deadline_ns` (default: one period
+/// As [`run_loop`], with the first deadline at `first_deadline` (default: one period
 /// from now; the demo sets it half a period off its plant's service, see
-/// [`crate::daemon::rt::half_period_phase_ns`]), and `before_tick` called with each
+/// [`crate::daemon::rt::half_period_phase`]), and `before_tick` called with each
 /// wake-up time just before the tick: in lock-step simulated time
 /// (`vscreen demo --simulated`) it advances the plant to the tick's time, as
 /// [`crate::daemon::sim::SimRig::step`] does.
@@ -109,7 +109,7 @@ pub fn run_loop_with<C, B, D, P, F>(
     bus: &mut B,
     ctl: &mut Controller<D>,
     stop: &StopControl,
-    first_deadline_ns: Option<u64>,
+    first_deadline: Option<MonotonicNs>,
     mut before_tick: P,
     mut on_tick: F,
 ) -> LoopExit
@@ -120,27 +120,26 @@ where
     P: FnMut(u64),
     F: FnMut(&TickReport, u64),
 {
-    let period = ctl.period_ns();
+    let period = DurationNs::from_ns(ctl.period_ns());
     let signals_at_start = signals_received();
-    let mut stopping_since: Option<u64> = None;
-    let stop_grace_ns = (ctl.core().params().stop.timeout_s * 1e9) as u64 + 1_000_000_000;
+    let mut stopping_since: Option<MonotonicNs> = None;
+    let stop_grace =
+        DurationNs::from_secs_f64(ctl.core().params().stop.timeout_s) + DurationNs::from_ms(1_000);
     let mut forced = false;
     let mut stop_confirmed = None;
     // From the bus's present: what queued during start-up, stale frames dropped
     // (a full queue of them made the encoder look silent at the first tick).
     // (one clock read without a first deadline, as before: the runner's tests count them)
-    let start_ns = clock.now_ns();
-    ctl.catch_up(bus, start_ns);
-    let first = first_deadline_ns.unwrap_or(start_ns + period);
+    let start = clock.now();
+    ctl.catch_up(bus, start.as_ns());
+    let first = first_deadline.unwrap_or(start + period);
     let mut deadlines = Deadlines::starting_at(first, period);
     // A panic anywhere in a tick must still leave the bus with zero torque: catch
     // it, shut down, then let it continue.
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| loop {
-        let Wake {
-            wake_ns: wake,
-            late_ns: late,
-            ..
-        } = deadlines.wait(clock);
+        let Wake { wake, late, .. } = deadlines.wait(clock);
+        // the controller and the callbacks still count in raw ns
+        let wake_ns = wake.as_ns();
 
         // Graceful stop: one Stop command, then wait for Idle/Fault.
         let sigs = if stop.watch_signals {
@@ -150,23 +149,23 @@ where
         };
         let want_stop = stop.stop.load(Ordering::Relaxed)
             || sigs > 0
-            || stop.stop_at_ns.is_some_and(|t| wake >= t);
+            || stop.stop_at.is_some_and(|t| wake >= t);
         if want_stop && stopping_since.is_none() {
             stopping_since = Some(wake);
             ctl.inject_command(Command::Stop);
         }
-        before_tick(wake);
-        let report = ctl.tick(wake, bus);
-        let end = clock.now_ns();
-        ctl.account(late, end.saturating_sub(wake));
-        on_tick(&report, wake);
+        before_tick(wake_ns);
+        let report = ctl.tick(wake_ns, bus);
+        let end = clock.now();
+        ctl.account(late.as_ns(), end.saturating_since(wake).as_ns());
+        on_tick(&report, wake_ns);
 
         if let Some(since) = stopping_since {
             let state = report.step.state;
             if matches!(state, SafetyState::Idle | SafetyState::Fault) {
                 // Zero torque and the idle request are out: wait (bounded) for the
                 // drive's heartbeat to confirm IDLE, still ticking zero torque.
-                match ctl.stop_confirmation(wake) {
+                match ctl.stop_confirmation(wake_ns) {
                     IdleConfirmation::Pending => {}
                     IdleConfirmation::Confirmed { .. } => {
                         stop_confirmed = Some(true);
@@ -178,18 +177,18 @@ where
                     }
                 }
             }
-            if sigs > 1 || wake.saturating_sub(since) > stop_grace_ns {
+            if sigs > 1 || wake.saturating_since(since) > stop_grace {
                 forced = true;
                 break;
             }
         }
-        if stop.hard_deadline_ns.is_some_and(|t| wake >= t) {
+        if stop.hard_deadline.is_some_and(|t| wake >= t) {
             forced = true;
             break;
         }
 
         if let Some(o) = deadlines.complete(end) {
-            ctl.account_overrun(end, o.late_ns, o.skipped);
+            ctl.account_overrun(end.as_ns(), o.late.as_ns(), o.skipped);
         }
     }));
     let now = clock.now_ns();

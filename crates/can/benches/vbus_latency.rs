@@ -175,7 +175,7 @@ fn one_way_percentiles(n: usize, period_ns: u64, wait: Wait, fifo: bool) {
                     std::hint::spin_loop();
                 }
             } else {
-                clock.sleep_until_ns(deadline);
+                clock.sleep_until(vscreen_can::MonotonicNs::from_ns(deadline));
             }
             if wait == Wait::Crossbeam {
                 let _ = cb_tx.try_send(clock.now_ns());

@@ -427,7 +427,7 @@ pub struct ReplayStats {
 
 /// Replay a `candump -L` log onto `bus`, keeping the log's relative timing on `clock` (as
 /// `canplayer` does): the first frame goes out now, each next one `t_i - t_0` later, waiting
-/// with [`Clock::sleep_until_ns`](crate::Clock::sleep_until_ns) (a [`SimClock`](crate::SimClock)
+/// with [`Clock::sleep_until`](crate::Clock::sleep_until) (a [`SimClock`](crate::SimClock)
 /// jumps, so a replay in simulated time runs at once). `only_iface` keeps the records of one
 /// interface. Back-pressure skips the frame and counts it; another bus error stops the replay.
 pub fn replay<R, B, C>(
@@ -442,7 +442,7 @@ where
     C: crate::clock::Clock + ?Sized,
 {
     let mut stats = ReplayStats::default();
-    let start_ns = clock.now_ns();
+    let start = clock.now();
     let mut t0: Option<u64> = None;
     for (i, rec) in reader.enumerate() {
         let rec = rec?;
@@ -451,7 +451,8 @@ where
             continue;
         }
         let first = *t0.get_or_insert(rec.timestamp_ns);
-        clock.sleep_until_ns(start_ns + rec.timestamp_ns.saturating_sub(first));
+        let offset = crate::time::DurationNs::from_ns(rec.timestamp_ns.saturating_sub(first));
+        clock.sleep_until(start + offset);
         match bus.try_send(&rec.frame) {
             Ok(()) => stats.sent += 1,
             Err(crate::bus::BusError::TxQueueFull) => stats.skipped_tx_full += 1,

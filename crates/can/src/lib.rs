@@ -44,9 +44,11 @@ pub mod frame;
 pub mod scenarios;
 pub mod socketcan_bus;
 pub mod telemetry;
+pub mod time;
 pub mod vbus;
 
 pub use bus::{BusError, BusEvent, BusStats, CanBus, Received, Rx};
 pub use clock::{Clock, Deadlines, MonotonicClock, SimClock};
 pub use frame::{CanId, Frame, FrameError};
+pub use time::{DurationNs, MonotonicNs};
 pub use vbus::{VbusConfig, VbusConfigError, VbusEndpoint, VirtualBus};
