@@ -19,8 +19,10 @@
 use crate::can::cansimple::{
     self, AxisState, ControlMode, InputMode, Message, NodeId, ProtocolVersion,
 };
+use crate::can::clock::Overrun;
 use crate::can::telemetry;
 use crate::can::{BusError, BusEvent, CanBus, Frame, Rx};
+use crate::can::{DurationNs, MonotonicNs};
 use crate::config::{ConfigError, DaemonConfig};
 use crate::control::core::IdleConfirmation;
 use crate::control::core::{Command, ControlCore, DriveState, Heartbeat, StepOutput};
@@ -339,18 +341,19 @@ impl<D: CrankDynamics> Controller<D> {
     }
 
     /// Hot path: account a tick's wake-up lateness and execution time (the runner calls it).
-    pub fn account(&mut self, late_ns: u64, exec_ns: u64) {
-        self.jitter.record(late_ns);
-        self.exec.record(exec_ns);
+    pub fn account(&mut self, late: DurationNs, exec: DurationNs) {
+        self.jitter.record(late.as_ns());
+        self.exec.record(exec.as_ns());
     }
 
-    /// Hot path: count `skipped` missed deadlines (the runner re-anchored its schedule).
-    pub fn account_overrun(&mut self, now_ns: u64, late_ns: u64, skipped: u64) {
-        self.overruns += skipped;
+    /// Hot path: count the deadlines an overrun skipped (the runner re-anchored its
+    /// schedule) at `now`.
+    pub fn account_overrun(&mut self, now: MonotonicNs, overrun: &Overrun) {
+        self.overruns += overrun.skipped;
         self.emit(LogEvent::Overrun {
-            t_ns: now_ns,
-            late_ns,
-            skipped,
+            t_ns: now.as_ns(),
+            late_ns: overrun.late.as_ns(),
+            skipped: overrun.skipped,
         });
     }
 

@@ -157,7 +157,7 @@ where
         before_tick(wake_ns);
         let report = ctl.tick(wake_ns, bus);
         let end = clock.now();
-        ctl.account(late.as_ns(), end.saturating_since(wake).as_ns());
+        ctl.account(late, end.saturating_since(wake));
         on_tick(&report, wake_ns);
 
         if let Some(since) = stopping_since {
@@ -188,7 +188,7 @@ where
         }
 
         if let Some(o) = deadlines.complete(end) {
-            ctl.account_overrun(end.as_ns(), o.late.as_ns(), o.skipped);
+            ctl.account_overrun(end, &o);
         }
     }));
     let now = clock.now_ns();
