@@ -35,51 +35,88 @@ pub fn kg_to_g(masses_kg: [f64; 5]) -> [f64; 5] {
     masses_kg.map(|m| (m * G_PER_KG * 1e9).round() / 1e9)
 }
 
+/// Why a command-line number was refused (clap shows it after the argument's name).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ArgError {
+    /// Not a number at all.
+    #[error("{0:?} is not a number")]
+    NotANumber(String),
+    /// NaN or an infinity.
+    #[error("{0:?} is not a finite number")]
+    NotFinite(String),
+    /// Zero or negative where a positive value is needed.
+    #[error("must be > 0, got {0}")]
+    NotPositive(f64),
+    /// Negative where a non-negative value is needed.
+    #[error("must be >= 0, got {0}")]
+    Negative(f64),
+    /// Not five masses.
+    #[error("expected 5 comma-separated masses m1..m5 in grams, got {0}")]
+    MassCount(usize),
+    /// Mass `m{index}` is not a finite number.
+    #[error("m{index}: {why}")]
+    Mass {
+        /// 1-based, as the paper numbers the links.
+        index: usize,
+        /// What is wrong with it.
+        why: Box<ArgError>,
+    },
+    /// Mass `m{index}` is zero or negative.
+    #[error("m{index} must be > 0 g, got {found}")]
+    MassNotPositive {
+        /// 1-based.
+        index: usize,
+        /// The value given, g.
+        found: f64,
+    },
+}
+
 /// clap value parser: a finite `f64` (NaN and infinities are refused, with the text).
-pub fn finite_f64(s: &str) -> Result<f64, String> {
+pub fn finite_f64(s: &str) -> Result<f64, ArgError> {
     let v: f64 = s
         .trim()
         .parse()
-        .map_err(|_| format!("{s:?} is not a number"))?;
+        .map_err(|_| ArgError::NotANumber(s.to_string()))?;
     if !v.is_finite() {
-        return Err(format!("{s:?} is not a finite number"));
+        return Err(ArgError::NotFinite(s.to_string()));
     }
     Ok(v)
 }
 
 /// clap value parser: a finite, strictly positive `f64`.
-pub fn positive_f64(s: &str) -> Result<f64, String> {
+pub fn positive_f64(s: &str) -> Result<f64, ArgError> {
     let v = finite_f64(s)?;
     if v <= 0.0 {
-        return Err(format!("must be > 0, got {v}"));
+        return Err(ArgError::NotPositive(v));
     }
     Ok(v)
 }
 
 /// clap value parser: a finite, non-negative `f64`.
-pub fn non_negative_f64(s: &str) -> Result<f64, String> {
+pub fn non_negative_f64(s: &str) -> Result<f64, ArgError> {
     let v = finite_f64(s)?;
     if v < 0.0 {
-        return Err(format!("must be >= 0, got {v}"));
+        return Err(ArgError::Negative(v));
     }
     Ok(v)
 }
 
 /// clap value parser: exactly five comma-separated link masses m1..m5 in grams, each
 /// finite and strictly positive (a massless link makes the inertia singular).
-pub fn masses_g(s: &str) -> Result<[f64; 5], String> {
+pub fn masses_g(s: &str) -> Result<[f64; 5], ArgError> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != 5 {
-        return Err(format!(
-            "expected 5 comma-separated masses m1..m5 in grams, got {}",
-            parts.len()
-        ));
+        return Err(ArgError::MassCount(parts.len()));
     }
     let mut out = [0.0; 5];
     for (i, (slot, p)) in out.iter_mut().zip(&parts).enumerate() {
-        let v = finite_f64(p).map_err(|e| format!("m{}: {e}", i + 1))?;
+        let index = i + 1;
+        let v = finite_f64(p).map_err(|e| ArgError::Mass {
+            index,
+            why: Box::new(e),
+        })?;
         if v <= 0.0 {
-            return Err(format!("m{} must be > 0 g, got {v}", i + 1));
+            return Err(ArgError::MassNotPositive { index, found: v });
         }
         *slot = v;
     }
@@ -146,9 +183,18 @@ mod tests {
     #[test]
     fn finite_parser_refuses_nan_and_inf() {
         assert_eq!(finite_f64("1e-4"), Ok(1e-4));
-        assert!(finite_f64("nan").unwrap_err().contains("finite"));
-        assert!(finite_f64("inf").unwrap_err().contains("finite"));
-        assert!(finite_f64("abc").unwrap_err().contains("not a number"));
+        assert!(finite_f64("nan")
+            .unwrap_err()
+            .to_string()
+            .contains("finite"));
+        assert!(finite_f64("inf")
+            .unwrap_err()
+            .to_string()
+            .contains("finite"));
+        assert!(finite_f64("abc")
+            .unwrap_err()
+            .to_string()
+            .contains("not a number"));
         assert!(positive_f64("0").is_err());
         assert!(positive_f64("-1").is_err());
         assert!(non_negative_f64("-0.5").is_err());
@@ -161,10 +207,25 @@ mod tests {
             masses_g("13,83,65,82,44"),
             Ok([13.0, 83.0, 65.0, 82.0, 44.0])
         );
-        assert!(masses_g("13,83,65,82").unwrap_err().contains("got 4"));
-        assert!(masses_g("13,83,65,82,44,1").unwrap_err().contains("got 6"));
-        assert!(masses_g("13,-83,65,82,44").unwrap_err().contains("m2"));
-        assert!(masses_g("13,83,0,82,44").unwrap_err().contains("m3"));
-        assert!(masses_g("13,83,65,nan,44").unwrap_err().contains("m4"));
+        assert!(masses_g("13,83,65,82")
+            .unwrap_err()
+            .to_string()
+            .contains("got 4"));
+        assert!(masses_g("13,83,65,82,44,1")
+            .unwrap_err()
+            .to_string()
+            .contains("got 6"));
+        assert!(masses_g("13,-83,65,82,44")
+            .unwrap_err()
+            .to_string()
+            .contains("m2"));
+        assert!(masses_g("13,83,0,82,44")
+            .unwrap_err()
+            .to_string()
+            .contains("m3"));
+        assert!(masses_g("13,83,65,nan,44")
+            .unwrap_err()
+            .to_string()
+            .contains("m4"));
     }
 }
