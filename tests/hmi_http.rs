@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use crossbeam_channel::bounded;
 use serde_json::{json, Value};
 use vscreen::app::startup::attach;
+use vscreen::can::Clock;
 use vscreen::daemon::controller::Links;
 use vscreen::daemon::handoff::{LoopReply, LoopRequest};
 use vscreen::daemon::sim::{daemon_config_for_sim, plant_config_for_daemon, SimRig};
@@ -24,6 +25,9 @@ use vscreen::daemon::status::StatusCell;
 
 struct Rig {
     quit: Arc<AtomicBool>,
+    /// While set, the plant is not stepped (the drive falls silent) and the
+    /// controller ticks on: the daemon latches `encoder_silent` at rest.
+    pause_plant: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -48,7 +52,9 @@ fn start_daemon(dir: &Path) -> (Rig, vscreen::app::startup::OperatorSide, PathBu
     let (rep_tx, rep_rx) = bounded::<LoopReply>(4);
     let status = Arc::new(StatusCell::new());
     let quit = Arc::new(AtomicBool::new(false));
+    let pause_plant = Arc::new(AtomicBool::new(false));
     let (c2, st, q) = (cfg.clone(), Arc::clone(&status), Arc::clone(&quit));
+    let pp = Arc::clone(&pause_plant);
     let thread = std::thread::spawn(move || {
         let links = Links {
             requests: Some(req_rx),
@@ -65,7 +71,13 @@ fn start_daemon(dir: &Path) -> (Rig, vscreen::app::startup::OperatorSide, PathBu
         .unwrap();
         while !q.load(Ordering::SeqCst) {
             for _ in 0..20 {
-                rig.step();
+                if pp.load(Ordering::SeqCst) {
+                    rig.clock.advance_ns(rig.ctl.period_ns());
+                    let now = rig.clock.now_ns();
+                    let _ = rig.ctl.tick(now, &mut rig.bus);
+                } else {
+                    rig.step();
+                }
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -74,6 +86,7 @@ fn start_daemon(dir: &Path) -> (Rig, vscreen::app::startup::OperatorSide, PathBu
     (
         Rig {
             quit,
+            pause_plant,
             thread: Some(thread),
         },
         side,
@@ -84,6 +97,10 @@ fn start_daemon(dir: &Path) -> (Rig, vscreen::app::startup::OperatorSide, PathBu
 fn agent() -> ureq::Agent {
     ureq::Agent::config_builder()
         .http_status_as_error(false)
+        // a fresh connection per request: a pooled one the server closed
+        // (after a refusal that left the request body unread) failed a
+        // later request with "Peer disconnected" once
+        .max_idle_connections(0)
         .build()
         .into()
 }
@@ -134,12 +151,28 @@ fn status(a: &ureq::Agent, base: &str) -> Value {
     serde_json::from_str(&get(a, &format!("{base}/api/status")).1).unwrap()
 }
 
+/// Waits until `pred` holds of the HMI's status; a timeout names the last one.
+fn wait_status(a: &ureq::Agent, base: &str, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let s = status(a, base);
+        if pred(&s) {
+            return s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "timed out waiting for {what}; the last status: {s}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 #[test]
 fn operator_runs_the_screen_from_the_page() {
     let dir = std::env::temp_dir().join(format!("vscreen-hmi-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let (_rig, side, sock) = start_daemon(&dir);
+    let (rig, side, sock) = start_daemon(&dir);
 
     let users = dir.join("hmi-users");
     let hash = vscreen::hmi::auth::hash_password("s3cret-pass").unwrap();
@@ -281,7 +314,10 @@ fn operator_runs_the_screen_from_the_page() {
         metric("vscreen_loop_jitter_seconds_count")
     );
 
-    // /events: live updates with the status moving on and the plot's history
+    // /events: live updates with the status moving on and the plot's history,
+    // at the issue's 10 Hz or more. Counted over 3 s, not 20 events: a poll
+    // the loaded host delays by 100 ms then weighs 1/60 of the count, not 1/20
+    // (the HMI polls at POLL_HZ = 20, twice the bound)
     let mut r = a.get(&format!("{base}/events")).call().unwrap();
     assert_eq!(
         r.headers().get("content-type").unwrap().to_str().unwrap(),
@@ -289,19 +325,31 @@ fn operator_runs_the_screen_from_the_page() {
     );
     let mut lines = BufReader::new(r.body_mut().as_reader()).lines();
     let mut ticks = Vec::new();
-    let t0 = Instant::now();
-    while ticks.len() < 20 {
+    let mut first_at = None;
+    let window = Duration::from_secs(3);
+    let mut span = Duration::ZERO;
+    while span < window {
         let line = lines.next().expect("the stream goes on").unwrap();
         if let Some(data) = line.strip_prefix("data: ") {
+            // the first event is the latest state, sent at once on connect:
+            // the window runs from it
+            let at = *first_at.get_or_insert_with(Instant::now);
+            span = at.elapsed();
             let v: Value = serde_json::from_str(data).unwrap();
             ticks.push(v["status"]["ticks"].as_u64().unwrap());
             assert!(v["history"]["z_mm"].as_array().unwrap().len() > 1);
         }
     }
-    let rate_hz = 19.0 / t0.elapsed().as_secs_f64();
+    let rate_hz = (ticks.len() - 1) as f64 / span.as_secs_f64();
     eprintln!(
-        "/events: 20 updates at {rate_hz:.1} Hz (poll rate {} Hz)",
+        "/events: {} updates in {:.2} s, {rate_hz:.1} Hz (poll rate {} Hz)",
+        ticks.len(),
+        span.as_secs_f64(),
         vscreen::hmi::POLL_HZ
+    );
+    assert!(
+        rate_hz >= 10.0,
+        "/events delivered {rate_hz:.1} updates/s over {span:?}; the issue asks for 10 or more"
     );
     assert!(
         ticks.windows(2).all(|w| w[1] >= w[0]) && ticks.last() > ticks.first(),
@@ -333,6 +381,80 @@ fn operator_runs_the_screen_from_the_page() {
     assert_eq!(code, 200, "{r}");
     wait_until("idle", || status(&a, &base)["status"]["state"] == "idle");
 
+    // a real fault, shown by name with its history, and reset from the page:
+    // the drive falls silent (the plant is not stepped) while the screen is
+    // at rest, and the daemon latches `encoder_silent`; the drive talks again
+    rig.pause_plant.store(true, Ordering::SeqCst);
+    let s = wait_status(&a, &base, "the encoder_silent fault", |s| {
+        s["status"]["state"] == "fault"
+    });
+    rig.pause_plant.store(false, Ordering::SeqCst);
+    assert_eq!(s["status"]["fault"]["name"], "encoder_silent", "{s}");
+    let history = s["status"]["fault_history"].as_array().unwrap();
+    assert!(
+        history
+            .iter()
+            .any(|e| e["fault"]["name"] == "encoder_silent" && e["t_ns"].as_u64() > Some(0)),
+        "the fault history has the fault with its time: {history:?}"
+    );
+    wait_until("the fault counted by kind", || {
+        status(&a, &base)["faults_total"]["encoder_silent"].as_u64() >= Some(1)
+    });
+    let (_, m) = get(&a, &format!("{base}/metrics"));
+    assert!(
+        m.lines()
+            .any(|l| l.starts_with("vscreen_faults_total{kind=\"encoder_silent\"} 1")),
+        "{m}"
+    );
+    // fault reset needs a login as every change does; the fault stays latched
+    let (code, r, _) = post(
+        &a,
+        &format!("{base}/api/command/fault-reset"),
+        None,
+        None,
+        &json!({}),
+    );
+    assert_eq!(code, 401, "{r}");
+    let (code, _, _) = post(
+        &a,
+        &format!("{base}/api/command/fault-reset"),
+        Some(&session),
+        None,
+        &json!({}),
+    );
+    assert_eq!(code, 403, "fault reset without the CSRF token");
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(status(&a, &base)["status"]["state"], "fault");
+    let (code, r, _) = post(
+        &a,
+        &format!("{base}/api/command/fault-reset"),
+        Some(&session),
+        Some(&csrf),
+        &json!({}),
+    );
+    assert_eq!(code, 200, "{r}");
+    assert!(
+        r["message"].as_str().unwrap().contains("fault reset"),
+        "{r}"
+    );
+    wait_until("idle after the reset", || {
+        let s = status(&a, &base);
+        s["status"]["state"] == "idle" && s["status"]["fault"].is_null()
+    });
+    // the reset holds (the drive talks again), and the history keeps the
+    // fault (the page's list)
+    std::thread::sleep(Duration::from_millis(500));
+    let s = status(&a, &base);
+    assert_eq!(s["status"]["state"], "idle", "{s}");
+    assert!(
+        s["status"]["fault_history"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["fault"]["name"] == "encoder_silent"),
+        "{s}"
+    );
+
     // the daemon's change record names the HMI user for each change
     let log = std::fs::read_to_string(dir.join("state").join("changes.log")).unwrap();
     let by_alice: Vec<Value> = log
@@ -344,7 +466,7 @@ fn operator_runs_the_screen_from_the_page() {
         .iter()
         .filter_map(|v| v["change"].as_str())
         .collect();
-    for w in ["profile-apply", "start", "stop"] {
+    for w in ["profile-apply", "start", "stop", "fault-reset"] {
         assert!(
             whats.contains(&w),
             "{w} by alice not in the change record:\n{log}"

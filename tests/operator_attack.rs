@@ -376,6 +376,221 @@ fn authorization_follows_the_peers_real_groups_not_the_user_database() {
     );
 }
 
+/// `vscreen hmi` running as uid 65534 with only `groups` (numeric gids), on
+/// the fixture's socket; killed on drop.
+struct HmiAs {
+    child: Child,
+    base: String,
+}
+
+impl HmiAs {
+    fn start(f: &Fixture, groups: &[u32]) -> HmiAs {
+        let list: Vec<String> = groups.iter().map(u32::to_string).collect();
+        let mut child = Command::new("setpriv")
+            .args([
+                "--reuid",
+                &STRANGER.to_string(),
+                "--regid",
+                &STRANGER.to_string(),
+            ])
+            .args(["--groups", &list.join(",")])
+            .arg("--")
+            .arg(env!("CARGO_BIN_EXE_vscreen"))
+            .arg("hmi")
+            .arg("--socket")
+            .arg(f.socket())
+            .args(["--listen", "127.0.0.1:0", "--users"])
+            .arg(f.dir.join("hmi-users"))
+            .arg("--profiles-dir")
+            .arg(f.dir.join("profiles"))
+            .arg("--config")
+            .arg(f.dir.join("no-such-config.toml"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("setpriv ... vscreen hmi");
+        // "vscreen hmi: serving http://127.0.0.1:PORT" once it listens
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let base = line
+            .trim()
+            .strip_prefix("vscreen hmi: serving ")
+            .unwrap_or_else(|| panic!("the HMI did not start: {line:?}"))
+            .to_string();
+        HmiAs { child, base }
+    }
+
+    fn agent() -> ureq::Agent {
+        ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            // a fresh connection per request: a pooled one the server closed
+            // (after a refusal that left the request body unread) failed a
+            // later request with "Peer disconnected" once
+            .max_idle_connections(0)
+            .build()
+            .into()
+    }
+
+    fn status(&self) -> serde_json::Value {
+        let mut r = Self::agent()
+            .get(&format!("{}/api/status", self.base))
+            .call()
+            .unwrap();
+        serde_json::from_str(&r.body_mut().read_to_string().unwrap()).unwrap()
+    }
+
+    /// POSTs `body` to `path` (with the session and its CSRF token, if given):
+    /// (HTTP status, JSON answer, the session cookie set).
+    fn post(
+        &self,
+        path: &str,
+        session: Option<(&str, &str)>,
+        body: serde_json::Value,
+    ) -> (u16, serde_json::Value, Option<String>) {
+        let mut req = Self::agent()
+            .post(&format!("{}{path}", self.base))
+            .header("content-type", "application/json");
+        if let Some((cookie, csrf)) = session {
+            req = req
+                .header("cookie", &format!("vscreen_session={cookie}"))
+                .header("x-csrf-token", csrf);
+        }
+        let mut r = req.send(body.to_string()).unwrap();
+        let cookie = r
+            .headers()
+            .get("set-cookie")
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.split(';').next())
+            .and_then(|v| v.strip_prefix("vscreen_session="))
+            .map(str::to_string);
+        let code = r.status().as_u16();
+        let v = serde_json::from_str(&r.body_mut().read_to_string().unwrap()).unwrap();
+        (code, v, cookie)
+    }
+
+    /// Logs alice in: (session cookie, CSRF token).
+    fn login(&self) -> (String, String) {
+        let (code, r, cookie) = self.post(
+            "/api/login",
+            None,
+            serde_json::json!({"user": "alice", "password": "s3cret-pass"}),
+        );
+        assert_eq!(code, 200, "{r}");
+        (
+            cookie.expect("a session cookie"),
+            r["csrf"].as_str().unwrap().to_string(),
+        )
+    }
+
+    fn wait_up(&self) {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while self.status()["up"] != true {
+            assert!(
+                Instant::now() < deadline,
+                "the HMI never saw the daemon: {}",
+                self.status()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for HmiAs {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn changes_by_alice(f: &Fixture) -> Vec<String> {
+    std::fs::read_to_string(f.dir.join("changes.log"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["on_behalf_of"] == "alice")
+        .filter_map(|v| v["change"].as_str().map(str::to_string))
+        .collect()
+}
+
+/// Issue 15 item 1: the daemon authorizes the HMI by its own process's
+/// groups; the name of the person logged in to the page (`on_behalf_of`) is
+/// only recorded and raises nothing. An HMI whose user is only in the status
+/// group shows the daemon but every change a logged-in operator makes on the
+/// page is refused by the daemon and never reaches the loop; the same HMI
+/// given the operator group as well gets them through, named in the record.
+#[test]
+fn an_hmi_in_the_status_group_only_cannot_change_anything_for_its_users() {
+    if !can_run("root and setpriv", is_root() && have("setpriv")) {
+        return;
+    }
+    let f = start_in(temp_dir("hmi"), strict_policy());
+    let hash = vscreen::hmi::auth::hash_password("s3cret-pass").unwrap();
+    std::fs::write(f.dir.join("hmi-users"), format!("alice:{hash}\n")).unwrap();
+    std::fs::create_dir_all(f.dir.join("profiles")).unwrap();
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/speed-hold.toml"),
+        f.dir.join("profiles/speed-hold.toml"),
+    )
+    .unwrap();
+
+    let viewer = HmiAs::start(&f, &[STATUS_GID]);
+    viewer.wait_up();
+    assert_eq!(
+        viewer.status()["status"]["state"],
+        "running",
+        "status is shown"
+    );
+    let session = viewer.login();
+    let s = (session.0.as_str(), session.1.as_str());
+    for (path, body) in [
+        ("/api/command/start", serde_json::json!({})),
+        ("/api/command/stop", serde_json::json!({})),
+        ("/api/command/fault-reset", serde_json::json!({})),
+        (
+            "/api/profile/apply",
+            serde_json::json!({"name": "speed-hold.toml"}),
+        ),
+    ] {
+        let (code, r, _) = viewer.post(path, Some(s), body);
+        let msg = r["message"].as_str().unwrap_or_default();
+        assert_eq!(code, 409, "{path} by a status-only HMI: {r}");
+        assert!(
+            msg.contains("the daemon refused") && msg.contains("may not change the daemon"),
+            "{path}: {msg}"
+        );
+    }
+    assert_eq!(
+        f.seen.load(Ordering::SeqCst),
+        0,
+        "a refused change reached the loop"
+    );
+    assert!(
+        changes_by_alice(&f).is_empty(),
+        "refusals are not changes: {:?}",
+        changes_by_alice(&f)
+    );
+    drop(viewer);
+
+    // the control: the same HMI with the operator group too gets through
+    let operator = HmiAs::start(&f, &[STATUS_GID, OPERATOR_GID]);
+    operator.wait_up();
+    let session = operator.login();
+    let (code, r, _) = operator.post(
+        "/api/command/stop",
+        Some((&session.0, &session.1)),
+        serde_json::json!({}),
+    );
+    assert_eq!(code, 200, "stop by an HMI in the operator group: {r}");
+    assert_eq!(
+        f.seen.load(Ordering::SeqCst),
+        1,
+        "the stop reached the loop"
+    );
+    assert_eq!(changes_by_alice(&f), ["stop"]);
+}
+
 /// Counts what the server logs (the daemon's journal in production).
 struct ByteLogger {
     bytes: AtomicU64,

@@ -100,6 +100,11 @@ def p99_between(c0, c1):
     return float("inf"), total
 
 
+# how long the daemon is stopped (SIGSTOP) for a fault: longer than the
+# config's encoder silence (3000 periods at 1 kHz = 3 s) below
+STALL_S = 4.0
+
+
 def start_processes(args, tmp):
     procs = []
     run_dir = os.path.join(tmp, "run")
@@ -253,7 +258,7 @@ def message(d):
     return by_id(d, "message").text
 
 
-def page_checks(args, d, hmi, prom, tmp):
+def page_checks(args, d, hmi, prom, tmp, daemon):
     d.get(hmi + "/")
     check("page loads", wait_for("the title", lambda: d.title == "vscreen"), d.title)
     ok = wait_for("live values", lambda: field(d, "ticks") not in ("", "-"))
@@ -347,6 +352,74 @@ def page_checks(args, d, hmi, prom, tmp):
     ok = wait_for("idle", lambda: field(d, "state") == "idle")
     check("Stop after login brings the state to idle", ok, f"page {field(d, 'state')}, daemon {state_of(hmi)}")
 
+    apply_from_directory(d)
+    fault_checks(d, hmi, daemon)
+
+
+def apply_from_directory(d):
+    """A shipped profile chosen from the directory's list and applied by a click
+    (at rest: it runs at the next start, which this test does not make)."""
+    from selenium.webdriver.support.ui import Select
+
+    def history():
+        # read in one script: the page replaces the list's items at every update
+        # (20 Hz), so an element found first is stale by the time it is read
+        return d.execute_script(
+            'return Array.from(document.querySelectorAll("#fault-history li")).map(li => li.textContent)'
+        )
+
+    import tomllib
+    from selenium.webdriver.support.ui import Select
+
+    choice = "speed-5hz.toml"
+    with open(os.path.join(ROOT, "profiles", choice), "rb") as f:
+        want = tomllib.load(f)["name"]
+    d.execute_script('document.getElementById("message").textContent = ""')
+    sel = Select(by_id(d, "profile-select"))
+    names = [o.get_attribute("value") for o in sel.options]
+    if not check("the profile list offers the directory's files", choice in names, ", ".join(names)):
+        return
+    sel.select_by_value(choice)
+    by_id(d, "profile-apply").click()
+    ok = wait_for("the apply", lambda: message(d) and by_id(d, "message").get_attribute("class") == "ok")
+    check(f"Apply profile ({choice}, chosen from the directory) is accepted", ok, message(d).replace("\n", " | ")[:200])
+    ok = wait_for("the profile in force", lambda: field(d, "profile_name") == want)
+    check("... and the page shows it in force (data-field=profile_name)", ok, field(d, "profile_name"))
+
+
+def fault_checks(d, hmi, daemon):
+    """A real fault at rest: the daemon stalled (SIGSTOP) longer than its
+    encoder silence allows latches `encoder_silent` when it runs again; the page
+    shows it by name and in the history; Fault reset returns to idle. (A fault
+    in motion would not do: the virtual prototype has almost no friction, and a
+    crank spinning free after an overspeed trips it again at once.)"""
+    import signal
+
+    def history():
+        # read in one script: the page replaces the list's items at every update
+        # (20 Hz), so an element found first is stale by the time it is read
+        return d.execute_script(
+            'return Array.from(document.querySelectorAll("#fault-history li")).map(li => li.textContent)'
+        )
+
+    daemon.send_signal(signal.SIGSTOP)
+    time.sleep(STALL_S)
+    daemon.send_signal(signal.SIGCONT)
+    ok = wait_for("the fault", lambda: field(d, "state") == "fault")
+    check(f"a {STALL_S:.0f} s stall of the daemon latches a fault", ok, f"page {field(d, 'state')}, daemon {state_of(hmi)}")
+    check("the page names the fault (data-field=fault)", "encoder_silent" in field(d, "fault"), field(d, "fault"))
+    h = wait_for("the fault history", lambda: [t for t in history() if "encoder_silent" in t])
+    check("the fault history lists it with its time", h and " s: encoder_silent" in h[0], " | ".join(history())[:200])
+
+    d.execute_script('document.getElementById("message").textContent = ""')
+    by_id(d, "fault-reset").click()
+    ok = wait_for("idle", lambda: field(d, "state") == "idle")
+    check("Fault reset brings the state to idle", ok, f"page {field(d, 'state')}, daemon {state_of(hmi)}; {message(d)}")
+    check("... the page shows no fault latched", field(d, "fault") == "none", field(d, "fault"))
+    time.sleep(1.0)
+    check("... it holds", field(d, "state") == "idle" and state_of(hmi) == "idle", f"page {field(d, 'state')}, daemon {state_of(hmi)}")
+    check("... and the history keeps the fault", any("encoder_silent" in t for t in history()), " | ".join(history())[:200])
+
 
 def promtool_check(hmi):
     text = get(hmi + "/metrics")
@@ -378,10 +451,16 @@ def promtool_check(hmi):
 def changes_log_names_user(tmp):
     path = os.path.join(tmp, "state", "changes.log")
     try:
-        text = open(path).read()
-    except OSError as e:
+        records = [json.loads(l) for l in open(path) if l.strip()]
+    except (OSError, ValueError) as e:
         return check("the daemon's change record names the HMI user", False, str(e))
-    check("the daemon's change record names the HMI user", USER in text, f"{text.count(USER)} line(s) with {USER!r}")
+    by_user = {r.get("change") for r in records if r.get("on_behalf_of") == USER and r.get("ok")}
+    want = ["start", "stop", "profile-apply", "fault-reset"]
+    check(
+        "the daemon's change record names the HMI user for each change",
+        all(w in by_user for w in want),
+        f"{len(records)} records; by {USER}: {sorted(by_user)}, wanted {want}",
+    )
 
 
 def jitter(args, hmi):
@@ -452,7 +531,7 @@ def main():
         check("prometheus is ready", wait_for("prometheus", lambda: "Ready" in get(prom + "/-/ready")), prom)
         driver = browser(args)
         try:
-            page_checks(args, driver, hmi, prom, tmp)
+            page_checks(args, driver, hmi, prom, tmp, dict(procs)["daemon"])
         except Exception as e:  # an element missing, a driver error: a failed check, with its reason
             check("page checks ran to the end", False, f"{type(e).__name__}: {e}".splitlines()[0])
             try:
