@@ -178,7 +178,9 @@ pub struct BusConfig {
     /// systemd-networkd or `ip link`).
     pub bitrate_bps: u32,
     /// The drive's encoder broadcast period (`axis0.config.can.encoder_msg_rate_ms`), ms,
-    /// 1..=1000. For the bus budget ([`crate::config::bus_budget`]).
+    /// 1..=1000, whole ms as on the drive: the encoder streams at 1 kHz at most, so a
+    /// 4 kHz loop reads a fresh estimate every fourth tick. For the bus budget
+    /// ([`crate::config::bus_budget`]).
     pub encoder_msg_rate_ms: u32,
     /// The drive's heartbeat period (`axis0.config.can.heartbeat_msg_rate_ms`), ms,
     /// 1..=1000. For the bus budget.

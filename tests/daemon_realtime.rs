@@ -52,4 +52,19 @@ fn demo_runs_in_real_time_without_fault() {
         s.expected_ticks
     );
     assert!(s.frames_rx > 0 && s.frames_tx > s.ticks);
+    // Issue 14 item 1: with SCHED_FIFO the demo locks its memory, as `cyclictest -m`
+    // does, and then nothing in the loop faults a page in after the warm-up (the
+    // stop's path included). Without the privilege the summary says why not.
+    let faults = s.loop_page_faults_after_warmup;
+    eprintln!("loop page faults after warm-up: {faults:?}");
+    if s.rt.iter().any(|l| l.starts_with("memory: locked")) {
+        assert_eq!(faults, Some(0), "rt {:?}", s.rt);
+    } else {
+        assert!(
+            s.rt.iter()
+                .any(|l| l.contains("SCHED_FIFO refused") || l.starts_with("memory: not locked")),
+            "neither locked nor said why: {:?}",
+            s.rt
+        );
+    }
 }

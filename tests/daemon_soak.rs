@@ -3,6 +3,8 @@
 //! starts. Too long for a debug build (about 20 min of wall time here), so it is
 //! `#[ignore]`d in the everyday suite and run by `.ci/run` in release:
 //! `cargo test --release -p vscreen --test daemon_soak -- --ignored`.
+//! It also holds the demo's memory to issue 14 item 5 (RSS < 10 MiB) over the whole
+//! run: this test process does nothing else, so its peak RSS (VmHWM) is the run's.
 
 use vscreen::app::demo::{run_demo, Args, DRIVE_UP_BEFORE_DAEMON_S};
 use vscreen::control::safety::SafetyState;
@@ -23,7 +25,7 @@ fn one_simulated_hour_at_the_default_speed_hold() {
     .expect("soak run");
     eprintln!(
         "soak: {:.0} s simulated in {:.1} s wall (x{:.1}); tracking RMS {:.3} %, max {:.3} rad/s; \
-         angle error max {:.4} rad, RMS {:.4} rad; ticks {} of {}; bus {:?}; stop confirmed {:?}; RSS {} KiB",
+         angle error max {:.4} rad, RMS {:.4} rad; ticks {} of {}; bus {:?}; stop confirmed {:?}; RSS {} KiB, peak {} KiB",
         s.duration_s,
         s.wall_s,
         s.real_time_factor,
@@ -35,7 +37,8 @@ fn one_simulated_hour_at_the_default_speed_hold() {
         s.expected_ticks,
         s.bus,
         s.stop_confirmed,
-        s.rss_kib
+        s.rss_kib,
+        s.rss_peak_kib
     );
     assert!(s.faults.is_empty(), "faults: {:?}", s.faults);
     assert_eq!(s.final_state, SafetyState::Idle);
@@ -59,4 +62,14 @@ fn one_simulated_hour_at_the_default_speed_hold() {
     assert!(bus.consistent, "{bus:?}");
     assert_eq!(bus.daemon_rx_dropped + bus.drive_rx_dropped, 0, "{bus:?}");
     assert_eq!(s.frames_rejected, 0);
+    // Memory bounded however long the run: nothing grows with its length (before,
+    // plot samples were kept without --plot: 17 MiB from 33 min on, 21.5 MiB a day).
+    const RSS_LIMIT_KIB: u64 = 10 * 1024;
+    assert!(s.rss_peak_kib > 0, "VmHWM unreadable");
+    assert!(
+        s.rss_peak_kib < RSS_LIMIT_KIB,
+        "peak RSS {} KiB (now {} KiB)",
+        s.rss_peak_kib,
+        s.rss_kib
+    );
 }

@@ -74,6 +74,12 @@ pub struct Args {
     /// summary's `rt` says what was done). For comparing what the split buys.
     #[arg(long)]
     pub no_pin: bool,
+    /// Do not lock the process's memory. By default, when SCHED_FIFO is granted, the
+    /// demo locks what it touches for the run (mlockall, MCL_ONFAULT; `cyclictest -m`
+    /// locks too) and pre-faults the loop's stack, so that no tick waits on a page
+    /// fault; the summary's `loop_page_faults_after_warmup` counts what faulted anyway.
+    #[arg(long)]
+    pub no_mlock: bool,
     /// Run in lock-step simulated time, as fast as the CPU allows (one thread, no
     /// sleeping, deterministic); the summary adds wall_s and real_time_factor.
     #[arg(long)]
@@ -115,6 +121,7 @@ impl Default for Args {
             quiet: true,
             no_rt: false,
             no_pin: false,
+            no_mlock: false,
             simulated: false,
             protocol: "0.6".into(),
             drive_start_turns: 0.0,
@@ -175,8 +182,14 @@ pub struct DemoSummary {
     pub bus_load_percent: f64,
     /// Frames written to the capture file.
     pub captured_frames: u64,
+    /// Page faults (minor + major) of the loop's thread after its first
+    /// [`LOOP_WARMUP_S`] until the loop ended (real time only): 0 when memory is
+    /// locked, as nothing in a tick allocates or touches a page for the first time.
+    pub loop_page_faults_after_warmup: Option<u64>,
     /// Resident memory of the process at the end (VmRSS), KiB.
     pub rss_kib: u64,
+    /// Peak resident memory of the process (VmHWM), KiB: what the run needed at most.
+    pub rss_peak_kib: u64,
     /// Real-time setup report (empty when not asked for).
     pub rt: Vec<String>,
     /// The plant's counters.
@@ -281,9 +294,30 @@ fn f64_cell(v: f64) -> AtomicU64 {
     AtomicU64::new(v.to_bits())
 }
 
-/// Most samples kept for the plots: 100 Hz for ~33 min, coarser beyond (a
-/// simulated day at 100 Hz would be 8.6 M samples, ~760 MB).
-const MAX_SAMPLES: usize = 200_000;
+/// Most samples kept for `--plot`: 100 Hz for ~3 min, evenly coarser beyond. At 88 B
+/// a sample that is 1.7 MiB whatever the run's length (issue 14 item 5: the demo's RSS
+/// stays under 10 MiB; the 200 000 kept before were 17 MiB and a day's soak read 21.5
+/// MiB), and more points than an SVG chart a few thousand pixels wide can show.
+const MAX_SAMPLES: usize = 20_000;
+
+/// Which ticks the recorder keeps for the plots: every `decim`-th, at most `keep` of
+/// them. Nothing without `--plot` (the samples serve only the plots); with it 100 Hz,
+/// or evenly coarser so that the whole run (`seconds` plus the ramp-down and stop
+/// margin) fits in [`MAX_SAMPLES`].
+fn sample_plan(plot: bool, seconds: f64, rate_hz: u32) -> (u64, usize) {
+    if !plot {
+        return (u64::MAX, 0);
+    }
+    let at_100hz = ((seconds + 6.0) * 100.0) as u64 + 16;
+    let keep = at_100hz.min(MAX_SAMPLES as u64);
+    let decim = ((rate_hz / 100).max(1) as u64) * at_100hz.div_ceil(keep);
+    (decim, keep as usize)
+}
+
+/// The loop's warm-up, s from its start: the page faults counted after it are the
+/// summary's `loop_page_faults_after_warmup` (arming and the first ticks of the ramp
+/// have run every path a tick takes by then; a stop's path is counted).
+pub const LOOP_WARMUP_S: f64 = 1.0;
 
 /// Longest `--seconds`, s: 31 days, longer than any soak (the README's is a day). Beyond
 /// it a typo is likelier than a need, and the run's nanosecond deadlines (u64 from
@@ -299,6 +333,8 @@ struct Recorder {
     hold_from_s: f64,
     stop_at_s: f64,
     decim: u64,
+    /// Most samples kept (0 without `--plot`).
+    keep: usize,
     n: u64,
     torque_min_nm: f64,
     torque_max_nm: f64,
@@ -315,17 +351,14 @@ struct Recorder {
 
 impl Recorder {
     fn new(args: &Args, t0_ns: u64, ramp_s: f64, stop_at_s: f64) -> Recorder {
-        let seconds_total = args.seconds + 6.0;
-        let at_100hz = (seconds_total * 100.0) as u64 + 16;
-        let keep = at_100hz.min(MAX_SAMPLES as u64);
-        // Record at 100 Hz, or coarser so that the whole run fits in MAX_SAMPLES.
-        let decim = ((args.rate_hz / 100).max(1) as u64) * at_100hz.div_ceil(keep);
+        let (decim, keep) = sample_plan(args.plot.is_some(), args.seconds, args.rate_hz);
         Recorder {
             t0_ns,
             target_rad_s: args.target_hz * core::f64::consts::TAU,
             hold_from_s: ramp_s + 1.0,
             stop_at_s,
             decim,
+            keep,
             n: 0,
             torque_min_nm: f64::INFINITY,
             torque_max_nm: f64::NEG_INFINITY,
@@ -337,7 +370,7 @@ impl Recorder {
             angle_err_max_rad: 0.0,
             res_sq_sum: 0.0,
             res_max_rad_s: 0.0,
-            samples: Vec::with_capacity(keep as usize),
+            samples: Vec::with_capacity(keep),
         }
     }
 
@@ -365,7 +398,7 @@ impl Recorder {
             self.res_sq_sum += r * r;
             self.res_max_rad_s = self.res_max_rad_s.max(r.abs());
         }
-        if self.n % self.decim == 0 && self.samples.len() < self.samples.capacity() {
+        if self.samples.len() < self.keep && self.n % self.decim == 0 {
             self.samples.push(Sample {
                 t_s,
                 speed_ref: s.speed_ref_rad_s,
@@ -609,6 +642,7 @@ struct RunOutcome<'a> {
     plant_ticks: u64,
     drive_watchdog_expiries: u64,
     bus: Option<BusCounters>,
+    loop_page_faults_after_warmup: Option<u64>,
 }
 
 fn summarize(o: RunOutcome<'_>) -> DemoSummary {
@@ -653,7 +687,9 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
         frames_rejected: frames.rx_unknown + frames.rx_malformed + frames.rx_wrong_node,
         bus_load_percent: o.bus_load_percent,
         captured_frames: o.captured,
+        loop_page_faults_after_warmup: o.loop_page_faults_after_warmup,
         rss_kib: rt::vm_rss_kib().unwrap_or(0),
+        rss_peak_kib: rt::vm_hwm_kib().unwrap_or(0),
         rt: o.rt_lines,
         plant_ticks: o.plant_ticks,
         protocol: o.args.protocol.clone(),
@@ -676,12 +712,16 @@ fn summarize(o: RunOutcome<'_>) -> DemoSummary {
 struct LoopRt {
     rt_lines: Vec<String>,
     rt_granted: bool,
+    /// Memory locked (unlock after the loop).
+    locked: bool,
     /// `(loop CPU, plant CPU)` when SCHED_FIFO is asked for and two CPUs are allowed.
     cpus: Option<(usize, usize)>,
 }
 
-/// SCHED_FIFO 50 for the loop (this thread), unless `--no-rt`; which CPUs to split,
-/// read before any thread is pinned (every thread spawned later inherits the mask).
+/// SCHED_FIFO 50 for the loop (this thread), unless `--no-rt`; then, unless
+/// `--no-mlock`, the process's memory locked (before the other threads start, so that
+/// their stacks, small for that reason, are locked too); which CPUs to split, read
+/// before any thread is pinned (every thread spawned later inherits the mask).
 fn loop_rt_setup(args: &Args) -> LoopRt {
     let mut rt_lines = Vec::new();
     let cpus = (!args.no_rt && !args.no_pin)
@@ -702,9 +742,24 @@ fn loop_rt_setup(args: &Args) -> LoopRt {
         }
     }
     let rt_granted = rt_lines.iter().any(|l| l.contains("SCHED_FIFO priority"));
+    // Locked only with SCHED_FIFO: without it the loop's wake-ups are the scheduler's,
+    // and a page fault is the least of its delays.
+    let locked = rt_granted
+        && !args.no_mlock
+        && match rt::lock_memory() {
+            Ok(()) => {
+                rt_lines.push("memory: locked (mlockall on fault), loop stack pre-faulted".into());
+                true
+            }
+            Err(e) => {
+                rt_lines.push(format!("memory: not locked ({e})"));
+                false
+            }
+        };
     LoopRt {
         rt_lines,
         rt_granted,
+        locked,
         cpus,
     }
 }
@@ -746,6 +801,8 @@ fn spawn_plant(
     let sh = shared.clone();
     std::thread::Builder::new()
         .name("vscreen-plant".into())
+        // locked in RAM whole under mlockall: the daemon's in-process plant's size
+        .stack_size(crate::app::run::THREAD_STACK_BYTES)
         .spawn(move || {
             let rt_report = want_rt.then(|| {
                 rt::apply(&crate::config::RtConfig {
@@ -794,6 +851,8 @@ fn spawn_capture(
     let mono0 = clock.now_ns();
     let h = std::thread::Builder::new()
         .name("vscreen-capture".into())
+        // formats candump lines only: small, as it is locked in RAM under mlockall
+        .stack_size(256 * 1024)
         .spawn(move || -> std::io::Result<u64> {
             crate::daemon::rt::reset_to_default_scheduler();
             let mut drain = |w: &mut CaptureWriter<std::fs::File>| -> std::io::Result<()> {
@@ -832,6 +891,8 @@ fn spawn_progress(
     let t0 = clock.now_ns();
     let h = std::thread::Builder::new()
         .name("vscreen-progress".into())
+        // formats one line: small, as it is locked in RAM under mlockall
+        .stack_size(256 * 1024)
         .spawn(move || {
             crate::daemon::rt::reset_to_default_scheduler();
             use std::io::Write;
@@ -923,6 +984,7 @@ fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
     let LoopRt {
         mut rt_lines,
         rt_granted,
+        locked,
         cpus,
     } = loop_rt_setup(args);
     let mut cfg = demo_daemon_config(args)?;
@@ -982,6 +1044,10 @@ fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
         clock.now_ns(),
         &mut rt_lines,
     );
+    // The stack a tick may reach, faulted in now (locked, when memory is).
+    rt::prefault_stack();
+    let warm_at_ns = t0 + (LOOP_WARMUP_S * 1e9) as u64;
+    let mut faults_at_warm: Option<u64> = None;
     // Start at the first tick: Arming waits for the drive's heartbeat to confirm.
     ctl.inject_command(Command::Start);
     let exit = run_loop_with(
@@ -992,6 +1058,9 @@ fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
         first_deadline_ns,
         |_| {},
         |rep, t_ns| {
+            if faults_at_warm.is_none() && t_ns >= warm_at_ns {
+                faults_at_warm = rt::thread_page_faults();
+            }
             // The plant thread published its state at its own last service tick: carry
             // its angle to the tick's time at its speed (the two threads are not in step).
             let at = shared.t_ns.load(Ordering::Acquire);
@@ -1002,6 +1071,13 @@ fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
         },
     );
     let t_end = clock.now_ns();
+    let loop_page_faults_after_warmup = faults_at_warm
+        .zip(rt::thread_page_faults())
+        .map(|(a, b)| b.saturating_sub(a));
+    if locked {
+        // What follows (joins, the summary, the plots) may allocate freely.
+        rt::unlock_memory();
+    }
     stop_all.store(true, Ordering::Relaxed);
     let (plant_stats, drive_watchdog_expiries, plant_rt) = plant_thread
         .join()
@@ -1038,6 +1114,7 @@ fn run_demo_realtime(args: &Args) -> anyhow::Result<DemoSummary> {
         plant_ticks: plant_stats.ticks,
         drive_watchdog_expiries,
         bus: None,
+        loop_page_faults_after_warmup,
     });
     drop(ctl);
     logger.join();
@@ -1177,6 +1254,7 @@ fn run_demo_simulated(args: &Args) -> anyhow::Result<DemoSummary> {
         plant_ticks: plant.stats().ticks,
         drive_watchdog_expiries: plant.drive().counters().watchdog_expiries,
         bus: Some(bus_counters),
+        loop_page_faults_after_warmup: None,
     });
     drop(ctl);
     logger.join();
@@ -1471,7 +1549,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.frames_tx, s.frames_rx, s.frames_rejected
     );
     println!("  bus load      {:.1} % of 1 Mbit/s", s.bus_load_percent);
-    println!("  memory        VmRSS {:.1} MiB", s.rss_kib as f64 / 1024.0);
+    println!(
+        "  memory        VmRSS {:.1} MiB, peak (VmHWM) {:.1} MiB",
+        s.rss_kib as f64 / 1024.0,
+        s.rss_peak_kib as f64 / 1024.0
+    );
     if let Some(p) = &args.capture {
         println!(
             "  capture       {} frames in {}",
@@ -1485,8 +1567,46 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             d.display()
         );
     }
+    if let Some(n) = s.loop_page_faults_after_warmup {
+        println!("  page faults   {n} on the loop's thread after its first {LOOP_WARMUP_S} s");
+    }
     for l in &s.rt {
         println!("  real-time     {l}");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn without_plot_nothing_is_kept_for_it() {
+        let (_, keep) = sample_plan(false, 86_400.0, 1000);
+        assert_eq!(keep, 0);
+        let (_, keep) = sample_plan(false, 20.0, 4000);
+        assert_eq!(keep, 0);
+    }
+
+    /// The plot's samples are bounded however long the run, and still span all of it:
+    /// every `decim`-th tick of the run (seconds + 6 s of stop margin) fits in `keep`.
+    #[test]
+    fn plot_samples_are_bounded_and_span_the_run() {
+        for (seconds, rate_hz) in [(20.0, 1000), (20.0, 4000), (3600.0, 1000), (86_400.0, 4000)] {
+            let (decim, keep) = sample_plan(true, seconds, rate_hz);
+            assert!(keep <= MAX_SAMPLES, "{seconds} s: {keep}");
+            let ticks = ((seconds + 6.0) * rate_hz as f64) as u64;
+            assert!(
+                ticks / decim <= keep as u64,
+                "{seconds} s at {rate_hz} Hz: {decim} {keep}"
+            );
+            // not coarser than needed: with half the stride it would not fit
+            assert!(
+                ticks / (decim / 2).max(1) + 1 >= keep as u64,
+                "{seconds} s at {rate_hz} Hz"
+            );
+        }
+        // a short run is sampled at 100 Hz
+        assert_eq!(sample_plan(true, 20.0, 1000), (10, 2616));
+    }
 }

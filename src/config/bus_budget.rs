@@ -12,10 +12,17 @@
 //! What a 1 Mbit/s bus sustains (worst-case stuffing; default telemetry at 100 Hz is
 //! 900 bit per tick = 9.0 %, the heartbeat every 10 ms 1.35 %): a 1 kHz loop with the
 //! encoder every tick, 33.35 %; 2 kHz with the encoder at 1 kHz, 42.85 %; 4 kHz with the
-//! encoder at 1 kHz (ODrive's fastest broadcast, 1 ms), 61.85 %; 4 kHz with the encoder
-//! every second tick (2 kHz), 75.35 %: fits; 4 kHz with the encoder every tick,
-//! 102.35 %: refused. At 500 kbit/s everything doubles: 1 kHz with the encoder every
-//! tick is 66.7 %, 2 kHz (encoder 1 kHz) 85.7 %: refused. Pinned by the tests below.
+//! encoder at 1 kHz (every fourth tick: ODrive's fastest broadcast, 1 ms), 61.85 %; 4 kHz
+//! with the encoder at 500 Hz (2 ms), 55.1 %. At 500 kbit/s everything doubles: 1 kHz
+//! with the encoder every tick is 66.7 %, 2 kHz (encoder 1 kHz) 85.7 %: refused.
+//!
+//! What can be configured: `encoder_msg_rate_ms` is a whole number of ms, as the drive's
+//! own setting is, so the encoder streams at 1 kHz at most and a loop faster than that
+//! gets a fresh estimate every `rate_hz / 1000`-th tick at best. An encoder every second
+//! tick at 4 kHz (2 kHz, 75.35 %, would fit the wire) or every tick (4 kHz, 102.35 %,
+//! would not) is not a configuration this daemon has: only polling by RTR or a drive
+//! with a sub-ms broadcast would give it, and neither is implemented. The two figures
+//! are pinned below for the day one is. Pinned by the tests below.
 
 use crate::can::budget::{self, Stream};
 use crate::can::cansimple::{self, CmdId, Message, NodeId};
@@ -149,8 +156,9 @@ mod tests {
 
     #[test]
     fn encoder_every_tick_at_4_khz_does_not_fit() {
-        // The encoder faster than ODrive's 1 ms broadcast (by RTR, or another drive): the
-        // config's period is in whole ms, so put 2 kHz and 4 kHz encoder streams in directly.
+        // The encoder faster than ODrive's 1 ms broadcast (by RTR, or another drive; not
+        // configurable: the config's period is whole ms), so put 2 kHz and 4 kHz encoder
+        // streams in directly: what such a schedule would cost.
         let c = cfg(4000, 1, 1_000_000);
         for (enc_hz, want) in [(2000.0, 75.35), (4000.0, 102.35)] {
             let mut s = streams(&c);

@@ -127,6 +127,85 @@ pub fn half_period_phase_ns(
     base + k * plant_period_ns
 }
 
+/// Smallest RLIMIT_MEMLOCK under which [`lock_memory`] still locks without CAP_IPC_LOCK:
+/// under `MCL_FUTURE` every later allocation must fit the limit or fail, and a demo
+/// process (its binary's text, its stacks, the plant) needs ~10-20 MiB.
+pub const MIN_MEMLOCK_BYTES: u64 = 64 * 1024 * 1024;
+
+/// `mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)`: every page the process has
+/// touched or will touch stays resident, so once the loop has warmed up (and its stack
+/// is pre-faulted, [`prefault_stack`]) nothing it touches faults again. `cyclictest -m`
+/// locks without MCL_ONFAULT, which also faults in every mapped page at once: for the
+/// demo that is its whole 5.9 MB binary text and every thread stack, measured 11.0 MiB
+/// RSS (12.5 MiB peak) against 6.8 MiB unlocked (10:15 UTC 2026-12-15, release, 4 s
+/// real-time demo), over issue 14's 10 MiB, for pages a tick never reads.
+/// Skipped (with the reason) when the process is not root and RLIMIT_MEMLOCK is below
+/// [`MIN_MEMLOCK_BYTES`], because an allocation past the limit would then abort the
+/// process instead of the lock failing.
+pub fn lock_memory() -> Result<(), String> {
+    // SAFETY: plain syscalls with plain-data arguments.
+    unsafe {
+        let mut lim = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        let root = libc::geteuid() == 0;
+        if !root
+            && libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) == 0
+            && lim.rlim_cur != libc::RLIM_INFINITY
+            && (lim.rlim_cur as u64) < MIN_MEMLOCK_BYTES
+        {
+            return Err(format!(
+                "RLIMIT_MEMLOCK {} KiB < {} KiB, not root",
+                lim.rlim_cur / 1024,
+                MIN_MEMLOCK_BYTES / 1024
+            ));
+        }
+        if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) != 0 {
+            return Err(os_err());
+        }
+    }
+    Ok(())
+}
+
+/// Undo [`lock_memory`] (after the loop: what follows may allocate freely).
+pub fn unlock_memory() {
+    // SAFETY: plain syscall.
+    unsafe { libc::munlockall() };
+}
+
+/// Bytes of its stack the demo's loop thread touches before the loop
+/// ([`prefault_stack`]): 4x the deepest the daemon's loop thread was measured to use
+/// (248 KiB, `app::run::THREAD_STACK_BYTES`, is the whole daemon's; a tick uses less).
+pub const PREFAULT_STACK_BYTES: usize = 256 * 1024;
+
+/// Touch [`PREFAULT_STACK_BYTES`] of the calling thread's stack below this frame, one
+/// write a page, so that a deeper call in the loop does not fault a stack page in (the
+/// main thread's stack grows on demand: `mlockall` locks only what is mapped so far,
+/// and later growth faults). The thread's stack must be larger than that.
+#[inline(never)]
+pub fn prefault_stack() {
+    let mut buf = core::mem::MaybeUninit::<[u8; PREFAULT_STACK_BYTES]>::uninit();
+    let p = buf.as_mut_ptr() as *mut u8;
+    for off in (0..PREFAULT_STACK_BYTES).step_by(4096) {
+        // SAFETY: within the buffer; a volatile write the compiler cannot drop.
+        unsafe { core::ptr::write_volatile(p.add(off), 0) };
+    }
+    core::hint::black_box(&buf);
+}
+
+/// Page faults (minor + major) of the calling thread so far (`getrusage(RUSAGE_THREAD)`).
+pub fn thread_page_faults() -> Option<u64> {
+    // SAFETY: rusage is plain data; the kernel fills it.
+    unsafe {
+        let mut ru: libc::rusage = core::mem::zeroed();
+        if libc::getrusage(libc::RUSAGE_THREAD, &mut ru) != 0 {
+            return None;
+        }
+        Some(ru.ru_minflt as u64 + ru.ru_majflt as u64)
+    }
+}
+
 /// Put the calling thread back on the default scheduler (helper threads spawned
 /// by a SCHED_FIFO thread inherit its policy; a logger must not compete with the loop).
 pub fn reset_to_default_scheduler() {
@@ -137,8 +216,17 @@ pub fn reset_to_default_scheduler() {
 
 /// Resident memory of this process (VmRSS from /proc/self/status), KiB.
 pub fn vm_rss_kib() -> Option<u64> {
+    proc_status_kib("VmRSS:")
+}
+
+/// Peak resident memory of this process (VmHWM from /proc/self/status), KiB.
+pub fn vm_hwm_kib() -> Option<u64> {
+    proc_status_kib("VmHWM:")
+}
+
+fn proc_status_kib(key: &str) -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let line = s.lines().find(|l| l.starts_with(key))?;
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
@@ -173,6 +261,41 @@ mod tests {
         }
     }
 
+    /// Uses `bytes` of stack, one write a page.
+    #[inline(never)]
+    fn use_stack<const N: usize>() {
+        let mut buf = [0u8; N];
+        for off in (0..N).step_by(4096) {
+            // SAFETY: within the buffer.
+            unsafe { core::ptr::write_volatile(buf.as_mut_ptr().add(off), 1) };
+        }
+        core::hint::black_box(&buf);
+    }
+
+    /// After the pre-fault, a call 3/4 as deep finds every stack page present; on a
+    /// fresh thread's stack without it the same call faults its pages in.
+    #[test]
+    fn a_prefaulted_stack_does_not_fault_in_the_loop() {
+        const DEEP: usize = PREFAULT_STACK_BYTES * 3 / 4;
+        let run = |prefault: bool| {
+            std::thread::Builder::new()
+                .stack_size(4 * PREFAULT_STACK_BYTES)
+                .spawn(move || {
+                    if prefault {
+                        prefault_stack();
+                    }
+                    let before = thread_page_faults().unwrap();
+                    use_stack::<DEEP>();
+                    thread_page_faults().unwrap() - before
+                })
+                .unwrap()
+                .join()
+                .unwrap()
+        };
+        assert_eq!(run(true), 0);
+        assert!(run(false) > 0, "a fresh stack faults: the check can see it");
+    }
+
     #[test]
     fn nothing_asked_nothing_done() {
         assert_eq!(apply(&RtConfig::default()), RtReport::default());
@@ -189,5 +312,6 @@ mod tests {
         });
         assert!(matches!(r.affinity, Some(Err(_))));
         assert!(vm_rss_kib().unwrap() > 0);
+        assert!(vm_hwm_kib().unwrap() >= vm_rss_kib().unwrap());
     }
 }
