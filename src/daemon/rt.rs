@@ -153,7 +153,7 @@ pub const MIN_MEMLOCK_BYTES: u64 = 64 * 1024 * 1024;
 /// Skipped (with the reason) when the process is not root and RLIMIT_MEMLOCK is below
 /// [`MIN_MEMLOCK_BYTES`], because an allocation past the limit would then abort the
 /// process instead of the lock failing.
-pub fn lock_memory() -> Result<(), String> {
+pub fn lock_memory() -> Result<(), LockError> {
     // SAFETY: plain syscalls with plain-data arguments.
     unsafe {
         let mut lim = libc::rlimit {
@@ -164,19 +164,31 @@ pub fn lock_memory() -> Result<(), String> {
         if !root
             && libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) == 0
             && lim.rlim_cur != libc::RLIM_INFINITY
-            && (lim.rlim_cur as u64) < MIN_MEMLOCK_BYTES
+            && lim.rlim_cur < MIN_MEMLOCK_BYTES
         {
-            return Err(format!(
-                "RLIMIT_MEMLOCK {} KiB < {} KiB, not root",
-                lim.rlim_cur / 1024,
-                MIN_MEMLOCK_BYTES / 1024
-            ));
+            return Err(LockError::LimitTooLow {
+                limit_kib: lim.rlim_cur / 1024,
+            });
         }
         if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) != 0 {
-            return Err(os_err());
+            return Err(LockError::Refused(os_err()));
         }
     }
     Ok(())
+}
+
+/// Why [`lock_memory`] did not lock.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum LockError {
+    /// Not root and RLIMIT_MEMLOCK below [`MIN_MEMLOCK_BYTES`]: not tried.
+    #[error("RLIMIT_MEMLOCK {limit_kib} KiB < {} KiB and not root", MIN_MEMLOCK_BYTES / 1024)]
+    LimitTooLow {
+        /// The soft limit, KiB.
+        limit_kib: u64,
+    },
+    /// mlockall itself refused.
+    #[error("mlockall refused: {0}")]
+    Refused(OsError),
 }
 
 /// Undo [`lock_memory`] (after the loop: what follows may allocate freely).
