@@ -491,11 +491,129 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
         }
         .into());
     }
+    let reg = regress(&y_mat, &y, &theta0, &scale)?;
+    let Regression {
+        theta,
+        se,
+        free,
+        r0,
+        resid,
+        cond_all,
+        identifiable,
+        r2_base,
+        r2,
+    } = reg;
+    let rms_torque = |r: &DVector<f64>| {
+        let mut acc = 0.0;
+        for i in 0..nw {
+            let a = y_mat[(i, 7)].max(1e-9);
+            acc += (r[i] / a).powi(2);
+        }
+        (acc / nw as f64).sqrt()
+    };
+    let mut params = base_params;
+    params.masses_kg.copy_from_slice(&theta[..5]);
+    params.friction.viscous_nm_per_rad_s = theta[6];
+    params.friction.coulomb_nm = theta[7];
+    let fitted_model =
+        Model::new(params).context("the fitted parameters do not give a working mechanism")?;
+    let rotor_j = theta[5];
+    let base_dyn = ModelDynamics::with_extra_inertia(base_model, theta0[5]);
+    let period_s = 1.0 / f64::from(base.loop_.rate_hz);
+    let base_delay = base.model.torque_delay_s / period_s;
+    let base_replay = replay_monitor(s, &base_dyn, base, base_delay);
+    let fitted_dyn = ModelDynamics::with_extra_inertia(fitted_model, rotor_j);
+    let delay_periods = fit_torque_delay(s, &fitted_dyn, base);
+    let replay = replay_monitor(s, &fitted_dyn, base, delay_periods);
+    let (rms, load) = (replay.rms_max_rad_s, replay.load_max_nm);
+    let base_rms = base_replay.rms_max_rad_s;
+    let bound = (RESIDUAL_BOUND_FACTOR * rms).max(RESIDUAL_BOUND_FLOOR_RAD_S);
+    let load_bound = (RESIDUAL_BOUND_FACTOR * load).max(base.faults.load_bound_nm);
+    let report = Report {
+        windows: nw,
+        speed_min_rad_s: vmin,
+        speed_max_rad_s: vmax,
+        cond_inertia_friction: cond_e,
+        cond_all,
+        identifiable,
+        params: (0..8)
+            .map(|p| Fitted {
+                name: PARAM_NAMES[p].into(),
+                base: theta0[p],
+                value: theta[p],
+                std_error: se[p],
+                fitted: free.contains(&p),
+            })
+            .collect(),
+        r2_base,
+        r2,
+        residual_rms_nm: rms_torque(&resid),
+        residual_rms_base_nm: rms_torque(&r0),
+        monitor_rms_max_base_rad_s: base_rms,
+        monitor_rms_max_rad_s: rms,
+        monitor_load_max_nm: load,
+        monitor_residual_rms_base_rad_s: base_replay.residual_rms_rad_s,
+        monitor_residual_rms_rad_s: replay.residual_rms_rad_s,
+        torque_delay_s: delay_periods * period_s,
+        residual_bound_rad_s: bound,
+        load_bound_nm: load_bound,
+    };
+    Ok(Fit {
+        report,
+        params,
+        rotor_inertia_kg_m2: rotor_j,
+    })
+}
+
+/// What the least-squares fit found, in the parameters' own units.
+#[derive(Debug, Clone)]
+struct Regression {
+    /// Fitted θ (the base value where not determined).
+    theta: [f64; 8],
+    /// Standard error of each θ (0 where not fitted).
+    se: [f64; 8],
+    /// The parameters fitted (the others kept at the base).
+    free: Vec<usize>,
+    /// Residual of the equations with the base θ.
+    r0: DVector<f64>,
+    /// Residual with the fitted θ.
+    resid: DVector<f64>,
+    /// Condition number of the last scaled regressor fitted.
+    cond_all: f64,
+    /// The kept combinations.
+    identifiable: Vec<Combination>,
+    /// R² with the base θ.
+    r2_base: f64,
+    /// R² with the fitted θ.
+    r2: f64,
+}
+
+/// The coefficient of determination of a residual `r` against the left sides `y`:
+/// `1 - |r|² / Σ (y - ȳ)²`.
+fn r_squared(y: &DVector<f64>, r: &DVector<f64>) -> f64 {
+    let mean = y.mean();
+    let tss = y.iter().map(|v| (v - mean).powi(2)).sum::<f64>();
+    1.0 - r.norm_squared() / tss
+}
+
+/// Truncated-SVD least squares of `y = Y θ` around the base `theta0`, on the columns
+/// scaled by `scale` (their norms): only the combinations with `σ_k ≥ σ_max /`
+/// [`MAX_COND`] are fitted; a mass that comes out non-physical (or a friction or
+/// inertia below zero) is not determined by the data: kept at the base, refitted.
+/// Standard errors `σ̂² Σ_k (V_ck / σ_k)² / scale_c²` with `σ̂² = |r|² / (n - kept)`.
+fn regress(
+    y_mat: &DMatrix<f64>,
+    y: &DVector<f64>,
+    theta0: &[f64; 8],
+    scale: &[f64],
+) -> anyhow::Result<Regression> {
+    let nw = y.len();
+    let ys = DMatrix::from_fn(nw, 8, |r, c| y_mat[(r, c)] / scale[c]);
     // Fit the deviation from the base on the identifiable subspace; a mass that comes
     // out non-physical is not determined by this capture: keep it at the base and refit.
-    let r0 = &y - &y_mat * DVector::from_row_slice(&theta0);
+    let r0 = y - y_mat * DVector::from_row_slice(theta0);
     let mut free: Vec<usize> = (0..8).collect();
-    let (mut theta, mut se, mut kept) = (theta0, [0.0; 8], Vec::new());
+    let (mut theta, mut se, mut kept) = (*theta0, [0.0; 8], Vec::new());
     let mut cond_all = 0.0;
     let mut resid = r0.clone();
     for _ in 0..8 {
@@ -518,7 +636,7 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
         resid = &r0 - &a * &delta;
         let dof = (nw - kept.len()).max(1) as f64;
         let sigma2 = resid.norm_squared() / dof;
-        theta = theta0;
+        theta = *theta0;
         se = [0.0; 8];
         for (c, &p) in free.iter().enumerate() {
             theta[p] = theta0[p] + delta[c] / scale[p];
@@ -568,71 +686,16 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
             });
         }
     }
-    let angle: f64 = y_mat.column(7).sum();
-    let tss = {
-        let mean = y.mean();
-        y.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
-    };
-    let rms_torque = |r: &DVector<f64>| {
-        let mut acc = 0.0;
-        for i in 0..nw {
-            let a = y_mat[(i, 7)].max(1e-9);
-            acc += (r[i] / a).powi(2);
-        }
-        let _ = angle;
-        (acc / nw as f64).sqrt()
-    };
-    let mut params = base_params;
-    params.masses_kg.copy_from_slice(&theta[..5]);
-    params.friction.viscous_nm_per_rad_s = theta[6];
-    params.friction.coulomb_nm = theta[7];
-    let fitted_model =
-        Model::new(params).context("the fitted parameters do not give a working mechanism")?;
-    let rotor_j = theta[5];
-    let base_dyn = ModelDynamics::with_extra_inertia(base_model, theta0[5]);
-    let period_s = 1.0 / f64::from(base.loop_.rate_hz);
-    let base_delay = base.model.torque_delay_s / period_s;
-    let base_replay = replay_monitor(s, &base_dyn, base, base_delay);
-    let fitted_dyn = ModelDynamics::with_extra_inertia(fitted_model, rotor_j);
-    let delay_periods = fit_torque_delay(s, &fitted_dyn, base);
-    let replay = replay_monitor(s, &fitted_dyn, base, delay_periods);
-    let (rms, load) = (replay.rms_max_rad_s, replay.load_max_nm);
-    let base_rms = base_replay.rms_max_rad_s;
-    let bound = (RESIDUAL_BOUND_FACTOR * rms).max(RESIDUAL_BOUND_FLOOR_RAD_S);
-    let load_bound = (RESIDUAL_BOUND_FACTOR * load).max(base.faults.load_bound_nm);
-    let report = Report {
-        windows: nw,
-        speed_min_rad_s: vmin,
-        speed_max_rad_s: vmax,
-        cond_inertia_friction: cond_e,
+    Ok(Regression {
+        theta,
+        se,
+        r2_base: r_squared(y, &r0),
+        r2: r_squared(y, &resid),
+        free,
+        r0,
+        resid,
         cond_all,
         identifiable,
-        params: (0..8)
-            .map(|p| Fitted {
-                name: PARAM_NAMES[p].into(),
-                base: theta0[p],
-                value: theta[p],
-                std_error: se[p],
-                fitted: free.contains(&p),
-            })
-            .collect(),
-        r2_base: 1.0 - r0.norm_squared() / tss,
-        r2: 1.0 - resid.norm_squared() / tss,
-        residual_rms_nm: rms_torque(&resid),
-        residual_rms_base_nm: rms_torque(&r0),
-        monitor_rms_max_base_rad_s: base_rms,
-        monitor_rms_max_rad_s: rms,
-        monitor_load_max_nm: load,
-        monitor_residual_rms_base_rad_s: base_replay.residual_rms_rad_s,
-        monitor_residual_rms_rad_s: replay.residual_rms_rad_s,
-        torque_delay_s: delay_periods * period_s,
-        residual_bound_rad_s: bound,
-        load_bound_nm: load_bound,
-    };
-    Ok(Fit {
-        report,
-        params,
-        rotor_inertia_kg_m2: rotor_j,
     })
 }
 
@@ -889,4 +952,233 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("  wrote {}", args.out.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    //! The regression on synthetic data whose parameters and noise are known: the
+    //! estimates, their standard errors, R² and the identifiable combinations are
+    //! checked against independent formulas (ordinary least squares by the normal
+    //! equations) and against the spread of the estimates over many noise draws.
+    use super::*;
+
+    /// A small deterministic generator: uniform and Gaussian draws.
+    struct Rng(u64);
+    impl Rng {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+        fn gauss(&mut self) -> f64 {
+            let (u, v) = (self.uniform(), self.uniform());
+            (-2.0 * u.ln()).sqrt() * (core::f64::consts::TAU * v).cos()
+        }
+    }
+
+    /// Parameters of the size the screen's are: grams of mass, a rotor inertia, friction.
+    const THETA: [f64; 8] = [0.014, 0.087, 0.062, 0.090, 0.047, 4.0e-5, 3.0e-4, 8.0e-3];
+
+    /// Columns of very different sizes, as the energy regressor's are.
+    const COLUMN_SIZE: [f64; 8] = [2.0, 1.0, 0.5, 1.5, 0.8, 300.0, 40.0, 6.0];
+
+    fn regressor(rng: &mut Rng, rows: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(rows, 8, |_, c| COLUMN_SIZE[c] * (rng.uniform() - 0.5))
+    }
+
+    fn column_norms(x: &DMatrix<f64>) -> Vec<f64> {
+        (0..x.ncols()).map(|c| x.column(c).norm()).collect()
+    }
+
+    fn noisy(rng: &mut Rng, x: &DMatrix<f64>, theta: &[f64; 8], sigma: f64) -> DVector<f64> {
+        let clean = x * DVector::from_row_slice(theta);
+        DVector::from_fn(x.nrows(), |r, _| clean[r] + sigma * rng.gauss())
+    }
+
+    /// The base model: every parameter 20 % off, as an unfitted model is.
+    fn base() -> [f64; 8] {
+        THETA.map(|t| 1.2 * t)
+    }
+
+    #[test]
+    fn a_well_posed_regression_matches_ordinary_least_squares() {
+        let mut rng = Rng(42);
+        let (rows, sigma) = (40, 2e-4);
+        let x = regressor(&mut rng, rows);
+        let y = noisy(&mut rng, &x, &THETA, sigma);
+        let theta0 = base();
+        let reg = regress(&x, &y, &theta0, &column_norms(&x)).unwrap();
+        assert_eq!(reg.free, (0..8).collect::<Vec<_>>(), "every parameter fitted");
+        assert_eq!(reg.identifiable.len(), 8, "all eight combinations kept");
+        assert!(reg.cond_all < MAX_COND, "cond {}", reg.cond_all);
+
+        // Independently: θ = (XᵀX)⁻¹ Xᵀ y, σ̂² = |y - Xθ|² / (n - p), cov = σ̂² (XᵀX)⁻¹.
+        let xtx_inv = (x.transpose() * &x).try_inverse().unwrap();
+        let ols = &xtx_inv * x.transpose() * &y;
+        let r = &y - &x * &ols;
+        let s2 = r.norm_squared() / (rows - 8) as f64;
+        let mean = y.mean();
+        let tss: f64 = y.iter().map(|v| (v - mean).powi(2)).sum();
+        for p in 0..8 {
+            let se = (s2 * xtx_inv[(p, p)]).sqrt();
+            let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+            assert!(
+                rel(reg.theta[p], ols[p]) < 1e-6,
+                "{}: {} vs OLS {}",
+                PARAM_NAMES[p],
+                reg.theta[p],
+                ols[p]
+            );
+            assert!(
+                rel(reg.se[p], se) < 1e-6,
+                "{}: SE {} vs OLS {se}",
+                PARAM_NAMES[p],
+                reg.se[p]
+            );
+            // and the truth lies within a few standard errors of the estimate
+            assert!(
+                (reg.theta[p] - THETA[p]).abs() < 4.0 * reg.se[p],
+                "{}: {} ± {} vs true {}",
+                PARAM_NAMES[p],
+                reg.theta[p],
+                reg.se[p],
+                THETA[p]
+            );
+        }
+        let r2 = 1.0 - r.norm_squared() / tss;
+        assert!((reg.r2 - r2).abs() < 1e-9, "R² {} vs {r2}", reg.r2);
+        let r0 = &y - &x * DVector::from_row_slice(&theta0);
+        let r2_base = 1.0 - r0.norm_squared() / tss;
+        assert!((reg.r2_base - r2_base).abs() < 1e-9);
+        assert!(reg.r2 > reg.r2_base, "the fit explains more than the base");
+        assert!((reg.resid.norm() - r.norm()).abs() < 1e-9 * r.norm().max(1e-30));
+    }
+
+    #[test]
+    fn standard_errors_are_the_spread_of_the_estimates_over_noise_draws() {
+        let mut rng = Rng(7);
+        let (rows, sigma, draws) = (60, 5e-4, 400);
+        let x = regressor(&mut rng, rows);
+        let scale = column_norms(&x);
+        let theta0 = base();
+        let (mut sum, mut sum_sq, mut se_sq) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+        let mut r2_sum = 0.0;
+        for _ in 0..draws {
+            let y = noisy(&mut rng, &x, &THETA, sigma);
+            let reg = regress(&x, &y, &theta0, &scale).unwrap();
+            for p in 0..8 {
+                sum[p] += reg.theta[p];
+                sum_sq[p] += reg.theta[p] * reg.theta[p];
+                se_sq[p] += reg.se[p] * reg.se[p];
+            }
+            r2_sum += reg.r2;
+        }
+        let n = draws as f64;
+        // The expected R²: 1 - (n - p) σ² / TSS of the clean signal plus the noise.
+        let clean = &x * DVector::from_row_slice(&THETA);
+        let mean = clean.mean();
+        let signal: f64 = clean.iter().map(|v| (v - mean).powi(2)).sum();
+        let noise = (rows - 1) as f64 * sigma * sigma;
+        let r2_expected = 1.0 - (rows - 8) as f64 * sigma * sigma / (signal + noise);
+        assert!(
+            ((r2_sum / n) - r2_expected).abs() < 0.2 * (1.0 - r2_expected),
+            "mean R² {} vs expected {r2_expected}",
+            r2_sum / n
+        );
+        for p in 0..8 {
+            let mean = sum[p] / n;
+            let spread = (sum_sq[p] / n - mean * mean).sqrt();
+            let se = (se_sq[p] / n).sqrt();
+            // unbiased: the mean within 4 standard errors of the mean
+            assert!(
+                (mean - THETA[p]).abs() < 4.0 * spread / n.sqrt(),
+                "{}: mean {mean} vs true {}",
+                PARAM_NAMES[p],
+                THETA[p]
+            );
+            // the reported SE is the spread (400 draws: ~3.5 % sampling error)
+            assert!(
+                (se / spread - 1.0).abs() < 0.12,
+                "{}: SE {se} vs spread {spread}",
+                PARAM_NAMES[p]
+            );
+        }
+    }
+
+    #[test]
+    fn a_combination_the_data_cannot_split_is_reported_and_left_alone() {
+        // Two masses whose columns are equal (links that always move together): only
+        // their sum is determined.
+        let mut rng = Rng(3);
+        let (rows, sigma) = (80, 2e-4);
+        let mut x = regressor(&mut rng, rows);
+        for r in 0..rows {
+            x[(r, 3)] = x[(r, 1)];
+        }
+        let y = noisy(&mut rng, &x, &THETA, sigma);
+        let scale = column_norms(&x);
+        let theta0 = base();
+        let reg = regress(&x, &y, &theta0, &scale).unwrap();
+        assert_eq!(reg.free, (0..8).collect::<Vec<_>>());
+        assert!(reg.cond_all > 1e6, "cond {}", reg.cond_all);
+        assert_eq!(reg.identifiable.len(), 7, "{:?}", reg.identifiable);
+        // The sum appears as one combination, equal weights in the scaled units.
+        let pair = reg
+            .identifiable
+            .iter()
+            .find(|c| c.weights.iter().any(|(n, _)| n == "masses_kg[1]"))
+            .expect("masses_kg[1] in a kept combination");
+        let w = |name: &str| {
+            pair.weights
+                .iter()
+                .find(|(n, _)| n == name)
+                .map_or(0.0, |(_, w)| *w)
+        };
+        assert!(
+            (w("masses_kg[1]") - w("masses_kg[3]")).abs() < 1e-6
+                && w("masses_kg[1]").abs() > 0.5,
+            "{pair:?}"
+        );
+        // Fitted: m1 + m3 (what the data see), not the difference (kept at the base).
+        let sum = |t: &[f64; 8]| t[1] + t[3];
+        let sum_se = (reg.se[1].powi(2) + reg.se[3].powi(2)).sqrt();
+        assert!(
+            (sum(&reg.theta) - sum(&THETA)).abs() < 4.0 * sum_se,
+            "{} ± {sum_se} vs {}",
+            sum(&reg.theta),
+            sum(&THETA)
+        );
+        let diff = |t: &[f64; 8]| t[1] - t[3];
+        assert!(
+            (diff(&reg.theta) - diff(&theta0)).abs() < 1e-9,
+            "the undetermined direction moved: {} vs {}",
+            diff(&reg.theta),
+            diff(&theta0)
+        );
+        // the other parameters are still found
+        for p in [0, 2, 4, 5, 6, 7] {
+            assert!(
+                (reg.theta[p] - THETA[p]).abs() < 4.0 * reg.se[p],
+                "{}",
+                PARAM_NAMES[p]
+            );
+        }
+    }
+
+    #[test]
+    fn a_mass_the_data_make_negative_is_kept_at_the_base() {
+        let mut rng = Rng(11);
+        let x = regressor(&mut rng, 60);
+        let mut truth = THETA;
+        truth[2] = -0.01; // no physical mechanism: the data say "negative"
+        let y = noisy(&mut rng, &x, &truth, 1e-4);
+        let theta0 = base();
+        let reg = regress(&x, &y, &theta0, &column_norms(&x)).unwrap();
+        assert!(!reg.free.contains(&2), "free {:?}", reg.free);
+        assert_eq!(reg.theta[2], theta0[2]);
+        assert_eq!(reg.se[2], 0.0);
+        assert_eq!(reg.free.len(), 7);
+    }
 }
