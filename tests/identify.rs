@@ -18,6 +18,7 @@ use vscreen::control::fault::FaultCode;
 use vscreen::control::profile::{ProfileLimits, TorqueProfile};
 use vscreen::daemon::controller::Links;
 use vscreen::daemon::sim::{with_daemon_drive_settings, SimRig};
+use vscreen::tools::identify::MAX_COND;
 use vscreen_plant::mechanism::Mechanism;
 use vscreen_plant::{Fault, FaultKind, FaultPlan, PlantConfig};
 
@@ -97,9 +98,15 @@ impl Lcg {
     }
 }
 
-/// The as-built default perturbed at random: masses ±10 %, inertias ±15 %, every
-/// joint's friction ×0.5..1.6, torque constant 0.93..1.03. The test never reads the
-/// values back except through the plant's own equivalent friction.
+/// The as-built default perturbed at random as one build differs from the next:
+/// masses ±10 %, inertias ±15 %, every joint's friction ×0.5..1.6 (Coulomb and
+/// viscous apart) with its break-away 1.1..1.6x its Coulomb level and a Stribeck
+/// speed of 0.02..0.2 rad/s; the torque constant 0.93..1.03, ripple 0.5..3 % and
+/// cogging 1..4 mN*m at any phase, the current loop's bandwidth 1..2 kHz; the
+/// coupling 150..500 N*m/rad (resonance ~310..560 Hz) with a damping ratio
+/// 0.05..0.2; encoder noise 0.2..1.0 count and eccentricity 0.5..3 mrad at any
+/// phase. The test never reads the values back except through the plant's own
+/// equivalent friction.
 fn perturbed_plant(seed: u64) -> PlantConfig {
     let mut r = Lcg(seed);
     let mut p = PlantConfig::default();
@@ -113,13 +120,88 @@ fn perturbed_plant(seed: u64) -> PlantConfig {
     for j in [
         &mut f.r1, &mut f.r2, &mut f.r3, &mut f.r4, &mut f.r5, &mut f.s6, &mut f.s7,
     ] {
-        let k = r.uniform(0.5, 1.6);
-        j.coulomb_nm *= k;
-        j.static_nm *= k;
+        j.coulomb_nm *= r.uniform(0.5, 1.6);
+        j.static_nm = j.coulomb_nm * r.uniform(1.1, 1.6);
+        j.stribeck_rad_s = r.uniform(0.02, 0.2);
         j.viscous_nm_per_rad_s *= r.uniform(0.5, 1.6);
     }
-    p.build.torque.kt_ratio = r.uniform(0.93, 1.03);
+    let tau = std::f64::consts::TAU;
+    let t = &mut p.build.torque;
+    t.kt_ratio = r.uniform(0.93, 1.03);
+    t.ripple = r.uniform(0.005, 0.03);
+    t.ripple_phase_rad = r.uniform(0.0, tau);
+    t.cogging_nm = r.uniform(1e-3, 4e-3);
+    t.cogging_phase_rad = r.uniform(0.0, tau);
+    t.current_bandwidth_hz = r.uniform(1000.0, 2000.0);
+    let c = &mut p.build.coupling;
+    c.stiffness_nm_per_rad = r.uniform(150.0, 500.0);
+    c.damping_ratio = r.uniform(0.05, 0.2);
+    let e = &mut p.build.encoder;
+    e.noise_counts_std = r.uniform(0.2, 1.0);
+    e.eccentricity_rad = r.uniform(0.5e-3, 3e-3);
+    e.eccentricity_phase_rad = r.uniform(0.0, tau);
+    p.validate().unwrap();
     p
+}
+
+/// The whole acceptance on one plant: learned from the identify sequence, friction
+/// within 25 %, the hold on the fitted model against the unfitted one, a jam and a
+/// broken strut caught within 200 ms.
+fn accept(name: &str, plant: &PlantConfig) {
+    let learned = learn(name, plant);
+    check_report(&learned.report);
+    check_friction(plant, &learned.report);
+    let d = dir(name);
+    check_hold(&d.join("plant.toml"), &learned);
+    let cfg = DaemonConfig::load(&learned.fitted).unwrap();
+    check_detection(&cfg, plant);
+    let _ = std::fs::remove_dir_all(d);
+}
+
+/// What identify reports on a good capture: the energy equations explained (R^2),
+/// every parameter it fitted with a finite positive standard error, the inertia and
+/// both friction coefficients among them, and the kept combinations each of unit
+/// norm with the best determined first.
+fn check_report(r: &serde_json::Value) {
+    let r2 = r["r2"].as_f64().unwrap();
+    assert!(r2 > 0.999, "R^2 {r2}");
+    assert!(r2 > r["r2_base"].as_f64().unwrap());
+    let params = r["params"].as_array().unwrap();
+    for p in params.iter().filter(|p| p["fitted"] == true) {
+        let (v, se) = (
+            p["value"].as_f64().unwrap(),
+            p["std_error"].as_f64().unwrap(),
+        );
+        assert!(se.is_finite() && se > 0.0, "{p}");
+        assert!(se < 0.2 * v.abs(), "{} poorly determined: {p}", p["name"]);
+    }
+    for name in [
+        "rotor_inertia_kg_m2",
+        "friction.viscous_nm_per_rad_s",
+        "friction.coulomb_nm",
+    ] {
+        assert!(
+            params
+                .iter()
+                .any(|p| p["name"] == name && p["fitted"] == true),
+            "{name} not fitted"
+        );
+    }
+    let combos = r["identifiable"].as_array().unwrap();
+    assert!(!combos.is_empty());
+    assert_eq!(combos[0]["relative_singular_value"].as_f64(), Some(1.0));
+    for c in combos {
+        let s = c["relative_singular_value"].as_f64().unwrap();
+        assert!((1.0 / MAX_COND..=1.0).contains(&s), "{c}");
+        // weights above 0.1 are listed: their squares sum to at most 1
+        let w2: f64 = c["weights"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|w| w[1].as_f64().unwrap().powi(2))
+            .sum();
+        assert!(w2 <= 1.0 + 1e-9 && w2 > 0.3, "{c}");
+    }
 }
 
 struct Learned {
@@ -281,40 +363,51 @@ fn detection_s(cfg: &DaemonConfig, plant: &PlantConfig, kind: FaultKind) -> (f64
     panic!("{kind:?} not detected");
 }
 
+/// The 200 ms for a jam and a broken strut, holding 3 Hz on the fitted config.
+/// The strut took 239 ms while the bound was one number for every speed (3x the worst
+/// healthy RMS anywhere in the capture, 0.54 rad/s, set at 1 and 5 Hz, 7x the healthy
+/// level at 3 Hz): its first ~0.19 s give a residual of 0.2-0.4 rad/s, of one sign, and
+/// only the platform's swing through afterwards crossed 0.54. The RMS filter's 0.1 s
+/// cost ~10 ms of it (5 ms filter: 228 ms). With the bounds scheduled on the speed and
+/// the mean checked as well as the RMS (`control::residual`), it is caught in the
+/// first phase.
+fn check_detection(cfg: &DaemonConfig, plant: &PlantConfig) {
+    for kind in [FaultKind::Jam { friction_nm: 0.4 }, FaultKind::BrokenStrut] {
+        let (dt, f) = detection_s(cfg, plant, kind);
+        eprintln!("{kind:?}: {f:?} {:.0} ms after it began", dt * 1e3);
+        assert!(dt <= 0.2, "{kind:?} took {dt} s");
+    }
+}
+
 #[test]
 fn the_as_built_prototype_is_learned_and_its_faults_still_caught() {
-    let plant = PlantConfig::default();
-    let learned = learn("default", &plant);
-    check_friction(&plant, &learned.report);
-    let d = dir("default");
-    check_hold(&d.join("plant.toml"), &learned);
-    let cfg = DaemonConfig::load(&learned.fitted).unwrap();
-    // Jam: measured 66 ms. Broken strut: measured 232 ms, over the 200 ms: the
-    // swinging platform's reaction builds up over ~0.1 s and the residual's RMS filter
-    // (0.1 s, `control::residual`) adds its own; bounded here at what is met, and the
-    // shortfall is stated in the README.
-    for (kind, bound_s) in [
-        (FaultKind::Jam { friction_nm: 0.4 }, 0.2),
-        (FaultKind::BrokenStrut, 0.3),
-    ] {
-        let (dt, f) = detection_s(&cfg, &plant, kind);
-        eprintln!("{kind:?}: {f:?} {:.0} ms after it began", dt * 1e3);
-        assert!(dt <= bound_s, "{kind:?} took {dt} s");
-    }
-    let _ = std::fs::remove_dir_all(d);
+    accept("default", &PlantConfig::default());
 }
 
 #[test]
 fn seeded_random_plants_are_learned_too() {
     for seed in [7u64, 1234] {
-        let plant = perturbed_plant(seed);
-        let name = format!("seed{seed}");
-        let learned = learn(&name, &plant);
-        check_friction(&plant, &learned.report);
-        let d = dir(&name);
-        check_hold(&d.join("plant.toml"), &learned);
-        let _ = std::fs::remove_dir_all(d);
+        accept(&format!("seed{seed}"), &perturbed_plant(seed));
     }
+}
+
+/// A plant the fit was never tuned on, through the same acceptance:
+/// `VSCREEN_IDENTIFY_PLANT=plant.toml cargo test -p vscreen --test identify outside`.
+/// Without it, a third seed, which no figure in the README was measured on.
+#[test]
+fn an_outside_plant_is_learned_too() {
+    let plant = match std::env::var_os("VSCREEN_IDENTIFY_PLANT") {
+        Some(path) => {
+            let text = std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("VSCREEN_IDENTIFY_PLANT={path:?}: {e}"));
+            let p = PlantConfig::from_toml_str(&text)
+                .unwrap_or_else(|e| panic!("VSCREEN_IDENTIFY_PLANT={path:?}: {e}"));
+            eprintln!("plant from VSCREEN_IDENTIFY_PLANT={path:?}");
+            p
+        }
+        None => perturbed_plant(2026),
+    };
+    accept("outside", &plant);
 }
 
 /// Item 3: the identify sequence excites what the fit needs better than the demo's

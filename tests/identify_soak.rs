@@ -96,8 +96,15 @@ fn an_hour_on_the_fitted_model_without_a_false_trip() {
     let secs: f64 = seconds.parse().unwrap();
     assert!(s["duration_s"].as_f64().unwrap() >= secs - 5.0, "{s}");
     assert!(s["tracking_rms_percent"].as_f64().unwrap() <= 0.5, "{s}");
-    // the residual stayed far below the bound identify wrote
-    let bound = report["residual_bound_rad_s"].as_f64().unwrap();
+    // the residual stayed far below the bound identify wrote for this speed (3 Hz):
+    // scheduled on the speed, interpolated as the daemon does
+    let points: Vec<[f64; 2]> =
+        serde_json::from_value(report["residual_bound_by_speed"].clone()).unwrap();
+    let schedule = vscreen::control::SpeedSchedule::new(&points).unwrap();
+    let bound = schedule
+        .at(3.0 * std::f64::consts::TAU)
+        .unwrap_or(report["residual_bound_rad_s"].as_f64().unwrap());
+    eprintln!("bound at 3 Hz: {bound} rad/s");
     assert!(
         s["residual"]["rms_rad_s"].as_f64().unwrap() < bound / 3.0,
         "{s}"

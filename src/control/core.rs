@@ -707,7 +707,14 @@ impl<D: CrankDynamics> ControlCore<D> {
             time_constant_s: f.residual_time_constant_s,
             load_time_constant_s: f.load_time_constant_s,
             inertia_kg_m2: self.inertia_kg_m2,
-            bound_rad_s: f.residual_bound_rad_s + f.residual_bound_per_rad_s * c.qd_rad_s.abs(),
+            bound_rad_s: f
+                .residual_bound_by_speed
+                .at(c.qd_rad_s)
+                .unwrap_or(f.residual_bound_rad_s + f.residual_bound_per_rad_s * c.qd_rad_s.abs()),
+            mean_bound_rad_s: f
+                .residual_mean_bound_by_speed
+                .at(c.qd_rad_s)
+                .unwrap_or(f64::INFINITY),
             load_bound_nm: f.load_bound_nm,
             persistence_s: f.residual_persistence_s,
         };

@@ -35,5 +35,7 @@ pub mod turns;
 pub use self::core::{Command, ControlCore, DriveActions, DriveState, Heartbeat, StepOutput};
 pub use dynamics::{CrankDynamics, PlatformMotion};
 pub use fault::{FaultCode, FaultHistory, LimitFlags};
-pub use params::{ControlParams, EncoderConfig, FaultThresholds, Limits, StopConfig};
+pub use params::{
+    ControlParams, EncoderConfig, FaultThresholds, Limits, SpeedSchedule, StopConfig,
+};
 pub use safety::SafetyState;

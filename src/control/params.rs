@@ -91,6 +91,94 @@ impl Default for EncoderConfig {
     }
 }
 
+/// A bound scheduled on the crank speed: up to [`SpeedSchedule::MAX_POINTS`] points
+/// `[speed_rad_s, bound_rad_s]`, speeds strictly increasing, linear between them.
+/// Fixed-size (the thresholds are `Copy` and the control step allocates nothing); in
+/// TOML an array of pairs, `[[6.3, 0.44], [18.8, 0.22]]`.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(try_from = "Vec<[f64; 2]>", into = "Vec<[f64; 2]>")]
+pub struct SpeedSchedule {
+    points: [[f64; 2]; SpeedSchedule::MAX_POINTS],
+    len: usize,
+}
+
+impl SpeedSchedule {
+    /// Most points a schedule holds.
+    pub const MAX_POINTS: usize = 16;
+    /// No schedule.
+    pub const EMPTY: SpeedSchedule = SpeedSchedule {
+        points: [[0.0; 2]; SpeedSchedule::MAX_POINTS],
+        len: 0,
+    };
+
+    /// A schedule from its points; refused (naming why) unless the speeds are finite,
+    /// >= 0 and strictly increasing, the bounds finite and > 0, and at most
+    /// [`SpeedSchedule::MAX_POINTS`] of them.
+    pub fn new(points: &[[f64; 2]]) -> Result<SpeedSchedule, &'static str> {
+        if points.len() > SpeedSchedule::MAX_POINTS {
+            return Err("at most 16 [speed_rad_s, bound_rad_s] points");
+        }
+        let mut s = SpeedSchedule::EMPTY;
+        for (k, &[v, b]) in points.iter().enumerate() {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err("speeds finite and >= 0, rad/s");
+            }
+            if !(b.is_finite() && b > 0.0) {
+                return Err("bounds finite and > 0, rad/s");
+            }
+            if k > 0 && v <= points[k - 1][0] {
+                return Err("speeds strictly increasing");
+            }
+            s.points[k] = [v, b];
+        }
+        s.len = points.len();
+        Ok(s)
+    }
+
+    /// The points.
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.points[..self.len]
+    }
+
+    /// Hot path: the bound at `speed_rad_s` (its magnitude), or `None` outside the
+    /// points' speed range (or when empty).
+    #[inline]
+    pub fn at(&self, speed_rad_s: f64) -> Option<f64> {
+        let v = speed_rad_s.abs();
+        let p = self.points();
+        let (first, last) = (p.first()?, p.last()?);
+        if !(first[0]..=last[0]).contains(&v) {
+            return None;
+        }
+        for w in p.windows(2) {
+            let ([v0, b0], [v1, b1]) = (w[0], w[1]);
+            if v <= v1 {
+                return Some(b0 + (b1 - b0) * (v - v0) / (v1 - v0));
+            }
+        }
+        Some(first[1]) // a single point
+    }
+}
+
+impl Default for SpeedSchedule {
+    fn default() -> Self {
+        SpeedSchedule::EMPTY
+    }
+}
+
+impl TryFrom<Vec<[f64; 2]>> for SpeedSchedule {
+    type Error = &'static str;
+    fn try_from(v: Vec<[f64; 2]>) -> Result<Self, Self::Error> {
+        SpeedSchedule::new(&v)
+    }
+}
+
+impl From<SpeedSchedule> for Vec<[f64; 2]> {
+    fn from(s: SpeedSchedule) -> Self {
+        s.points().to_vec()
+    }
+}
+
 /// When a condition becomes a latched fault.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
@@ -106,6 +194,19 @@ pub struct FaultThresholds {
     /// The bound grows with the crank speed by this much per rad/s (model mismatch
     /// and the encoder's lag both grow with speed), rad/s per rad/s.
     pub residual_bound_per_rad_s: f64,
+    /// The residual's bound scheduled on the crank speed, `[speed_rad_s, bound_rad_s]`
+    /// points in increasing speed, interpolated linearly; outside the points, and when
+    /// empty, the bound is `residual_bound_rad_s + residual_bound_per_rad_s * |qd|`.
+    /// `vscreen identify` writes it from the fitted model's healthy residual at each
+    /// speed of the capture (see `tools::identify`).
+    #[schemars(with = "Vec<[f64; 2]>")]
+    pub residual_bound_by_speed: SpeedSchedule,
+    /// Bound on the magnitude of the residual's mean (over the RMS's ~0.1 s),
+    /// scheduled on the crank speed as `residual_bound_by_speed`; not checked at
+    /// speeds outside its points (nor when empty, the default). Written by
+    /// `vscreen identify`.
+    #[schemars(with = "Vec<[f64; 2]>")]
+    pub residual_mean_bound_by_speed: SpeedSchedule,
     /// The residual must stay beyond its bound this long to fault, s.
     pub residual_persistence_s: f64,
     /// Time constant of the speed observer that produces the residual, s.
@@ -134,6 +235,8 @@ impl Default for FaultThresholds {
             // 1.5 / 2.1 / 3.6. The bound 0.5 + 0.05 * |qd| sits between, ~2x from each.
             residual_bound_rad_s: 0.5,
             residual_bound_per_rad_s: 0.05,
+            residual_bound_by_speed: SpeedSchedule::EMPTY,
+            residual_mean_bound_by_speed: SpeedSchedule::EMPTY,
             residual_persistence_s: 0.1,
             residual_time_constant_s: 0.05,
             load_time_constant_s: 1.0,
@@ -385,6 +488,40 @@ mod tests {
     #[test]
     fn defaults_are_valid() {
         ControlParams::at_rate_hz(1000.0).validate().unwrap();
+    }
+
+    #[test]
+    fn a_speed_schedule_interpolates_and_says_where_it_does_not_apply() {
+        let s = SpeedSchedule::new(&[[6.0, 0.4], [18.0, 0.2], [30.0, 0.5]]).unwrap();
+        assert_eq!(s.at(6.0), Some(0.4));
+        assert!((s.at(12.0).unwrap() - 0.3).abs() < 1e-12);
+        assert!((s.at(-24.0).unwrap() - 0.35).abs() < 1e-12, "by |speed|");
+        assert_eq!(s.at(30.0), Some(0.5));
+        assert_eq!(s.at(5.9), None);
+        assert_eq!(s.at(30.1), None);
+        assert_eq!(SpeedSchedule::EMPTY.at(10.0), None);
+        let one = SpeedSchedule::new(&[[10.0, 0.3]]).unwrap();
+        assert_eq!((one.at(10.0), one.at(11.0)), (Some(0.3), None));
+        // TOML both ways
+        #[derive(Deserialize, Serialize)]
+        struct W {
+            s: SpeedSchedule,
+        }
+        let w: W = toml::from_str("s = [[6.0, 0.4], [18.0, 0.2], [30.0, 0.5]]").unwrap();
+        assert_eq!(w.s, s);
+        let back: W = toml::from_str(&toml::to_string(&w).unwrap()).unwrap();
+        assert_eq!(back.s, s);
+        for bad in [
+            "s = [[18.0, 0.4], [6.0, 0.2]]",
+            "s = [[6.0, 0.4], [6.0, 0.2]]",
+            "s = [[-1.0, 0.4]]",
+            "s = [[6.0, 0.0]]",
+            "s = [[6.0, nan]]",
+        ] {
+            assert!(toml::from_str::<W>(bad).is_err(), "{bad} accepted");
+        }
+        let many: Vec<[f64; 2]> = (0..17).map(|k| [k as f64, 0.1]).collect();
+        assert!(SpeedSchedule::new(&many).is_err());
     }
 
     #[test]

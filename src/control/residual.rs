@@ -17,14 +17,35 @@
 //! (so friction does not make a residual), while an abrupt change of the
 //! dynamics — a broken strut changes the inertia and the gravity load within a
 //! turn — shows up in `r` at once. Two faults follow:
-//! - the RMS of `r` over ~0.1 s beyond its bound for the persistence time
-//!   ([`ResidualVerdict::Residual`]): the motion does not fit the model;
+//! - the RMS of `r` over ~0.1 s, or the magnitude of its mean over the same time,
+//!   beyond its bound for the persistence time ([`ResidualVerdict::Residual`]): the
+//!   motion does not fit the model. The RMS sees any mismatch; the mean sees a
+//!   mismatch of one sign, which is what a sudden change of the dynamics is at
+//!   first (a broken strut: the crank runs slower than predicted for the first
+//!   ~0.2 s), while the healthy residual of a fitted model (torque ripple,
+//!   cogging, encoder noise) is mostly zero-mean at these time scales: the mean
+//!   separates the two about twice as well as the RMS does (measured on the
+//!   as-built prototype at 3 Hz: largest healthy mean 0.03 against RMS 0.07 rad/s,
+//!   both ~0.25 rad/s in the strut's first 0.15 s);
 //! - `|d|` beyond its bound for the persistence time ([`ResidualVerdict::Overload`]):
 //!   the motion fits only with a large extra load (a jam stalling the crank,
 //!   a material overload).
 //!
 //! A single noisy sample is not a fault; neither is a transient that ends
 //! within the persistence time.
+//!
+//! **The bounds** are not constants of this module: they are statements about the
+//! healthy residual's distribution on one machine with one model, so they come from
+//! measuring it. `vscreen identify` replays this monitor with the fitted model over
+//! the commissioning capture and writes each bound as 3x the largest healthy value of
+//! the same statistic, scheduled on the crank speed (`faults.residual_bound_by_speed`,
+//! `faults.residual_mean_bound_by_speed`, see `tools::identify`), since the healthy
+//! residual itself varies with the speed by 2x. The defaults (`0.5 + 0.05 |q̇|`, no
+//! mean check) are for an unfitted model. The RMS filter's time constant
+//! ([`RMS_TIME_CONSTANT_S`]) costs little detection time: on the as-built prototype a
+//! 5 ms filter would catch the broken strut 12 ms sooner than the 0.1 s one, at a 1.7x
+//! higher healthy RMS; what a fault needs is a bound matched to the healthy level at
+//! its operating point, and a statistic that sees its signature.
 
 /// Time constant of the residual's RMS filter, s.
 pub const RMS_TIME_CONSTANT_S: f64 = 0.1;
@@ -40,6 +61,9 @@ pub struct ResidualSettings {
     pub inertia_kg_m2: f64,
     /// Bound on the residual's RMS, rad/s.
     pub bound_rad_s: f64,
+    /// Bound on the magnitude of the residual's mean (same filter), rad/s;
+    /// infinite: not checked.
+    pub mean_bound_rad_s: f64,
     /// Bound on the estimated load torque, N*m.
     pub load_bound_nm: f64,
     /// How long a bound must be exceeded to fault, s.
@@ -64,6 +88,7 @@ pub struct ResidualMonitor {
     qdd_pred_rad_s2: f64,
     load_nm: f64,
     rms_sq: f64,
+    mean_rad_s: f64,
     residual_rad_s: f64,
     residual_beyond_s: f64,
     load_beyond_s: f64,
@@ -98,6 +123,11 @@ impl ResidualMonitor {
         self.rms_sq.sqrt()
     }
 
+    /// Mean of the residual over the last ~0.1 s (the RMS's filter), rad/s.
+    pub fn residual_mean_rad_s(&self) -> f64 {
+        self.mean_rad_s
+    }
+
     /// The estimated load torque the model does not know (resisting: negative), N*m.
     /// Add it to the commanded torque when predicting.
     pub fn load_nm(&self) -> f64 {
@@ -127,8 +157,11 @@ impl ResidualMonitor {
         self.qdd_pred_rad_s2 = qdd_pred_rad_s2;
         let a = (dt_s / RMS_TIME_CONSTANT_S).clamp(0.0, 1.0);
         self.rms_sq += a * (r * r - self.rms_sq);
+        self.mean_rad_s += a * (r - self.mean_rad_s);
 
-        let bad_r = !self.rms_sq.is_finite() || self.rms_sq.sqrt() > s.bound_rad_s;
+        let bad_r = !self.rms_sq.is_finite()
+            || self.rms_sq.sqrt() > s.bound_rad_s
+            || self.mean_rad_s.abs() > s.mean_bound_rad_s;
         self.residual_beyond_s = if bad_r {
             self.residual_beyond_s + dt_s
         } else {
@@ -159,6 +192,7 @@ mod tests {
         load_time_constant_s: 1.0,
         inertia_kg_m2: 1e-3,
         bound_rad_s: 1.0,
+        mean_bound_rad_s: f64::INFINITY,
         load_bound_nm: 0.1,
         persistence_s: 0.1,
     };
@@ -238,6 +272,35 @@ mod tests {
         // 400 rad/s^2 at 20 rad/s the model cannot explain: the RMS residual ~ 400*0.05/sqrt(2)... well beyond 1.
         let (_, v) = run(0.0, 400.0, 1.0);
         assert_eq!(v, ResidualVerdict::Residual);
+    }
+
+    #[test]
+    fn a_one_signed_residual_trips_the_mean_bound_before_the_rms_bound() {
+        // The model predicts 300 rad/s^2 more than the crank does for 0.2 s: a residual
+        // of one sign, ~0.3 rad/s, under the RMS bound (1.0); with a mean bound of
+        // 0.15 it is a fault, within the filter's rise plus the persistence.
+        let s = ResidualSettings {
+            mean_bound_rad_s: 0.15,
+            ..S
+        };
+        let dt = 1e-3;
+        for (settings, want) in [(S, None), (s, Some(0.1 + 0.1))] {
+            let mut m = ResidualMonitor::new();
+            let mut tripped = None;
+            for k in 0..1000 {
+                let t = k as f64 * dt;
+                let extra = if (0.3..0.5).contains(&t) { 300.0 } else { 0.0 };
+                let v = m.update(10.0, extra + m.load_nm() / S.inertia_kg_m2, dt, &settings);
+                if v == ResidualVerdict::Residual && tripped.is_none() {
+                    tripped = Some(t - 0.3);
+                }
+            }
+            match (tripped, want) {
+                (None, None) => {}
+                (Some(t), Some(w)) => assert!(t <= w, "tripped {t} s after it began"),
+                other => panic!("{other:?}"),
+            }
+        }
     }
 
     #[test]

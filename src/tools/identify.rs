@@ -34,11 +34,25 @@
 //! naming the combination it could not see and the speed range it covered.
 //!
 //! **Residual thresholds.** The fitted model then replays the daemon's residual
-//! monitor ([`crate::control::residual`]) over the capture: the bound on the residual's
-//! RMS is [`RESIDUAL_BOUND_FACTOR`] times the largest healthy RMS it saw (never below
-//! [`RESIDUAL_BOUND_FLOOR_RAD_S`]), speed-independent; the load bound likewise from the
-//! largest learned load, never below the base config's; the persistence is shortened to
-//! at most [`FITTED_PERSISTENCE_S`] (the margin allows it).
+//! monitor ([`crate::control::residual`]) over the capture, and every bound written is
+//! [`RESIDUAL_BOUND_FACTOR`] times the largest value the healthy machine gave the same
+//! statistic under the same filter: a threshold is a statement about the residual's
+//! healthy distribution, which only the fitted model on this machine's capture can
+//! measure (on the twin it is ~0, on an unfitted model it is the model error, 10x
+//! larger). The healthy residual depends on the operating point (at 1 Hz the cogging
+//! and ripple are filtered less by the inertia, at 5 Hz the model's errors grow with
+//! the speed: largest RMS 0.15, 0.07, 0.16 rad/s over 30 s holds at 1, 3, 5 Hz on the as-built
+//! default), so one number for every speed is set by the worst one and is several
+//! times too lax elsewhere; the bounds are therefore **scheduled on the crank speed**
+//! (`faults.residual_bound_by_speed` for the RMS, `faults.residual_mean_bound_by_speed`
+//! for the mean; [`bound_schedule`]): one point per [`SCHEDULE_BIN_RAD_S`] bin the
+//! capture ran in, from the bin and its neighbours. `residual_bound_rad_s` (the same
+//! rule over the whole capture, never below [`RESIDUAL_BOUND_FLOOR_RAD_S`]) applies at
+//! speeds the capture did not cover; the load bound likewise from the largest learned
+//! load, never below the base config's; the persistence is shortened to at most
+//! [`FITTED_PERSISTENCE_S`]. The factor 3 is the margin for what a 32 s capture does
+//! not show: the hour's rarer coincidences, another day's temperature. A broken strut
+//! at 3 Hz is then caught in ~90 ms instead of 239 ms (see `tests/identify.rs`).
 //!
 //! Known bias: the delivered torque is the commanded one times the motor's true torque
 //! constant over the configured one; the fit cannot tell that factor from a uniform
@@ -50,6 +64,7 @@ use crate::can::cansimple::{self, Message, ProtocolVersion};
 use crate::config::DaemonConfig;
 use crate::control::dynamics::{CrankDynamics, InverseDynamics, ModelDynamics};
 use crate::control::residual::{ResidualMonitor, ResidualSettings};
+use crate::control::SpeedSchedule;
 use anyhow::Context;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
@@ -69,11 +84,17 @@ pub const SG_HALF: usize = 20;
 pub const RESIDUAL_BOUND_FACTOR: f64 = 3.0;
 /// Smallest residual bound written, rad/s.
 pub const RESIDUAL_BOUND_FLOOR_RAD_S: f64 = 0.05;
+/// Width of the crank-speed bins the residual bound is scheduled on, rad/s (half a
+/// turn per second: the shipped excitation holds at whole and half turns per second).
+pub const SCHEDULE_BIN_RAD_S: f64 = core::f64::consts::PI;
+/// Healthy running a speed bin needs in the capture to set its own bound, s.
+pub const SCHEDULE_MIN_TIME_S: f64 = 0.2;
+/// Speed bins counted (up to 100π rad/s, 50 turn/s).
+const MAX_SCHEDULE_BINS: usize = 100;
 
 /// Persistence written with the fitted bounds, s (at most; a shorter base value is kept).
 /// The healthy residual of a fitted model stays a factor [`RESIDUAL_BOUND_FACTOR`] below
-/// its bound, so a shorter confirmation is safe, and it is what brings a broken strut's
-/// detection under 200 ms (302 ms with the default 0.1 s on the as-built default plant).
+/// its bound, so a shorter confirmation is safe (a jam is caught in ~60 ms with it).
 pub const FITTED_PERSISTENCE_S: f64 = 0.03;
 
 /// The parameters in θ, as they are named in the written config.
@@ -392,8 +413,13 @@ pub struct Report {
     /// The torque delay measured: the one (0 to 3 loop periods) whose replayed
     /// residual is smallest, s; written as `[model] torque_delay_s`.
     pub torque_delay_s: f64,
-    /// Residual bound written, rad/s.
+    /// Residual bound written, rad/s: over the whole capture, and the daemon's bound
+    /// at speeds outside `residual_bound_by_speed`.
     pub residual_bound_rad_s: f64,
+    /// The bound scheduled on the crank speed, `[speed_rad_s, bound_rad_s]` points.
+    pub residual_bound_by_speed: Vec<[f64; 2]>,
+    /// The bound on the residual's mean, scheduled likewise.
+    pub residual_mean_bound_by_speed: Vec<[f64; 2]>,
     /// Load bound written, N*m.
     pub load_bound_nm: f64,
 }
@@ -556,6 +582,8 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
         monitor_residual_rms_rad_s: replay.residual_rms_rad_s,
         torque_delay_s: delay_periods * period_s,
         residual_bound_rad_s: bound,
+        residual_bound_by_speed: bound_schedule(&replay.rms_max_by_speed, bound),
+        residual_mean_bound_by_speed: bound_schedule(&replay.mean_max_by_speed, bound),
         load_bound_nm: load_bound,
     };
     Ok(Fit {
@@ -700,7 +728,7 @@ fn regress(
 }
 
 /// What the daemon's residual monitor saw, replayed over a capture.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Replay {
     /// Largest residual RMS (the monitor's 0.1 s filter), rad/s.
     rms_max_rad_s: f64,
@@ -708,6 +736,11 @@ struct Replay {
     load_max_nm: f64,
     /// RMS of the per-sample residual over all of it, rad/s.
     residual_rms_rad_s: f64,
+    /// Per speed bin `k` (|q̇| within half a [`SCHEDULE_BIN_RAD_S`] of `k` bins): the
+    /// largest residual RMS there and the running time spent there, (rad/s, s).
+    rms_max_by_speed: Vec<(f64, f64)>,
+    /// The same for the magnitude of the residual's mean.
+    mean_max_by_speed: Vec<(f64, f64)>,
 }
 
 /// The torque delay, in loop periods, that makes the fitted model's replayed
@@ -752,6 +785,7 @@ fn replay_monitor(
             .unwrap_or(1e-3)
             + dynamics.extra_inertia_kg_m2(),
         bound_rad_s: f64::INFINITY,
+        mean_bound_rad_s: f64::INFINITY,
         load_bound_nm: f64::INFINITY,
         persistence_s: f64::INFINITY,
     };
@@ -759,6 +793,8 @@ fn replay_monitor(
     let (mut rms_max, mut load_max) = (0.0f64, 0.0f64);
     let (mut sq, mut count) = (0.0f64, 0usize);
     let mut running_since: Option<f64> = None;
+    let (mut by_speed, mut mean_by_speed): (Vec<(f64, f64)>, Vec<(f64, f64)>) =
+        (Vec::new(), Vec::new());
     // as the core's torque_in_force_nm: d = n + f periods
     let n = delay_periods.floor() as usize;
     let frac = delay_periods - n as f64;
@@ -778,6 +814,21 @@ fn replay_monitor(
         let dt = s.t_s[i] - s.t_s[i - 1];
         mon.update(qd, qdd, dt, &settings);
         if s.t_s[i] - since > 1.0 {
+            let k = (qd.abs() / SCHEDULE_BIN_RAD_S).round() as usize;
+            if k < MAX_SCHEDULE_BINS {
+                if by_speed.len() <= k {
+                    by_speed.resize(k + 1, (0.0, 0.0));
+                }
+                if mean_by_speed.len() <= k {
+                    mean_by_speed.resize(k + 1, (0.0, 0.0));
+                }
+                let b = &mut by_speed[k];
+                b.0 = b.0.max(mon.residual_rms_rad_s());
+                b.1 += dt;
+                let b = &mut mean_by_speed[k];
+                b.0 = b.0.max(mon.residual_mean_rad_s().abs());
+                b.1 += dt;
+            }
             rms_max = rms_max.max(mon.residual_rms_rad_s());
             load_max = load_max.max(mon.load_nm().abs());
             sq += mon.residual_rad_s().powi(2);
@@ -785,6 +836,8 @@ fn replay_monitor(
         }
     }
     Replay {
+        rms_max_by_speed: by_speed,
+        mean_max_by_speed: mean_by_speed,
         rms_max_rad_s: rms_max,
         load_max_nm: load_max,
         residual_rms_rad_s: if count > 0 {
@@ -793,6 +846,48 @@ fn replay_monitor(
             f64::NAN
         },
     }
+}
+
+/// The residual bound scheduled on the crank speed from the fitted model's replayed
+/// healthy residual: a point at the centre of each speed bin the capture ran in for at
+/// least [`SCHEDULE_MIN_TIME_S`], [`RESIDUAL_BOUND_FACTOR`] × the largest RMS seen in
+/// that bin or its two neighbours (so that the linear interpolation between centres
+/// never falls below a healthy value seen between them), never below
+/// [`RESIDUAL_BOUND_FLOOR_RAD_S`]; a bin inside the range that the capture crossed too
+/// briefly gets `global_bound` (the bound over the whole capture), as do speeds
+/// outside the points (the daemon falls back to `residual_bound_rad_s`). Coarser bins
+/// when the capture spans more than [`SpeedSchedule::MAX_POINTS`] of them.
+fn bound_schedule(by_speed: &[(f64, f64)], global_bound: f64) -> Vec<[f64; 2]> {
+    let seen: Vec<usize> = (0..by_speed.len())
+        .filter(|&k| by_speed[k].1 >= SCHEDULE_MIN_TIME_S)
+        .collect();
+    let (Some(&lo), Some(&hi)) = (seen.first(), seen.last()) else {
+        return Vec::new();
+    };
+    let m = (hi - lo) / SpeedSchedule::MAX_POINTS + 1; // bins merged per point
+    let merged: Vec<(f64, f64)> = by_speed
+        .chunks(m)
+        .map(|c| {
+            c.iter()
+                .fold((0.0f64, 0.0), |a, b| (a.0.max(b.0), a.1 + b.1))
+        })
+        .collect();
+    let (lo, hi) = (lo / m, hi / m);
+    let centre =
+        |j: usize| (j * m) as f64 * SCHEDULE_BIN_RAD_S + (m - 1) as f64 * 0.5 * SCHEDULE_BIN_RAD_S;
+    (lo..=hi)
+        .map(|j| {
+            let bound = if merged[j].1 >= SCHEDULE_MIN_TIME_S {
+                let near = j.saturating_sub(1)..=(j + 1).min(merged.len() - 1);
+                let worst = near.map(|i| merged[i].0).fold(0.0f64, f64::max);
+                (RESIDUAL_BOUND_FACTOR * worst).max(RESIDUAL_BOUND_FLOOR_RAD_S)
+            } else {
+                global_bound
+            };
+            [centre(j), bound]
+        })
+        .take(SpeedSchedule::MAX_POINTS)
+        .collect()
 }
 
 /// The base config with the fitted model inline and the thresholds from the fit.
@@ -807,6 +902,11 @@ pub fn fitted_config(base: &DaemonConfig, fit: &Fit) -> DaemonConfig {
     c.model.rotor_inertia_kg_m2 = fit.rotor_inertia_kg_m2;
     c.faults.residual_bound_rad_s = fit.report.residual_bound_rad_s;
     c.faults.residual_bound_per_rad_s = 0.0;
+    c.faults.residual_bound_by_speed =
+        SpeedSchedule::new(&fit.report.residual_bound_by_speed).unwrap_or(SpeedSchedule::EMPTY);
+    c.faults.residual_mean_bound_by_speed =
+        SpeedSchedule::new(&fit.report.residual_mean_bound_by_speed)
+            .unwrap_or(SpeedSchedule::EMPTY);
     c.faults.load_bound_nm = fit.report.load_bound_nm;
     c.faults.residual_persistence_s = c.faults.residual_persistence_s.min(FITTED_PERSISTENCE_S);
     c.model.torque_delay_s = fit.report.torque_delay_s;
@@ -1010,7 +1110,11 @@ mod tests {
         let y = noisy(&mut rng, &x, &THETA, sigma);
         let theta0 = base();
         let reg = regress(&x, &y, &theta0, &column_norms(&x)).unwrap();
-        assert_eq!(reg.free, (0..8).collect::<Vec<_>>(), "every parameter fitted");
+        assert_eq!(
+            reg.free,
+            (0..8).collect::<Vec<_>>(),
+            "every parameter fitted"
+        );
         assert_eq!(reg.identifiable.len(), 8, "all eight combinations kept");
         assert!(reg.cond_all < MAX_COND, "cond {}", reg.cond_all);
 
@@ -1137,8 +1241,7 @@ mod tests {
                 .map_or(0.0, |(_, w)| *w)
         };
         assert!(
-            (w("masses_kg[1]") - w("masses_kg[3]")).abs() < 1e-6
-                && w("masses_kg[1]").abs() > 0.5,
+            (w("masses_kg[1]") - w("masses_kg[3]")).abs() < 1e-6 && w("masses_kg[1]").abs() > 0.5,
             "{pair:?}"
         );
         // Fitted: m1 + m3 (what the data see), not the difference (kept at the base).
