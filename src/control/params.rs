@@ -114,8 +114,8 @@ impl SpeedSchedule {
     };
 
     /// A schedule from its points; refused (naming why) unless the speeds are finite,
-    /// >= 0 and strictly increasing, the bounds finite and > 0, and at most
-    /// [`SpeedSchedule::MAX_POINTS`] of them.
+    /// at least 0 and strictly increasing, the bounds finite and positive, and at
+    /// most [`SpeedSchedule::MAX_POINTS`] of them.
     pub fn new(points: &[[f64; 2]]) -> Result<SpeedSchedule, &'static str> {
         if points.len() > SpeedSchedule::MAX_POINTS {
             return Err("at most 16 [speed_rad_s, bound_rad_s] points");

@@ -276,20 +276,20 @@ mod tests {
 
     #[test]
     fn a_one_signed_residual_trips_the_mean_bound_before_the_rms_bound() {
-        // The model predicts 300 rad/s^2 more than the crank does for 0.2 s: a residual
-        // of one sign, ~0.3 rad/s, under the RMS bound (1.0); with a mean bound of
-        // 0.15 it is a fault, within the filter's rise plus the persistence.
+        // The model predicts 8 rad/s^2 more than the crank does for 0.4 s: a residual
+        // of one sign, ~8 * T = 0.4 rad/s, under the RMS bound (1.0); with a mean bound
+        // of 0.15 it is a fault, within the filters' rise plus the persistence.
         let s = ResidualSettings {
             mean_bound_rad_s: 0.15,
             ..S
         };
         let dt = 1e-3;
-        for (settings, want) in [(S, None), (s, Some(0.1 + 0.1))] {
+        for (settings, want) in [(S, None), (s, Some(0.3))] {
             let mut m = ResidualMonitor::new();
             let mut tripped = None;
-            for k in 0..1000 {
+            for k in 0..1500 {
                 let t = k as f64 * dt;
-                let extra = if (0.3..0.5).contains(&t) { 300.0 } else { 0.0 };
+                let extra = if (0.3..0.7).contains(&t) { 8.0 } else { 0.0 };
                 let v = m.update(10.0, extra + m.load_nm() / S.inertia_kg_m2, dt, &settings);
                 if v == ResidualVerdict::Residual && tripped.is_none() {
                     tripped = Some(t - 0.3);

@@ -793,8 +793,8 @@ fn replay_monitor(
     let (mut rms_max, mut load_max) = (0.0f64, 0.0f64);
     let (mut sq, mut count) = (0.0f64, 0usize);
     let mut running_since: Option<f64> = None;
-    let (mut by_speed, mut mean_by_speed): (Vec<(f64, f64)>, Vec<(f64, f64)>) =
-        (Vec::new(), Vec::new());
+    let mut by_speed: Vec<(f64, f64)> = Vec::new();
+    let mut mean_by_speed: Vec<(f64, f64)> = Vec::new();
     // as the core's torque_in_force_nm: d = n + f periods
     let n = delay_periods.floor() as usize;
     let frac = delay_periods - n as f64;
