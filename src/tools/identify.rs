@@ -34,11 +34,25 @@
 //! naming the combination it could not see and the speed range it covered.
 //!
 //! **Residual thresholds.** The fitted model then replays the daemon's residual
-//! monitor ([`crate::control::residual`]) over the capture: the bound on the residual's
-//! RMS is [`RESIDUAL_BOUND_FACTOR`] times the largest healthy RMS it saw (never below
-//! [`RESIDUAL_BOUND_FLOOR_RAD_S`]), speed-independent; the load bound likewise from the
-//! largest learned load, never below the base config's; the persistence is shortened to
-//! at most [`FITTED_PERSISTENCE_S`] (the margin allows it).
+//! monitor ([`crate::control::residual`]) over the capture, and every bound written is
+//! [`RESIDUAL_BOUND_FACTOR`] times the largest value the healthy machine gave the same
+//! statistic under the same filter: a threshold is a statement about the residual's
+//! healthy distribution, which only the fitted model on this machine's capture can
+//! measure (on the twin it is ~0, on an unfitted model it is the model error, 10x
+//! larger). The healthy residual depends on the operating point (at 1 Hz the cogging
+//! and ripple are filtered less by the inertia, at 5 Hz the model's errors grow with
+//! the speed: largest RMS 0.15, 0.07, 0.16 rad/s over 30 s holds at 1, 3, 5 Hz on the as-built
+//! default), so one number for every speed is set by the worst one and is several
+//! times too lax elsewhere; the bounds are therefore **scheduled on the crank speed**
+//! (`faults.residual_bound_by_speed` for the RMS, `faults.residual_mean_bound_by_speed`
+//! for the mean; [`bound_schedule`]): one point per [`SCHEDULE_BIN_RAD_S`] bin the
+//! capture ran in, from the bin and its neighbours. `residual_bound_rad_s` (the same
+//! rule over the whole capture, never below [`RESIDUAL_BOUND_FLOOR_RAD_S`]) applies at
+//! speeds the capture did not cover; the load bound likewise from the largest learned
+//! load, never below the base config's; the persistence is shortened to at most
+//! [`FITTED_PERSISTENCE_S`]. The factor 3 is the margin for what a 32 s capture does
+//! not show: the hour's rarer coincidences, another day's temperature. A broken strut
+//! at 3 Hz is then caught in ~90 ms instead of 239 ms (see `tests/identify.rs`).
 //!
 //! Known bias: the delivered torque is the commanded one times the motor's true torque
 //! constant over the configured one; the fit cannot tell that factor from a uniform
@@ -50,6 +64,7 @@ use crate::can::cansimple::{self, Message, ProtocolVersion};
 use crate::config::DaemonConfig;
 use crate::control::dynamics::{CrankDynamics, InverseDynamics, ModelDynamics};
 use crate::control::residual::{ResidualMonitor, ResidualSettings};
+use crate::control::SpeedSchedule;
 use anyhow::Context;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
@@ -69,11 +84,17 @@ pub const SG_HALF: usize = 20;
 pub const RESIDUAL_BOUND_FACTOR: f64 = 3.0;
 /// Smallest residual bound written, rad/s.
 pub const RESIDUAL_BOUND_FLOOR_RAD_S: f64 = 0.05;
+/// Width of the crank-speed bins the residual bound is scheduled on, rad/s (half a
+/// turn per second: the shipped excitation holds at whole and half turns per second).
+pub const SCHEDULE_BIN_RAD_S: f64 = core::f64::consts::PI;
+/// Healthy running a speed bin needs in the capture to set its own bound, s.
+pub const SCHEDULE_MIN_TIME_S: f64 = 0.2;
+/// Speed bins counted (up to 100π rad/s, 50 turn/s).
+const MAX_SCHEDULE_BINS: usize = 100;
 
 /// Persistence written with the fitted bounds, s (at most; a shorter base value is kept).
 /// The healthy residual of a fitted model stays a factor [`RESIDUAL_BOUND_FACTOR`] below
-/// its bound, so a shorter confirmation is safe, and it is what brings a broken strut's
-/// detection under 200 ms (302 ms with the default 0.1 s on the as-built default plant).
+/// its bound, so a shorter confirmation is safe (a jam is caught in ~60 ms with it).
 pub const FITTED_PERSISTENCE_S: f64 = 0.03;
 
 /// The parameters in θ, as they are named in the written config.
@@ -392,8 +413,13 @@ pub struct Report {
     /// The torque delay measured: the one (0 to 3 loop periods) whose replayed
     /// residual is smallest, s; written as `[model] torque_delay_s`.
     pub torque_delay_s: f64,
-    /// Residual bound written, rad/s.
+    /// Residual bound written, rad/s: over the whole capture, and the daemon's bound
+    /// at speeds outside `residual_bound_by_speed`.
     pub residual_bound_rad_s: f64,
+    /// The bound scheduled on the crank speed, `[speed_rad_s, bound_rad_s]` points.
+    pub residual_bound_by_speed: Vec<[f64; 2]>,
+    /// The bound on the residual's mean, scheduled likewise.
+    pub residual_mean_bound_by_speed: Vec<[f64; 2]>,
     /// Load bound written, N*m.
     pub load_bound_nm: f64,
 }
@@ -491,11 +517,131 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
         }
         .into());
     }
+    let reg = regress(&y_mat, &y, &theta0, &scale)?;
+    let Regression {
+        theta,
+        se,
+        free,
+        r0,
+        resid,
+        cond_all,
+        identifiable,
+        r2_base,
+        r2,
+    } = reg;
+    let rms_torque = |r: &DVector<f64>| {
+        let mut acc = 0.0;
+        for i in 0..nw {
+            let a = y_mat[(i, 7)].max(1e-9);
+            acc += (r[i] / a).powi(2);
+        }
+        (acc / nw as f64).sqrt()
+    };
+    let mut params = base_params;
+    params.masses_kg.copy_from_slice(&theta[..5]);
+    params.friction.viscous_nm_per_rad_s = theta[6];
+    params.friction.coulomb_nm = theta[7];
+    let fitted_model =
+        Model::new(params).context("the fitted parameters do not give a working mechanism")?;
+    let rotor_j = theta[5];
+    let base_dyn = ModelDynamics::with_extra_inertia(base_model, theta0[5]);
+    let period_s = 1.0 / f64::from(base.loop_.rate_hz);
+    let base_delay = base.model.torque_delay_s / period_s;
+    let base_replay = replay_monitor(s, &base_dyn, base, base_delay);
+    let fitted_dyn = ModelDynamics::with_extra_inertia(fitted_model, rotor_j);
+    let delay_periods = fit_torque_delay(s, &fitted_dyn, base);
+    let replay = replay_monitor(s, &fitted_dyn, base, delay_periods);
+    let (rms, load) = (replay.rms_max_rad_s, replay.load_max_nm);
+    let base_rms = base_replay.rms_max_rad_s;
+    let bound = (RESIDUAL_BOUND_FACTOR * rms).max(RESIDUAL_BOUND_FLOOR_RAD_S);
+    let load_bound = (RESIDUAL_BOUND_FACTOR * load).max(base.faults.load_bound_nm);
+    let report = Report {
+        windows: nw,
+        speed_min_rad_s: vmin,
+        speed_max_rad_s: vmax,
+        cond_inertia_friction: cond_e,
+        cond_all,
+        identifiable,
+        params: (0..8)
+            .map(|p| Fitted {
+                name: PARAM_NAMES[p].into(),
+                base: theta0[p],
+                value: theta[p],
+                std_error: se[p],
+                fitted: free.contains(&p),
+            })
+            .collect(),
+        r2_base,
+        r2,
+        residual_rms_nm: rms_torque(&resid),
+        residual_rms_base_nm: rms_torque(&r0),
+        monitor_rms_max_base_rad_s: base_rms,
+        monitor_rms_max_rad_s: rms,
+        monitor_load_max_nm: load,
+        monitor_residual_rms_base_rad_s: base_replay.residual_rms_rad_s,
+        monitor_residual_rms_rad_s: replay.residual_rms_rad_s,
+        torque_delay_s: delay_periods * period_s,
+        residual_bound_rad_s: bound,
+        residual_bound_by_speed: bound_schedule(&replay.rms_max_by_speed, bound),
+        residual_mean_bound_by_speed: bound_schedule(&replay.mean_max_by_speed, bound),
+        load_bound_nm: load_bound,
+    };
+    Ok(Fit {
+        report,
+        params,
+        rotor_inertia_kg_m2: rotor_j,
+    })
+}
+
+/// What the least-squares fit found, in the parameters' own units.
+#[derive(Debug, Clone)]
+struct Regression {
+    /// Fitted θ (the base value where not determined).
+    theta: [f64; 8],
+    /// Standard error of each θ (0 where not fitted).
+    se: [f64; 8],
+    /// The parameters fitted (the others kept at the base).
+    free: Vec<usize>,
+    /// Residual of the equations with the base θ.
+    r0: DVector<f64>,
+    /// Residual with the fitted θ.
+    resid: DVector<f64>,
+    /// Condition number of the last scaled regressor fitted.
+    cond_all: f64,
+    /// The kept combinations.
+    identifiable: Vec<Combination>,
+    /// R² with the base θ.
+    r2_base: f64,
+    /// R² with the fitted θ.
+    r2: f64,
+}
+
+/// The coefficient of determination of a residual `r` against the left sides `y`:
+/// `1 - |r|² / Σ (y - ȳ)²`.
+fn r_squared(y: &DVector<f64>, r: &DVector<f64>) -> f64 {
+    let mean = y.mean();
+    let tss = y.iter().map(|v| (v - mean).powi(2)).sum::<f64>();
+    1.0 - r.norm_squared() / tss
+}
+
+/// Truncated-SVD least squares of `y = Y θ` around the base `theta0`, on the columns
+/// scaled by `scale` (their norms): only the combinations with `σ_k ≥ σ_max /`
+/// [`MAX_COND`] are fitted; a mass that comes out non-physical (or a friction or
+/// inertia below zero) is not determined by the data: kept at the base, refitted.
+/// Standard errors `σ̂² Σ_k (V_ck / σ_k)² / scale_c²` with `σ̂² = |r|² / (n - kept)`.
+fn regress(
+    y_mat: &DMatrix<f64>,
+    y: &DVector<f64>,
+    theta0: &[f64; 8],
+    scale: &[f64],
+) -> anyhow::Result<Regression> {
+    let nw = y.len();
+    let ys = DMatrix::from_fn(nw, 8, |r, c| y_mat[(r, c)] / scale[c]);
     // Fit the deviation from the base on the identifiable subspace; a mass that comes
     // out non-physical is not determined by this capture: keep it at the base and refit.
-    let r0 = &y - &y_mat * DVector::from_row_slice(&theta0);
+    let r0 = y - y_mat * DVector::from_row_slice(theta0);
     let mut free: Vec<usize> = (0..8).collect();
-    let (mut theta, mut se, mut kept) = (theta0, [0.0; 8], Vec::new());
+    let (mut theta, mut se, mut kept) = (*theta0, [0.0; 8], Vec::new());
     let mut cond_all = 0.0;
     let mut resid = r0.clone();
     for _ in 0..8 {
@@ -518,7 +664,7 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
         resid = &r0 - &a * &delta;
         let dof = (nw - kept.len()).max(1) as f64;
         let sigma2 = resid.norm_squared() / dof;
-        theta = theta0;
+        theta = *theta0;
         se = [0.0; 8];
         for (c, &p) in free.iter().enumerate() {
             theta[p] = theta0[p] + delta[c] / scale[p];
@@ -568,76 +714,21 @@ pub fn fit(s: &Series, base: &DaemonConfig) -> anyhow::Result<Fit> {
             });
         }
     }
-    let angle: f64 = y_mat.column(7).sum();
-    let tss = {
-        let mean = y.mean();
-        y.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
-    };
-    let rms_torque = |r: &DVector<f64>| {
-        let mut acc = 0.0;
-        for i in 0..nw {
-            let a = y_mat[(i, 7)].max(1e-9);
-            acc += (r[i] / a).powi(2);
-        }
-        let _ = angle;
-        (acc / nw as f64).sqrt()
-    };
-    let mut params = base_params;
-    params.masses_kg.copy_from_slice(&theta[..5]);
-    params.friction.viscous_nm_per_rad_s = theta[6];
-    params.friction.coulomb_nm = theta[7];
-    let fitted_model =
-        Model::new(params).context("the fitted parameters do not give a working mechanism")?;
-    let rotor_j = theta[5];
-    let base_dyn = ModelDynamics::with_extra_inertia(base_model, theta0[5]);
-    let period_s = 1.0 / f64::from(base.loop_.rate_hz);
-    let base_delay = base.model.torque_delay_s / period_s;
-    let base_replay = replay_monitor(s, &base_dyn, base, base_delay);
-    let fitted_dyn = ModelDynamics::with_extra_inertia(fitted_model, rotor_j);
-    let delay_periods = fit_torque_delay(s, &fitted_dyn, base);
-    let replay = replay_monitor(s, &fitted_dyn, base, delay_periods);
-    let (rms, load) = (replay.rms_max_rad_s, replay.load_max_nm);
-    let base_rms = base_replay.rms_max_rad_s;
-    let bound = (RESIDUAL_BOUND_FACTOR * rms).max(RESIDUAL_BOUND_FLOOR_RAD_S);
-    let load_bound = (RESIDUAL_BOUND_FACTOR * load).max(base.faults.load_bound_nm);
-    let report = Report {
-        windows: nw,
-        speed_min_rad_s: vmin,
-        speed_max_rad_s: vmax,
-        cond_inertia_friction: cond_e,
+    Ok(Regression {
+        theta,
+        se,
+        r2_base: r_squared(y, &r0),
+        r2: r_squared(y, &resid),
+        free,
+        r0,
+        resid,
         cond_all,
         identifiable,
-        params: (0..8)
-            .map(|p| Fitted {
-                name: PARAM_NAMES[p].into(),
-                base: theta0[p],
-                value: theta[p],
-                std_error: se[p],
-                fitted: free.contains(&p),
-            })
-            .collect(),
-        r2_base: 1.0 - r0.norm_squared() / tss,
-        r2: 1.0 - resid.norm_squared() / tss,
-        residual_rms_nm: rms_torque(&resid),
-        residual_rms_base_nm: rms_torque(&r0),
-        monitor_rms_max_base_rad_s: base_rms,
-        monitor_rms_max_rad_s: rms,
-        monitor_load_max_nm: load,
-        monitor_residual_rms_base_rad_s: base_replay.residual_rms_rad_s,
-        monitor_residual_rms_rad_s: replay.residual_rms_rad_s,
-        torque_delay_s: delay_periods * period_s,
-        residual_bound_rad_s: bound,
-        load_bound_nm: load_bound,
-    };
-    Ok(Fit {
-        report,
-        params,
-        rotor_inertia_kg_m2: rotor_j,
     })
 }
 
 /// What the daemon's residual monitor saw, replayed over a capture.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Replay {
     /// Largest residual RMS (the monitor's 0.1 s filter), rad/s.
     rms_max_rad_s: f64,
@@ -645,6 +736,11 @@ struct Replay {
     load_max_nm: f64,
     /// RMS of the per-sample residual over all of it, rad/s.
     residual_rms_rad_s: f64,
+    /// Per speed bin `k` (|q̇| within half a [`SCHEDULE_BIN_RAD_S`] of `k` bins): the
+    /// largest residual RMS there and the running time spent there, (rad/s, s).
+    rms_max_by_speed: Vec<(f64, f64)>,
+    /// The same for the magnitude of the residual's mean.
+    mean_max_by_speed: Vec<(f64, f64)>,
 }
 
 /// The torque delay, in loop periods, that makes the fitted model's replayed
@@ -689,6 +785,7 @@ fn replay_monitor(
             .unwrap_or(1e-3)
             + dynamics.extra_inertia_kg_m2(),
         bound_rad_s: f64::INFINITY,
+        mean_bound_rad_s: f64::INFINITY,
         load_bound_nm: f64::INFINITY,
         persistence_s: f64::INFINITY,
     };
@@ -696,6 +793,8 @@ fn replay_monitor(
     let (mut rms_max, mut load_max) = (0.0f64, 0.0f64);
     let (mut sq, mut count) = (0.0f64, 0usize);
     let mut running_since: Option<f64> = None;
+    let mut by_speed: Vec<(f64, f64)> = Vec::new();
+    let mut mean_by_speed: Vec<(f64, f64)> = Vec::new();
     // as the core's torque_in_force_nm: d = n + f periods
     let n = delay_periods.floor() as usize;
     let frac = delay_periods - n as f64;
@@ -715,6 +814,21 @@ fn replay_monitor(
         let dt = s.t_s[i] - s.t_s[i - 1];
         mon.update(qd, qdd, dt, &settings);
         if s.t_s[i] - since > 1.0 {
+            let k = (qd.abs() / SCHEDULE_BIN_RAD_S).round() as usize;
+            if k < MAX_SCHEDULE_BINS {
+                if by_speed.len() <= k {
+                    by_speed.resize(k + 1, (0.0, 0.0));
+                }
+                if mean_by_speed.len() <= k {
+                    mean_by_speed.resize(k + 1, (0.0, 0.0));
+                }
+                let b = &mut by_speed[k];
+                b.0 = b.0.max(mon.residual_rms_rad_s());
+                b.1 += dt;
+                let b = &mut mean_by_speed[k];
+                b.0 = b.0.max(mon.residual_mean_rad_s().abs());
+                b.1 += dt;
+            }
             rms_max = rms_max.max(mon.residual_rms_rad_s());
             load_max = load_max.max(mon.load_nm().abs());
             sq += mon.residual_rad_s().powi(2);
@@ -722,6 +836,8 @@ fn replay_monitor(
         }
     }
     Replay {
+        rms_max_by_speed: by_speed,
+        mean_max_by_speed: mean_by_speed,
         rms_max_rad_s: rms_max,
         load_max_nm: load_max,
         residual_rms_rad_s: if count > 0 {
@@ -730,6 +846,48 @@ fn replay_monitor(
             f64::NAN
         },
     }
+}
+
+/// The residual bound scheduled on the crank speed from the fitted model's replayed
+/// healthy residual: a point at the centre of each speed bin the capture ran in for at
+/// least [`SCHEDULE_MIN_TIME_S`], [`RESIDUAL_BOUND_FACTOR`] × the largest RMS seen in
+/// that bin or its two neighbours (so that the linear interpolation between centres
+/// never falls below a healthy value seen between them), never below
+/// [`RESIDUAL_BOUND_FLOOR_RAD_S`]; a bin inside the range that the capture crossed too
+/// briefly gets `global_bound` (the bound over the whole capture), as do speeds
+/// outside the points (the daemon falls back to `residual_bound_rad_s`). Coarser bins
+/// when the capture spans more than [`SpeedSchedule::MAX_POINTS`] of them.
+fn bound_schedule(by_speed: &[(f64, f64)], global_bound: f64) -> Vec<[f64; 2]> {
+    let seen: Vec<usize> = (0..by_speed.len())
+        .filter(|&k| by_speed[k].1 >= SCHEDULE_MIN_TIME_S)
+        .collect();
+    let (Some(&lo), Some(&hi)) = (seen.first(), seen.last()) else {
+        return Vec::new();
+    };
+    let m = (hi - lo) / SpeedSchedule::MAX_POINTS + 1; // bins merged per point
+    let merged: Vec<(f64, f64)> = by_speed
+        .chunks(m)
+        .map(|c| {
+            c.iter()
+                .fold((0.0f64, 0.0), |a, b| (a.0.max(b.0), a.1 + b.1))
+        })
+        .collect();
+    let (lo, hi) = (lo / m, hi / m);
+    let centre =
+        |j: usize| (j * m) as f64 * SCHEDULE_BIN_RAD_S + (m - 1) as f64 * 0.5 * SCHEDULE_BIN_RAD_S;
+    (lo..=hi)
+        .map(|j| {
+            let bound = if merged[j].1 >= SCHEDULE_MIN_TIME_S {
+                let near = j.saturating_sub(1)..=(j + 1).min(merged.len() - 1);
+                let worst = near.map(|i| merged[i].0).fold(0.0f64, f64::max);
+                (RESIDUAL_BOUND_FACTOR * worst).max(RESIDUAL_BOUND_FLOOR_RAD_S)
+            } else {
+                global_bound
+            };
+            [centre(j), bound]
+        })
+        .take(SpeedSchedule::MAX_POINTS)
+        .collect()
 }
 
 /// The base config with the fitted model inline and the thresholds from the fit.
@@ -744,6 +902,11 @@ pub fn fitted_config(base: &DaemonConfig, fit: &Fit) -> DaemonConfig {
     c.model.rotor_inertia_kg_m2 = fit.rotor_inertia_kg_m2;
     c.faults.residual_bound_rad_s = fit.report.residual_bound_rad_s;
     c.faults.residual_bound_per_rad_s = 0.0;
+    c.faults.residual_bound_by_speed =
+        SpeedSchedule::new(&fit.report.residual_bound_by_speed).unwrap_or(SpeedSchedule::EMPTY);
+    c.faults.residual_mean_bound_by_speed =
+        SpeedSchedule::new(&fit.report.residual_mean_bound_by_speed)
+            .unwrap_or(SpeedSchedule::EMPTY);
     c.faults.load_bound_nm = fit.report.load_bound_nm;
     c.faults.residual_persistence_s = c.faults.residual_persistence_s.min(FITTED_PERSISTENCE_S);
     c.model.torque_delay_s = fit.report.torque_delay_s;
@@ -889,4 +1052,236 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("  wrote {}", args.out.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    //! The regression on synthetic data whose parameters and noise are known: the
+    //! estimates, their standard errors, R² and the identifiable combinations are
+    //! checked against independent formulas (ordinary least squares by the normal
+    //! equations) and against the spread of the estimates over many noise draws.
+    use super::*;
+
+    /// A small deterministic generator: uniform and Gaussian draws.
+    struct Rng(u64);
+    impl Rng {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+        fn gauss(&mut self) -> f64 {
+            let (u, v) = (self.uniform(), self.uniform());
+            (-2.0 * u.ln()).sqrt() * (core::f64::consts::TAU * v).cos()
+        }
+    }
+
+    /// Parameters of the size the screen's are: grams of mass, a rotor inertia, friction.
+    const THETA: [f64; 8] = [0.014, 0.087, 0.062, 0.090, 0.047, 4.0e-5, 3.0e-4, 8.0e-3];
+
+    /// Columns of very different sizes, as the energy regressor's are.
+    const COLUMN_SIZE: [f64; 8] = [2.0, 1.0, 0.5, 1.5, 0.8, 300.0, 40.0, 6.0];
+
+    fn regressor(rng: &mut Rng, rows: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(rows, 8, |_, c| COLUMN_SIZE[c] * (rng.uniform() - 0.5))
+    }
+
+    fn column_norms(x: &DMatrix<f64>) -> Vec<f64> {
+        (0..x.ncols()).map(|c| x.column(c).norm()).collect()
+    }
+
+    fn noisy(rng: &mut Rng, x: &DMatrix<f64>, theta: &[f64; 8], sigma: f64) -> DVector<f64> {
+        let clean = x * DVector::from_row_slice(theta);
+        DVector::from_fn(x.nrows(), |r, _| clean[r] + sigma * rng.gauss())
+    }
+
+    /// The base model: every parameter 20 % off, as an unfitted model is.
+    fn base() -> [f64; 8] {
+        THETA.map(|t| 1.2 * t)
+    }
+
+    #[test]
+    fn a_well_posed_regression_matches_ordinary_least_squares() {
+        let mut rng = Rng(42);
+        let (rows, sigma) = (40, 2e-4);
+        let x = regressor(&mut rng, rows);
+        let y = noisy(&mut rng, &x, &THETA, sigma);
+        let theta0 = base();
+        let reg = regress(&x, &y, &theta0, &column_norms(&x)).unwrap();
+        assert_eq!(
+            reg.free,
+            (0..8).collect::<Vec<_>>(),
+            "every parameter fitted"
+        );
+        assert_eq!(reg.identifiable.len(), 8, "all eight combinations kept");
+        assert!(reg.cond_all < MAX_COND, "cond {}", reg.cond_all);
+
+        // Independently: θ = (XᵀX)⁻¹ Xᵀ y, σ̂² = |y - Xθ|² / (n - p), cov = σ̂² (XᵀX)⁻¹.
+        let xtx_inv = (x.transpose() * &x).try_inverse().unwrap();
+        let ols = &xtx_inv * x.transpose() * &y;
+        let r = &y - &x * &ols;
+        let s2 = r.norm_squared() / (rows - 8) as f64;
+        let mean = y.mean();
+        let tss: f64 = y.iter().map(|v| (v - mean).powi(2)).sum();
+        for p in 0..8 {
+            let se = (s2 * xtx_inv[(p, p)]).sqrt();
+            let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+            assert!(
+                rel(reg.theta[p], ols[p]) < 1e-6,
+                "{}: {} vs OLS {}",
+                PARAM_NAMES[p],
+                reg.theta[p],
+                ols[p]
+            );
+            assert!(
+                rel(reg.se[p], se) < 1e-6,
+                "{}: SE {} vs OLS {se}",
+                PARAM_NAMES[p],
+                reg.se[p]
+            );
+            // and the truth lies within a few standard errors of the estimate
+            assert!(
+                (reg.theta[p] - THETA[p]).abs() < 4.0 * reg.se[p],
+                "{}: {} ± {} vs true {}",
+                PARAM_NAMES[p],
+                reg.theta[p],
+                reg.se[p],
+                THETA[p]
+            );
+        }
+        let r2 = 1.0 - r.norm_squared() / tss;
+        assert!((reg.r2 - r2).abs() < 1e-9, "R² {} vs {r2}", reg.r2);
+        let r0 = &y - &x * DVector::from_row_slice(&theta0);
+        let r2_base = 1.0 - r0.norm_squared() / tss;
+        assert!((reg.r2_base - r2_base).abs() < 1e-9);
+        assert!(reg.r2 > reg.r2_base, "the fit explains more than the base");
+        assert!((reg.resid.norm() - r.norm()).abs() < 1e-9 * r.norm().max(1e-30));
+    }
+
+    #[test]
+    fn standard_errors_are_the_spread_of_the_estimates_over_noise_draws() {
+        let mut rng = Rng(7);
+        let (rows, sigma, draws) = (60, 5e-4, 400);
+        let x = regressor(&mut rng, rows);
+        let scale = column_norms(&x);
+        let theta0 = base();
+        let (mut sum, mut sum_sq, mut se_sq) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+        let mut r2_sum = 0.0;
+        for _ in 0..draws {
+            let y = noisy(&mut rng, &x, &THETA, sigma);
+            let reg = regress(&x, &y, &theta0, &scale).unwrap();
+            for p in 0..8 {
+                sum[p] += reg.theta[p];
+                sum_sq[p] += reg.theta[p] * reg.theta[p];
+                se_sq[p] += reg.se[p] * reg.se[p];
+            }
+            r2_sum += reg.r2;
+        }
+        let n = draws as f64;
+        // The expected R²: 1 - (n - p) σ² / TSS of the clean signal plus the noise.
+        let clean = &x * DVector::from_row_slice(&THETA);
+        let mean = clean.mean();
+        let signal: f64 = clean.iter().map(|v| (v - mean).powi(2)).sum();
+        let noise = (rows - 1) as f64 * sigma * sigma;
+        let r2_expected = 1.0 - (rows - 8) as f64 * sigma * sigma / (signal + noise);
+        assert!(
+            ((r2_sum / n) - r2_expected).abs() < 0.2 * (1.0 - r2_expected),
+            "mean R² {} vs expected {r2_expected}",
+            r2_sum / n
+        );
+        for p in 0..8 {
+            let mean = sum[p] / n;
+            let spread = (sum_sq[p] / n - mean * mean).sqrt();
+            let se = (se_sq[p] / n).sqrt();
+            // unbiased: the mean within 4 standard errors of the mean
+            assert!(
+                (mean - THETA[p]).abs() < 4.0 * spread / n.sqrt(),
+                "{}: mean {mean} vs true {}",
+                PARAM_NAMES[p],
+                THETA[p]
+            );
+            // the reported SE is the spread (400 draws: ~3.5 % sampling error)
+            assert!(
+                (se / spread - 1.0).abs() < 0.12,
+                "{}: SE {se} vs spread {spread}",
+                PARAM_NAMES[p]
+            );
+        }
+    }
+
+    #[test]
+    fn a_combination_the_data_cannot_split_is_reported_and_left_alone() {
+        // Two masses whose columns are equal (links that always move together): only
+        // their sum is determined.
+        let mut rng = Rng(3);
+        let (rows, sigma) = (80, 2e-4);
+        let mut x = regressor(&mut rng, rows);
+        for r in 0..rows {
+            x[(r, 3)] = x[(r, 1)];
+        }
+        let y = noisy(&mut rng, &x, &THETA, sigma);
+        let scale = column_norms(&x);
+        let theta0 = base();
+        let reg = regress(&x, &y, &theta0, &scale).unwrap();
+        assert_eq!(reg.free, (0..8).collect::<Vec<_>>());
+        assert!(reg.cond_all > 1e6, "cond {}", reg.cond_all);
+        assert_eq!(reg.identifiable.len(), 7, "{:?}", reg.identifiable);
+        // The sum appears as one combination, equal weights in the scaled units.
+        let pair = reg
+            .identifiable
+            .iter()
+            .find(|c| c.weights.iter().any(|(n, _)| n == "masses_kg[1]"))
+            .expect("masses_kg[1] in a kept combination");
+        let w = |name: &str| {
+            pair.weights
+                .iter()
+                .find(|(n, _)| n == name)
+                .map_or(0.0, |(_, w)| *w)
+        };
+        assert!(
+            (w("masses_kg[1]") - w("masses_kg[3]")).abs() < 1e-6 && w("masses_kg[1]").abs() > 0.5,
+            "{pair:?}"
+        );
+        // Fitted: m1 + m3 (what the data see), not the difference (kept at the base).
+        let sum = |t: &[f64; 8]| t[1] + t[3];
+        let sum_se = (reg.se[1].powi(2) + reg.se[3].powi(2)).sqrt();
+        assert!(
+            (sum(&reg.theta) - sum(&THETA)).abs() < 4.0 * sum_se,
+            "{} ± {sum_se} vs {}",
+            sum(&reg.theta),
+            sum(&THETA)
+        );
+        let diff = |t: &[f64; 8]| t[1] - t[3];
+        assert!(
+            (diff(&reg.theta) - diff(&theta0)).abs() < 1e-9,
+            "the undetermined direction moved: {} vs {}",
+            diff(&reg.theta),
+            diff(&theta0)
+        );
+        // the other parameters are still found
+        for p in [0, 2, 4, 5, 6, 7] {
+            assert!(
+                (reg.theta[p] - THETA[p]).abs() < 4.0 * reg.se[p],
+                "{}",
+                PARAM_NAMES[p]
+            );
+        }
+    }
+
+    #[test]
+    fn a_mass_the_data_make_negative_is_kept_at_the_base() {
+        let mut rng = Rng(11);
+        let x = regressor(&mut rng, 60);
+        let mut truth = THETA;
+        truth[2] = -0.01; // no physical mechanism: the data say "negative"
+        let y = noisy(&mut rng, &x, &truth, 1e-4);
+        let theta0 = base();
+        let reg = regress(&x, &y, &theta0, &column_norms(&x)).unwrap();
+        assert!(!reg.free.contains(&2), "free {:?}", reg.free);
+        assert_eq!(reg.theta[2], theta0[2]);
+        assert_eq!(reg.se[2], 0.0);
+        assert_eq!(reg.free.len(), 7);
+    }
 }
