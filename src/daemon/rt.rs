@@ -63,9 +63,19 @@ fn os_err() -> OsError {
 pub fn apply(cfg: &RtConfig) -> RtReport {
     let mut r = RtReport::default();
     if cfg.mlockall {
+        // MCL_ONFAULT, as the demo's [`lock_memory`]: every page touched stays resident,
+        // without faulting in the whole binary and every stack at once (the daemon's
+        // RSS was 12.8 MiB locked that way against 6.9 MiB unlocked, release, 11:45 UTC
+        // 15 Dec; issue 10's target is 10 MiB). The loop's stack is pre-faulted below,
+        // so a deeper call in a tick does not fault either.
         // SAFETY: plain syscall with flag arguments.
-        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        let rc =
+            unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) };
         r.mlockall = Some(if rc == 0 { Ok(()) } else { Err(os_err()) });
+        if rc == 0 {
+            // this is the loop thread (run.rs gives it a 1 MiB stack)
+            prefault_stack();
+        }
     }
     if !cfg.cpu_affinity.is_empty() {
         // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it (cpus < 1024 checked by the config).
