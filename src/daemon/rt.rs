@@ -65,7 +65,7 @@ pub fn apply(cfg: &RtConfig) -> RtReport {
     if cfg.mlockall {
         // MCL_ONFAULT, as the demo's [`lock_memory`]: every page touched stays resident,
         // without faulting in the whole binary and every stack at once (the daemon's
-        // RSS was 12.8 MiB locked that way against 6.9 MiB unlocked, release, 11:45 UTC
+        // RSS was 12.8 MiB locked that way against 6.9 MiB unlocked, release, 11:37 UTC
         // 15 Dec; issue 10's target is 10 MiB). The loop's stack is pre-faulted below,
         // so a deeper call in a tick does not fault either.
         // SAFETY: plain syscall with flag arguments.
