@@ -103,6 +103,8 @@ def p99_between(c0, c1):
 # how long the daemon is stopped (SIGSTOP) for a fault: longer than the
 # config's encoder silence (3000 periods at 1 kHz = 3 s) below
 STALL_S = 4.0
+# how many stalls to try before the fault check fails (see fault_checks)
+STALL_TRIES = 6
 
 
 def start_processes(args, tmp):
@@ -402,11 +404,20 @@ def fault_checks(d, hmi, daemon):
             'return Array.from(document.querySelectorAll("#fault-history li")).map(li => li.textContent)'
         )
 
-    daemon.send_signal(signal.SIGSTOP)
-    time.sleep(STALL_S)
-    daemon.send_signal(signal.SIGCONT)
-    ok = wait_for("the fault", lambda: field(d, "state") == "fault")
-    check(f"a {STALL_S:.0f} s stall of the daemon latches a fault", ok, f"page {field(d, 'state')}, daemon {state_of(hmi)}")
+    # The stall stops the loop and the in-process plant together; after SIGCONT the
+    # fault latches only if the loop ticks before the plant's next broadcast, a race
+    # the host decides (on a quiet host it went the plant's way, 11:48 UTC 15 Dec). The
+    # stimulus is repeated until it lands (at most STALL_TRIES); what is checked is the
+    # page's showing and resetting of the fault, not the race.
+    ok, tries = False, 0
+    while not ok and tries < STALL_TRIES:
+        tries += 1
+        daemon.send_signal(signal.SIGSTOP)
+        time.sleep(STALL_S)
+        daemon.send_signal(signal.SIGCONT)
+        ok = wait_for("the fault", lambda: field(d, "state") == "fault", timeout=5.0)
+    check(f"a {STALL_S:.0f} s stall of the daemon latches a fault", ok,
+          f"page {field(d, 'state')}, daemon {state_of(hmi)}, after {tries} stall(s)")
     check("the page names the fault (data-field=fault)", "encoder_silent" in field(d, "fault"), field(d, "fault"))
     h = wait_for("the fault history", lambda: [t for t in history() if "encoder_silent" in t])
     check("the fault history lists it with its time", h and " s: encoder_silent" in h[0], " | ".join(history())[:200])
