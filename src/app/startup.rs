@@ -68,15 +68,7 @@ pub fn attach(
         move || s.ticks()
     };
     // ticking first: the restore below needs a loop that answers
-    let start = ticks();
-    let deadline = std::time::Instant::now() + READY_TIMEOUT;
-    while ticks() == start {
-        anyhow::ensure!(
-            std::time::Instant::now() < deadline,
-            "the control loop did not tick within {READY_TIMEOUT:?}"
-        );
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    wait_for_change(&ticks, "tick")?;
     let model = model_from_config(cfg)?;
     let scfg = ServerConfig::from_daemon(cfg, model)?;
     let cell = Arc::clone(&status);
@@ -92,15 +84,7 @@ pub fn attach(
     // the restore has been answered by the loop: its next snapshot shows it (found
     // by tests/systemd-vm: `systemctl restart`, then status at once, read t_ns 0 and
     // no profile on a starved guest)
-    let restored = cell.publications();
-    let deadline = std::time::Instant::now() + READY_TIMEOUT;
-    while cell.publications() == restored {
-        anyhow::ensure!(
-            std::time::Instant::now() < deadline,
-            "the control loop did not publish its status within {READY_TIMEOUT:?}"
-        );
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    wait_for_change(&|| cell.publications(), "publish its status")?;
     // the loop ticks and the socket is up: READY (after one more tick)
     notify::ready_when_ticking(&ticks, READY_TIMEOUT)?;
     let watchdog = notify::spawn_watchdog(ticks).context("starting the watchdog feeder")?;
@@ -108,4 +92,19 @@ pub fn attach(
         log::info!("feeding systemd's watchdog every {every:?} while the loop ticks");
     }
     Ok(OperatorSide { server, watchdog })
+}
+
+/// Waits until the loop's `counter` moves from its value now, at most
+/// [`READY_TIMEOUT`]; `what` names the step in the error ("did not {what}").
+fn wait_for_change(counter: &dyn Fn() -> u64, what: &str) -> anyhow::Result<()> {
+    let start = counter();
+    let deadline = std::time::Instant::now() + READY_TIMEOUT;
+    while counter() == start {
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "the control loop did not {what} within {READY_TIMEOUT:?}"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(())
 }
