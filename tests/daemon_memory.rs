@@ -9,7 +9,6 @@
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -72,14 +71,10 @@ fn helper_stranger_connects() {
 }
 
 fn stranger_connects(sock: &Path, n: u64) -> Child {
-    let exe = std::env::current_exe().unwrap();
-    Command::new(exe)
-        .args(["helper_stranger_connects", "--exact", "--include-ignored"])
+    support::helper_command(STRANGER, "helper_stranger_connects")
         .env("VSCREEN_FLOOD_SOCKET", sock)
         .env("VSCREEN_FLOOD_N", n.to_string())
         .stdout(Stdio::null())
-        .uid(STRANGER)
-        .gid(STRANGER)
         .spawn()
         .unwrap()
 }

@@ -10,7 +10,6 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -54,14 +53,10 @@ fn is_root() -> bool {
 
 /// A process of this test binary running `helper` as `uid` (groups cleared).
 fn helper_as(uid: u32, helper: &str, env: &[(&str, String)]) -> Option<Child> {
-    let exe = std::env::current_exe().unwrap();
-    let mut cmd = Command::new(&exe);
-    cmd.args([helper, "--exact", "--nocapture", "--include-ignored"])
-        .env("VSCREEN_ATTACK_HELPER", helper)
+    let mut cmd = support::helper_command(uid, helper);
+    cmd.env("VSCREEN_ATTACK_HELPER", helper)
         .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .uid(uid)
-        .gid(uid);
+        .stderr(Stdio::inherit());
     for (k, v) in env {
         cmd.env(k, v);
     }

@@ -6,7 +6,6 @@ mod support;
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -206,19 +205,11 @@ impl Drop for KillOnDrop {
 }
 
 fn stranger_floods(sock: &Path, secs: f64) -> Child {
-    Command::new(std::env::current_exe().unwrap())
-        .args([
-            "helper_stranger_floods",
-            "--exact",
-            "--include-ignored",
-            "--nocapture",
-        ])
+    support::helper_command(STRANGER, "helper_stranger_floods")
         .env("VSCREEN_FLOOD_SOCKET", sock)
         .env("VSCREEN_FLOOD_S", secs.to_string())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
-        .uid(STRANGER)
-        .gid(STRANGER)
         .spawn()
         .unwrap()
 }

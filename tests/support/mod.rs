@@ -33,3 +33,15 @@ pub fn is_root() -> bool {
     // SAFETY: geteuid has no preconditions and cannot fail.
     unsafe { libc::geteuid() == 0 }
 }
+
+/// This test binary re-run as `uid` (and gid `uid`) to run only the `#[ignore]`d
+/// helper test `helper` (output not captured): how a test plays a stranger. The
+/// caller adds the helper's environment and its stdio.
+pub fn helper_command(uid: u32, helper: &str) -> std::process::Command {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
+    cmd.args([helper, "--exact", "--nocapture", "--include-ignored"])
+        .uid(uid)
+        .gid(uid);
+    cmd
+}
